@@ -1,0 +1,1 @@
+"""Optional fast kernels behind the pure-JAX functions (held to them by the tests)."""

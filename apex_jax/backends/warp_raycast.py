@@ -1,0 +1,128 @@
+"""Warp kernel for the exploration visibility of `apex_jax.raycast` (same walk, one thread per ray).
+
+The pure-JAX walk runs every ray for the full step bound (it is vectorised across rays); here each
+ray walks only as far as it goes and stores straight into the visibility mask (an idempotent
+store, so races between rays are harmless). Same clipping, same counted walk, same tie rule
+(lowest axis first) as `raycast.walk_voxels`; the tests hold the two to the same visible sets.
+Runs inside `jax.jit` on CPU and CUDA through `warp.jax_kernel`; batches under `jax.vmap`
+(Warp folds vmapped axes into the first launch dimension).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import warp as wp
+
+from apex_jax.geometry import GridSpec, world_to_grid
+
+wp.config.quiet = True
+
+
+@wp.func
+def _clip_axis(p: float, d: float, size: float, t_lo: float, t_hi: float) -> wp.vec2:
+    """Intersect [t_lo, t_hi] with the parameters where p + t d lies in the slab [0, size]."""
+    if d != 0.0:
+        ta = (0.0 - p) / d
+        tb = (size - p) / d
+        return wp.vec2(wp.max(t_lo, wp.min(ta, tb)), wp.min(t_hi, wp.max(ta, tb)))
+    if p < 0.0 or p > size:
+        return wp.vec2(1.0, 0.0)
+    return wp.vec2(t_lo, t_hi)
+
+
+@wp.func
+def _unit_step(delta: int) -> int:
+    if delta > 0:
+        return 1
+    if delta < 0:
+        return -1
+    return 0
+
+
+@wp.func
+def _next_face(voxel: int, step: int, p: float, d: float) -> float:
+    if step == 0:
+        return float(wp.inf)
+    face = float(voxel)
+    if step > 0:
+        face = face + 1.0
+    return (face - p) / d
+
+
+@wp.kernel
+def _mark_visible(
+    ends: wp.array2d(dtype=wp.vec3),
+    origins: wp.array(dtype=wp.vec3),
+    visible: wp.array2d(dtype=wp.uint8),
+    nx: int,
+    ny: int,
+    nz: int,
+    max_steps: int,
+):
+    env, ray = wp.tid()
+    p0 = origins[env]
+    p1 = ends[env, ray]
+    for axis in range(3):
+        if not wp.isfinite(p0[axis]) or not wp.isfinite(p1[axis]):
+            return
+    d = p1 - p0
+    t = wp.vec2(0.0, 1.0)
+    t = _clip_axis(p0[0], d[0], float(nx), t[0], t[1])
+    t = _clip_axis(p0[1], d[1], float(ny), t[0], t[1])
+    t = _clip_axis(p0[2], d[2], float(nz), t[0], t[1])
+    if t[0] > t[1]:
+        return
+    entry = p0 + t[0] * d
+    exit = p0 + t[1] * d
+    ix = wp.clamp(int(wp.floor(entry[0])), 0, nx - 1)
+    iy = wp.clamp(int(wp.floor(entry[1])), 0, ny - 1)
+    iz = wp.clamp(int(wp.floor(entry[2])), 0, nz - 1)
+    jx = wp.clamp(int(wp.floor(exit[0])), 0, nx - 1)
+    jy = wp.clamp(int(wp.floor(exit[1])), 0, ny - 1)
+    jz = wp.clamp(int(wp.floor(exit[2])), 0, nz - 1)
+    sx = _unit_step(jx - ix)
+    sy = _unit_step(jy - iy)
+    sz = _unit_step(jz - iz)
+    lx = (jx - ix) * sx
+    ly = (jy - iy) * sy
+    lz = (jz - iz) * sz
+    tx = _next_face(ix, sx, p0[0], d[0])
+    ty = _next_face(iy, sy, p0[1], d[1])
+    tz = _next_face(iz, sz, p0[2], d[2])
+    for _ in range(max_steps):
+        visible[env, (ix * ny + iy) * nz + iz] = wp.uint8(1)
+        if lx + ly + lz == 0:
+            return
+        if lx > 0 and tx <= ty and tx <= tz:
+            ix += sx
+            lx -= 1
+            tx = wp.where(lx == 0, float(wp.inf), tx + 1.0 / wp.abs(d[0]))
+        elif ly > 0 and ty <= tz:
+            iy += sy
+            ly -= 1
+            ty = wp.where(ly == 0, float(wp.inf), ty + 1.0 / wp.abs(d[1]))
+        else:
+            iz += sz
+            lz -= 1
+            tz = wp.where(lz == 0, float(wp.inf), tz + 1.0 / wp.abs(d[2]))
+
+
+@functools.cache
+def _kernel():
+    return wp.jax_kernel(_mark_visible, num_outputs=1, in_out_argnames=["visible"])
+
+
+def visible_mask(origin: jax.Array, ends: jax.Array, grid: GridSpec, max_steps: int) -> jax.Array:
+    """Warp version of `raycast.visible_mask` (same arguments, same result)."""
+    blank = jnp.zeros((1, grid.num_voxels), jnp.uint8)
+    (marks,) = _kernel()(
+        world_to_grid(ends, grid).reshape(1, -1, 3),
+        world_to_grid(origin, grid).reshape(1, 3),
+        blank,
+        *grid.shape,
+        max_steps,
+    )
+    return marks[0] > 0

@@ -1,0 +1,73 @@
+"""APEX's reward (paper eq. 5-7, section 3.4), computed from a map update's `UpdateInfo`.
+
+R = attr_weight * R_attr + alpha * R_expl + R_sparse. The dense terms sum over the voxels visible
+in this update (eq. 1) that lie closer than d_thresh, each weighted by the linear decay
+(1 - |p_v - t| / d_thresh). The two-stage curriculum switches R_attr and the success reward off in
+stage 1 through `attr_weight = 0` and `success_reward = 0`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from apex_jax.maps import UpdateInfo
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardParams:
+    """Reward constants; defaults are the paper's and the authors' code's.
+
+    d_thresh: metres of the linear decay (30). epsilon: exploration saturation point (0.4).
+    alpha: exploration weight (the paper's best, 0.2). attr_weight: attraction weight (1; 0 in
+    curriculum stage 1). success_reward / failure_penalty: sparse terms (+50 / -50; failure =
+    collision or leaving the grid, nothing on truncation). key_bonus: the authors' code adds
+    5 * decay for voxels scoring >= key_score (0.9); off (0) by default, as the paper has none.
+    """
+
+    d_thresh: float = 30.0
+    epsilon: float = 0.4
+    alpha: float = 0.2
+    attr_weight: float = 1.0
+    success_reward: float = 50.0
+    failure_penalty: float = -50.0
+    key_bonus: float = 0.0
+    key_score: float = 0.9
+
+
+def _decay(info: UpdateInfo, params: RewardParams) -> jax.Array:
+    """(1 - d / d_thresh) on visible voxels closer than d_thresh, 0 elsewhere (f32, grid shape)."""
+    near = info.visible & (info.distance < params.d_thresh)
+    return jnp.where(near, 1.0 - info.distance / params.d_thresh, 0.0)
+
+
+def attraction_reward(attr: jax.Array, info: UpdateInfo, params: RewardParams) -> jax.Array:
+    """Eq. 5: attr_weight * sum_v M_attr(v) (1 - d_v / d_thresh) over near visible voxels.
+
+    attr: f32[X, Y, Z], the attraction map after the update. Returns f32[].
+    """
+    bonus = jnp.where(attr >= params.key_score, params.key_bonus, 0.0)
+    return params.attr_weight * jnp.sum((attr + bonus) * _decay(info, params))
+
+
+def exploration_reward(expl_before: jax.Array, info: UpdateInfo, params: RewardParams) -> jax.Array:
+    """Eq. 6: sum_v (epsilon - M_expl(v)) (1 - d_v / d_thresh) over near visible voxels.
+
+    expl_before: f32[X, Y, Z], the exploration map before this update's gain. Returns f32[].
+    """
+    return jnp.sum((params.epsilon - expl_before) * _decay(info, params))
+
+
+def sparse_reward(success: jax.Array, failure: jax.Array, params: RewardParams) -> jax.Array:
+    """R_sparse: success_reward on success, failure_penalty on collision / out of bounds, else 0."""
+    failed = jnp.where(failure, params.failure_penalty, 0.0)
+    return jnp.where(success, params.success_reward, failed)
+
+
+def total_reward(
+    r_attr: jax.Array, r_expl: jax.Array, r_sparse: jax.Array, params: RewardParams
+) -> jax.Array:
+    """Eq. 7: R = R_attr + alpha R_expl + R_sparse (R_attr already carries attr_weight)."""
+    return r_attr + params.alpha * r_expl + r_sparse
