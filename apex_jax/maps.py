@@ -115,6 +115,17 @@ def _min_per_slot(flat: jax.Array, values: jax.Array, size: int) -> jax.Array:
     return jax.lax.bitcast_convert_type(best, jnp.float32)
 
 
+def _center_distances(position: jax.Array, grid: GridSpec) -> jax.Array:
+    """f32[num_voxels]: |voxel centre - position|, summed axis by axis (no [V, 3] centre array)."""
+    squares = [
+        jnp.square(grid.origin[a] + (jnp.arange(n, dtype=jnp.float32) + 0.5) * grid.voxel_size
+                   - position[a])
+        for a, n in enumerate(grid.shape)
+    ]
+    total = squares[0][:, None, None] + squares[1][None, :, None] + squares[2][None, None, :]
+    return jnp.sqrt(total).ravel()
+
+
 def _owned_observation(
     voxel: jax.Array, hit: jax.Array, depth: jax.Array, masks: jax.Array, scores: jax.Array, grid
 ) -> tuple[jax.Array, jax.Array]:
@@ -172,8 +183,7 @@ def _update_core(
     ends = jnp.where(casts[..., None], position + planar_reach[..., None] * rays, jnp.nan)
     steps = max_traversal_steps(grid, params.max_range)
     visible = visible_mask(position, ends, grid, steps, params.backend)
-    centers = geometry.voxel_centers(grid).reshape(-1, 3)
-    distance = jnp.where(pose_ok, jnp.linalg.norm(centers - position, axis=-1), jnp.inf)
+    distance = jnp.where(pose_ok, _center_distances(position, grid), jnp.inf)
     gain = jnp.where(visible, params.gain * jnp.exp(-params.decay * distance), 0.0)
 
     # Attraction (eq. 8): a candidate (score, depth) per voxel, kept only if closer.

@@ -171,8 +171,18 @@ def visible_mask(
         return warp_raycast.visible_mask(origin, ends, grid, max_steps)
     if backend != "jax":
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    flat = walk_voxels(jnp.broadcast_to(origin, ends.shape), ends, grid, max_steps)
-    return mark_voxels(flat, grid.num_voxels)
+    walk = _start_walk(jnp.broadcast_to(origin, ends.shape), ends, grid)
+    total = sum(walk.left)
+
+    def body(carry, step_index):
+        walk, seen = carry
+        listed = walk.hits_grid & (step_index <= total)
+        voxel = jnp.where(listed, walk.voxel, grid.num_voxels).ravel()
+        return (_advance(walk), seen.at[voxel].set(True, mode="drop")), None
+
+    # Marking inside the loop keeps memory at one mask instead of rays x steps indices.
+    seen = jnp.zeros(grid.num_voxels, jnp.bool_)
+    return jax.lax.scan(body, (walk, seen), jnp.arange(max_steps))[0][1]
 
 
 def mark_voxels(flat: jax.Array, size: int) -> jax.Array:
