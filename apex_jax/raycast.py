@@ -50,8 +50,9 @@ def max_traversal_steps(grid: GridSpec, max_range: float) -> int:
     return min(by_length, by_grid)
 
 
-def _start_walk(origins: jax.Array, ends: jax.Array, grid: GridSpec) -> Walk:
-    """Clip segments (world coords, [..., 3]) to the grid box and set up the counted walk."""
+def start_walk(origins: jax.Array, ends: jax.Array, grid: GridSpec) -> Walk:
+    """Clip segments origins -> ends (world coords f32[..., 3]) to the grid box and set up the
+    counted walk; `advance_walk` then takes one step. Segments that miss have hits_grid False."""
     p0 = world_to_grid(origins, grid)
     p1 = world_to_grid(ends, grid)
     finite = jnp.all(jnp.isfinite(p0) & jnp.isfinite(p1), axis=-1)
@@ -92,7 +93,7 @@ def _start_walk(origins: jax.Array, ends: jax.Array, grid: GridSpec) -> Walk:
     return Walk(flat, axes(stride), axes(left), axes(t_next), axes(t_delta), hits_grid)
 
 
-def _advance(walk: Walk) -> Walk:
+def advance_walk(walk: Walk) -> Walk:
     """One traversal step: cross the nearest face among the axes that still have steps left."""
     tx, ty, tz = walk.t_next
     lx, ly, lz = walk.left
@@ -116,12 +117,12 @@ def walk_voxels(origins: jax.Array, ends: jax.Array, grid: GridSpec, max_steps: 
     Step-major so that callers can scatter every step of every ray at once. origins, ends: world
     coordinates f32[..., 3] (any leading shape: rays of many environments are one batch here).
     """
-    walk = _start_walk(origins, ends, grid)
+    walk = start_walk(origins, ends, grid)
     total = sum(walk.left)
 
     def body(walk, step_index):
         listed = walk.hits_grid & (step_index <= total)
-        return _advance(walk), jnp.where(listed, walk.voxel, grid.num_voxels)
+        return advance_walk(walk), jnp.where(listed, walk.voxel, grid.num_voxels)
 
     # Not unrolled: every step reads the previous step's state several times, so fusing unrolled
     # steps duplicates work exponentially (XLA CPU compile time explodes).
@@ -171,14 +172,14 @@ def visible_mask(
         return warp_raycast.visible_mask(origin, ends, grid, max_steps)
     if backend != "jax":
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    walk = _start_walk(jnp.broadcast_to(origin, ends.shape), ends, grid)
+    walk = start_walk(jnp.broadcast_to(origin, ends.shape), ends, grid)
     total = sum(walk.left)
 
     def body(carry, step_index):
         walk, seen = carry
         listed = walk.hits_grid & (step_index <= total)
         voxel = jnp.where(listed, walk.voxel, grid.num_voxels).ravel()
-        return (_advance(walk), seen.at[voxel].set(True, mode="drop")), None
+        return (advance_walk(walk), seen.at[voxel].set(True, mode="drop")), None
 
     # Marking inside the loop keeps memory at one mask instead of rays x steps indices.
     seen = jnp.zeros(grid.num_voxels, jnp.bool_)

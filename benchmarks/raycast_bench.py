@@ -100,6 +100,7 @@ def bench_update(batch, side, backend, repeats, grid, key):
         update = maps.update_batch
     step = jax.jit(lambda s, d, p, o: update(s, d, p, camera, grid, params, offline_attr=o))
     compile_s, median_s = time_call(step, (state, depth, pose, offline), repeats)
+    new_state, info = step(state, depth, pose, offline)
     if batch == 1:
         depth, pose = depth[None], jax.tree.map(lambda x: x[None], pose)
     rays = batch * side * side
@@ -111,7 +112,7 @@ def bench_update(batch, side, backend, repeats, grid, key):
         "compile_s": compile_s, "median_s": median_s, "repeats": repeats,
         "env_updates_per_s": batch / median_s, "rays_per_s": rays / median_s,
         "voxel_steps_per_s": rays * steps / median_s,
-    }
+    }, (info.visible, new_state)
 
 
 def bench_reference(grid, key) -> float:
@@ -146,13 +147,22 @@ def main() -> None:
         for batch in args.batches:
             if batch * side * side > args.max_rays:
                 continue
+            outputs = []
             for backend in args.backends:
                 try:
-                    rows.append(bench_update(batch, side, backend, args.repeats, grid, key))
+                    row, output = bench_update(batch, side, backend, args.repeats, grid, key)
+                    outputs.append(output)
                 except Exception as error:  # noqa: BLE001 - an OOM or missing backend is a result
-                    rows.append({"backend": backend, "batch": batch, "depth": [side, side],
-                                 "error": f"{type(error).__name__}: {str(error)[:200]}"})
-                print(json.dumps(rows[-1]), flush=True)
+                    row = {"backend": backend, "batch": batch, "depth": [side, side],
+                           "error": f"{type(error).__name__}: {str(error)[:200]}"}
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+            if len(outputs) > 1:  # the fast backends must compute the same maps on this device
+                rows[-1]["same_result_as_" + args.backends[0]] = all(
+                    bool(jnp.array_equal(a, b))
+                    for a, b in zip(jax.tree.leaves(outputs[0]), jax.tree.leaves(outputs[-1]),
+                                    strict=True))
+            del outputs
 
     reference_s = bench_reference(grid, key)
     single = [r for r in rows if r.get("batch") == 1 and r["depth"] == [64, 64] and "median_s" in r]
@@ -182,9 +192,11 @@ def main() -> None:
         if "error" in r:
             print(f"{label} {r['error'][:60]}")
             continue
+        agree = {True: "  same maps", False: "  MAPS DIFFER"}.get(
+            next((v for k, v in r.items() if k.startswith("same_result")), None), "")
         print(f"{label} {r['compile_s']:9.2f} {r['median_s'] * 1e3:10.3f} "
               f"{r['env_updates_per_s']:11.0f} {r['rays_per_s'] / 1e9:8.3f} "
-              f"{r['voxel_steps_per_s'] / 1e9:12.2f}")
+              f"{r['voxel_steps_per_s'] / 1e9:12.2f}{agree}")
 
 
 if __name__ == "__main__":
