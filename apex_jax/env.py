@@ -1,0 +1,325 @@
+"""`AerialObjectNav`: APEX's aerial object-goal navigation as a batched brax environment.
+
+One environment is a UAV in a procedural scene (`sim.scenes`) looking for a target class. Each
+step moves the UAV by a discrete action, checks the swept move for collisions, renders planar
+depth + labels (`sim.render`), folds the frame into the three maps (`maps.update`, in the
+episode's map frame centred on the start), and computes the paper's reward (eq. 5-7). The
+observation is the policy's egocentric crops plus a self-state vector. Everything is a pure
+function of arrays: batch with `jax.vmap`, run under `jax.jit`.
+
+Done-handling follows brax: `state.done` is 1 on termination or truncation; `info["truncation"]`
+is 1 when the episode hit `max_steps` without terminating (the learner bootstraps through it).
+Unlike brax's AutoResetWrapper, a finished environment resets itself inside `step` to a *new*
+task drawn from the split (gymnax-style), and `info["final_obs"]` holds the finished episode's
+last observation. Whether a step ends the episode is known from the move alone (collision, out
+of bounds, target distance, step count), so each step renders once: at the new pose, or, for an
+environment that just finished, at its next task's start. The final step of an episode therefore
+earns only the sparse reward, and its `final_obs` shows the maps before that last move's frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.base import Env, State
+
+from apex_jax import maps, rewards
+from apex_jax.geometry import Camera, GridSpec, Pose, make_pose, world_to_grid
+from apex_jax.sim import relevance, render, scenes
+from apex_jax.sim.tasks import Dataset, TaskBatch
+
+# APEX's Discrete(6): (forward m, turn rad, up m) per action; headings stay cardinal.
+APEX_ACTIONS = ("forward", "turn_left", "turn_right", "turn_around", "ascend", "descend")
+_APEX_MOVES = ((10.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, math.pi / 2), (0.0, 0.0, 0.0, -math.pi / 2),
+               (0.0, 0.0, 0.0, math.pi), (0.0, 0.0, 5.0, 0.0), (0.0, 0.0, -5.0, 0.0))
+# UAV-ON's fixed mode: 5 m horizontal, 2 m vertical, 15 degree turns, and stop.
+UAV_ON_ACTIONS = ("forward", "left", "right", "ascend", "descend", "rotate_left", "rotate_right",
+                  "stop")
+_UAV_ON_MOVES = ((5.0, 0.0, 0.0, 0.0), (0.0, 5.0, 0.0, 0.0), (0.0, -5.0, 0.0, 0.0),
+                 (0.0, 0.0, 2.0, 0.0), (0.0, 0.0, -2.0, 0.0), (0.0, 0.0, 0.0, math.pi / 12),
+                 (0.0, 0.0, 0.0, -math.pi / 12), (0.0, 0.0, 0.0, 0.0))
+ACTION_SETS = {"apex": (APEX_ACTIONS, _APEX_MOVES), "uav-on": (UAV_ON_ACTIONS, _UAV_ON_MOVES)}
+SELF_STATE_SIZE = 6
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Static environment configuration; defaults are APEX's training setting.
+
+    camera: 64 x 64 planar depth, FOV 90, 100 m range (beyond: no return). grid: the episode
+    map (40 x 40 x 10 voxels of 5 m centred on the start). action_set: "apex" (6 actions, no
+    stop) or "uav-on" (8 actions with stop; success then also needs stop). max_steps: 100
+    (training; APEX evaluates with 200). map_period: attraction and exploration maps (and the
+    dense rewards, which read them) refresh every k steps, the obstacle map every step — the
+    paper's asynchrony. success_radius: 10 m to any target instance. drone_radius: metres; the
+    UAV is a cube of this half-size, swept along its move in steps of `sweep_step` metres.
+    attraction: "offline" (training: observed voxels copy the task's precomputed map) or
+    "online" (masks and scores from `sim.relevance.perceive`, num_masks of them).
+    """
+
+    camera: Camera = Camera(width=64, height=64, fov_deg=90.0, max_depth=100.0)
+    grid: GridSpec = GridSpec()
+    map_params: maps.MapParams = maps.MapParams()
+    reward_params: rewards.RewardParams = rewards.RewardParams()
+    render_params: render.RenderParams = render.RenderParams()
+    crop_spec: maps.CropSpec = maps.CropSpec()
+    action_set: str = "apex"
+    max_steps: int = 100
+    map_period: int = 1
+    success_radius: float = 10.0
+    drone_radius: float = 1.0
+    sweep_step: float = 0.25
+    attraction: str = "offline"
+    num_masks: int = 8
+
+    def __post_init__(self):
+        if self.action_set not in ACTION_SETS:
+            raise ValueError(f"action_set must be one of {tuple(ACTION_SETS)}")
+        if self.attraction not in ("offline", "online"):
+            raise ValueError("attraction must be 'offline' or 'online'")
+        if self.map_period < 1 or self.max_steps < 1:
+            raise ValueError("map_period and max_steps must be >= 1")
+
+
+class NavState(NamedTuple):
+    """Per-environment simulator state (brax's `pipeline_state`).
+
+    maps: MapState in the episode's map frame. position f32[3] (scene frame, m), yaw f32[].
+    origin f32[3]: scene position of the map frame's origin (the episode start). task i32[]:
+    index into the split's tasks. steps i32[]: steps taken this episode. path f32[]: metres flown.
+    closest f32[]: smallest distance to a target so far (for OSR). key: PRNG key for resets.
+    """
+
+    maps: maps.MapState
+    position: jax.Array
+    yaw: jax.Array
+    origin: jax.Array
+    task: jax.Array
+    steps: jax.Array
+    path: jax.Array
+    closest: jax.Array
+    key: jax.Array
+
+
+class SceneArrays(NamedTuple):
+    """Device arrays shared by all environments: the scene stack and the split's tasks."""
+
+    labels: jax.Array  # u8[S, X, Y, Z]
+    accel: jax.Array  # u8[S, X, Y, Z, 4] (render.build_accel)
+    tasks: TaskBatch  # stacked task arrays
+    offline_attr: jax.Array  # f32[T, *grid.shape]: per task (zeros if none were built)
+
+
+class AerialObjectNav(Env):
+    """Batched aerial ObjectNav (brax `Env`): `reset(rng) -> State`, `step(state, action) -> State`.
+
+    dataset: a `sim.tasks.Dataset`; split: "train" or "eval"; offline_attr: f32[T, X, Y, Z], one
+    attraction map per task of the split (`sim.offline`), required for attraction="offline"
+    unless you want an empty attraction channel (then pass None explicitly with
+    allow_empty_attraction=True).
+    """
+
+    def __init__(self, dataset: Dataset, split: str = "train", config: EnvConfig = EnvConfig(),
+                 offline_attr=None, allow_empty_attraction: bool = False):
+        if split not in ("train", "eval"):
+            raise ValueError(f"split must be 'train' or 'eval', got {split!r}")
+        tasks = dataset.train_tasks if split == "train" else dataset.eval_tasks
+        if config.attraction == "offline" and offline_attr is None and not allow_empty_attraction:
+            raise ValueError("attraction='offline' needs offline_attr (see apex_jax.sim.offline)")
+        if offline_attr is None:
+            offline_attr = np.zeros((tasks.num_tasks, *config.grid.shape), np.float32)
+        offline_attr = np.asarray(offline_attr, np.float32)
+        if offline_attr.shape != (tasks.num_tasks, *config.grid.shape):
+            raise ValueError(f"offline_attr must have shape {(tasks.num_tasks, *config.grid.shape)}"
+                             f", got {offline_attr.shape}")
+        self.config = config
+        self.split = split
+        self.scene_grid = scenes.grid(dataset.spec)
+        self.descriptions = (dataset.train_descriptions if split == "train"
+                             else dataset.eval_descriptions)
+        self.arrays = SceneArrays(
+            labels=jnp.asarray(dataset.labels),
+            accel=jnp.asarray(render.build_accel(dataset.labels)),
+            tasks=jax.tree.map(jnp.asarray, tasks),
+            offline_attr=jnp.asarray(offline_attr),
+        )
+        names, moves = ACTION_SETS[config.action_set]
+        self.action_names = names
+        self._moves = np.asarray(moves, np.float32)
+        self._relevance = jnp.asarray(relevance.relevance_matrix())
+
+    # --- brax Env interface -------------------------------------------------------------------
+    @property
+    def observation_size(self):
+        spec = self.config.crop_spec
+        return {"attr": (spec.attr_levels, spec.attr_side, spec.attr_side),
+                "expl": (spec.attr_levels, spec.attr_side, spec.attr_side),
+                "obst": (spec.obst_levels, spec.obst_side, spec.obst_side),
+                "state": (SELF_STATE_SIZE,)}
+
+    @property
+    def action_size(self) -> int:
+        return len(self.action_names)
+
+    @property
+    def backend(self) -> str:
+        return "apex_jax"
+
+    @property
+    def num_tasks(self) -> int:
+        return int(self.arrays.tasks.scene.shape[0])
+
+    def reset(self, rng: jax.Array) -> State:
+        """Start an episode on a task drawn uniformly from the split (first frame included)."""
+        key_task, key_next = jax.random.split(rng)
+        return self.reset_to(jax.random.randint(key_task, (), 0, self.num_tasks), key_next)
+
+    def reset_to(self, task: jax.Array, key: jax.Array) -> State:
+        """Start an episode on task index `task` (i32[]) of the split (first frame included)."""
+        nav, observed = self._observe(self._fresh(task, key), refresh=jnp.bool_(True))
+        zero = jnp.zeros(())
+        obs = self._obs(nav)
+        info = {"truncation": zero, "success": zero, "collision": zero, "out_of_bounds": zero,
+                "task": nav.task, "final_obs": obs}
+        return State(pipeline_state=nav, obs=obs, reward=zero, done=zero,
+                     metrics=self._metrics(nav, observed, zero, zero, zero), info=info)
+
+    def _fresh(self, task: jax.Array, key: jax.Array) -> NavState:
+        """A new episode of task `task` at its start, maps empty, no frame folded in yet."""
+        tasks = self.arrays.tasks
+        task = jnp.asarray(task, jnp.int32)
+        start = tasks.start[task]
+        return NavState(maps=maps.init(self.config.grid), position=start, yaw=tasks.yaw[task],
+                        origin=start, task=task, steps=jnp.zeros((), jnp.int32),
+                        path=jnp.zeros(()), closest=self._target_distance(start, task), key=key)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """Apply `action` (i32[], in [0, action_size)); a finished episode restarts on a new task.
+        Out-of-range actions are clipped inside jit; `check_action` rejects them on the host."""
+        cfg = self.config
+        nav = state.pipeline_state
+        action = jnp.clip(jnp.asarray(action, jnp.int32), 0, self.action_size - 1)
+        position, yaw, moved = self._move(nav, action)
+        collided = self._collides(nav.task, nav.position, position)
+        local = world_to_grid(position - nav.origin, cfg.grid)
+        out = ~jnp.all((local >= 0) & (local < jnp.asarray(cfg.grid.shape)))
+        distance = self._target_distance(position, nav.task)
+        near = distance <= cfg.success_radius
+        if cfg.action_set == "uav-on":  # UAV-ON counts success only when the agent stops
+            near &= action == self.action_size - 1
+        success = near
+        failure = (collided | out) & ~success
+        terminated = success | failure
+        steps = nav.steps + 1
+        truncated = ~terminated & (steps >= cfg.max_steps)
+        done = terminated | truncated
+
+        moved_nav = nav._replace(position=position, yaw=yaw, steps=steps, path=nav.path + moved,
+                                 closest=jnp.minimum(nav.closest, distance))
+        key_task, key_fresh, key_keep = jax.random.split(nav.key, 3)
+        fresh = self._fresh(jax.random.randint(key_task, (), 0, self.num_tasks), key_fresh)
+        next_nav = jax.tree.map(lambda new, old: jnp.where(done, new, old), fresh,
+                                moved_nav._replace(key=key_keep))
+        refresh = done | (steps % cfg.map_period == 0)
+        next_nav, observed = self._observe(next_nav, refresh)
+
+        params = cfg.reward_params
+        r_attr = rewards.attraction_reward(next_nav.maps.attr, observed, params)
+        r_expl = rewards.exploration_reward(moved_nav.maps.expl, observed, params)
+        dense = rewards.total_reward(r_attr, r_expl, 0.0, params)
+        dense = jnp.where(refresh & ~done, dense, 0.0)
+        reward = dense + rewards.sparse_reward(success, failure, params)
+        flag = lambda x: x.astype(jnp.float32)  # noqa: E731
+        info = {"truncation": flag(truncated), "success": flag(success),
+                "collision": flag(collided & ~success), "out_of_bounds": flag(out & ~success),
+                "task": nav.task, "final_obs": self._obs(moved_nav)}
+        metrics = self._metrics(moved_nav, observed, flag(success), flag(collided), flag(out))
+        return State(pipeline_state=next_nav, obs=self._obs(next_nav), reward=reward,
+                     done=flag(done), metrics=metrics, info=info)
+
+    # --- pieces -------------------------------------------------------------------------------
+    def check_action(self, action) -> None:
+        """Raise ValueError unless every action id lies in [0, action_size) (host-side check)."""
+        action = np.asarray(action)
+        if not np.issubdtype(action.dtype, np.integer):
+            raise ValueError(f"action must be integer ids, got dtype {action.dtype}")
+        if action.size and (action.min() < 0 or action.max() >= self.action_size):
+            raise ValueError(f"action ids must be in [0, {self.action_size}), got {action}")
+
+    def _move(self, nav: NavState, action: jax.Array):
+        forward, left, up, turn = jnp.asarray(self._moves)[action]
+        cos, sin = jnp.cos(nav.yaw), jnp.sin(nav.yaw)
+        delta = jnp.stack([forward * cos - left * sin, forward * sin + left * cos, up])
+        yaw = jnp.arctan2(jnp.sin(nav.yaw + turn), jnp.cos(nav.yaw + turn))
+        return nav.position + delta, yaw, jnp.linalg.norm(delta)
+
+    def _collides(self, task, start, end) -> jax.Array:
+        """Does the drone cube swept from start to end touch a solid voxel (or leave the scene)?
+
+        Samples the segment every sweep_step metres; a sample collides when a solid voxel lies
+        within ceil(drone_radius / voxel) voxels (Chebyshev) of its voxel — accel channel 0.
+        """
+        cfg, grid = self.config, self.scene_grid
+        longest = float(np.max(np.linalg.norm(self._moves[:, :3], axis=1)))
+        count = int(math.ceil(longest / cfg.sweep_step)) + 1
+        t = jnp.linspace(0.0, 1.0, count)[:, None]
+        samples = world_to_grid(start + t * (end - start), grid)
+        ijk = jnp.floor(samples).astype(jnp.int32)
+        inside = jnp.all((ijk >= 0) & (ijk < jnp.asarray(grid.shape)), axis=-1)
+        ijk = jnp.clip(ijk, 0, jnp.asarray(grid.shape) - 1)
+        scene = self.arrays.tasks.scene[task]
+        clearance = self.arrays.accel[scene, ijk[:, 0], ijk[:, 1], ijk[:, 2], 0]
+        reach = math.ceil(cfg.drone_radius / grid.voxel_size)
+        return jnp.any(inside & (clearance <= reach))
+
+    def _target_distance(self, position, task) -> jax.Array:
+        targets = self.arrays.tasks.targets[task]
+        gap = jnp.linalg.norm(targets - position, axis=-1)
+        return jnp.min(jnp.where(jnp.isfinite(gap), gap, jnp.inf))
+
+    def _observe(self, nav: NavState, refresh: jax.Array):
+        """Render at the pose and update the maps (attraction and exploration only if refresh)."""
+        cfg = self.config
+        tasks = self.arrays.tasks
+        pose = make_pose(nav.position, nav.yaw)
+        depth, labels = render.render_indexed(self.arrays.labels, self.arrays.accel,
+                                              tasks.scene[nav.task], pose, cfg.camera,
+                                              self.scene_grid, cfg.render_params)
+        map_pose = Pose(nav.position - nav.origin, pose.yaw, pose.pitch)
+        if cfg.attraction == "online":
+            masks, scores = relevance.perceive(labels, tasks.target[nav.task], cfg.num_masks)
+            kwargs = {"masks": masks, "scores": scores}
+        else:
+            kwargs = {"offline_attr": self.arrays.offline_attr[nav.task]}
+        updated, observed = maps.update(nav.maps, depth, map_pose, cfg.camera, cfg.grid,
+                                        cfg.map_params, **kwargs)
+        merged = maps.MapState(
+            attr=jnp.where(refresh, updated.attr, nav.maps.attr),
+            attr_depth=jnp.where(refresh, updated.attr_depth, nav.maps.attr_depth),
+            expl=jnp.where(refresh, updated.expl, nav.maps.expl),
+            obst=updated.obst,
+        )
+        return nav._replace(maps=merged), observed
+
+    def _obs(self, nav: NavState) -> dict:
+        cfg = self.config
+        map_pose = make_pose(nav.position - nav.origin, nav.yaw)
+        crops = maps.crop(nav.maps, map_pose, cfg.grid, cfg.crop_spec)
+        half = 0.5 * jnp.asarray(cfg.grid.extent)
+        self_state = jnp.concatenate([
+            (nav.position - nav.origin) / half,
+            jnp.stack([jnp.cos(nav.yaw), jnp.sin(nav.yaw), nav.steps / cfg.max_steps]),
+        ]).astype(jnp.float32)
+        return {"attr": crops.attr, "expl": crops.expl, "obst": crops.obst, "state": self_state}
+
+    def _metrics(self, nav, observed, success, collided, out) -> dict:
+        distance = self._target_distance(nav.position, nav.task)
+        return {"distance_to_target": distance, "closest_to_target": nav.closest,
+                "success": success, "collided": collided, "out_of_bounds": out,
+                "visible_voxels": jnp.sum(observed.visible).astype(jnp.float32),
+                "path_length": nav.path}
