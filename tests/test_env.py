@@ -1,0 +1,179 @@
+"""AerialObjectNav: motion, collision, success radius, bounds, truncation, auto-reset, batching,
+offline attraction maps and the gymnasium adapters, on small scenes and a 16 x 16 camera."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from apex_jax.env import AerialObjectNav, EnvConfig
+from apex_jax.geometry import Camera
+from apex_jax.sim import offline, scenes
+from apex_jax.sim.tasks import TaskBatch, make_dataset
+
+SPEC = scenes.SceneSpec(shape=(96, 96, 40))
+CAMERA = Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0)
+CONFIG = EnvConfig(camera=CAMERA)
+FORWARD, LEFT, RIGHT, AROUND, UP, DOWN = range(6)
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    return make_dataset(seed=1, num_train_scenes=2, tasks_per_train_scene=2, num_unseen_scenes=1,
+                        tasks_per_eval_scene=2, spec=SPEC)
+
+
+def hand_dataset(dataset, labels, start, yaw, targets):
+    """One scene (`labels`) and one task: start (m), yaw (rad), target instance centres."""
+    max_targets = dataset.train_tasks.targets.shape[1]
+    padded = np.full((1, max_targets, 3), np.nan, np.float32)
+    padded[0, : len(targets)] = targets
+    task = TaskBatch(scene=np.zeros(1, np.int32), start=np.asarray([start], np.float32),
+                     yaw=np.asarray([yaw], np.float32), target=np.asarray([scenes.class_id("tent")]),
+                     targets=padded, num_targets=np.asarray([len(targets)], np.int32),
+                     geodesic=np.ones(1, np.float32), euclidean=np.ones(1, np.float32),
+                     seen=np.ones(1, bool))
+    return dataclasses.replace(dataset, labels=labels[None], train_tasks=task)
+
+
+def ground_scene():
+    labels = np.zeros(SPEC.shape, np.uint8)
+    labels[:, :, :2] = scenes.class_id("grass")
+    return labels
+
+
+def make_env(data, **config):
+    return AerialObjectNav(data, "train", dataclasses.replace(CONFIG, **config),
+                           allow_empty_attraction=True)
+
+
+def run(env, actions, key=0):
+    state = env.reset(jax.random.PRNGKey(key))
+    step = jax.jit(lambda e, s, a: e.step(s, a))
+    states = []
+    for action in actions:
+        state = step(env, state, jnp.int32(action))
+        states.append(state)
+    return states
+
+
+def test_forward_moves_ten_metres_and_turns_keep_cardinal_headings(dataset):
+    env = make_env(hand_dataset(dataset, ground_scene(), (20.0, 48.0, 8.0), 0.0, [(90, 90, 3)]))
+    states = run(env, [FORWARD, LEFT, FORWARD, UP, AROUND])
+    positions = [np.asarray(s.pipeline_state.position) for s in states]
+    np.testing.assert_allclose(positions[0], [30, 48, 8], atol=1e-5)
+    np.testing.assert_allclose(positions[2], [30, 58, 8], atol=1e-4)
+    np.testing.assert_allclose(positions[3], [30, 58, 13], atol=1e-4)
+    assert math.isclose(float(states[4].pipeline_state.yaw), -math.pi / 2, abs_tol=1e-5)
+    assert float(states[2].pipeline_state.path) == pytest.approx(20.0)
+    assert not any(float(s.done) for s in states)
+
+
+def test_collision_into_a_wall_but_not_parallel_to_it(dataset):
+    labels = ground_scene()
+    labels[40:42, :, :] = scenes.class_id("building")  # a wall whose face is the plane x = 40 m
+    into = make_env(hand_dataset(dataset, labels, (20.0, 48.0, 8.0), 0.0, [(90, 90, 3)]))
+    first, second = run(into, [FORWARD, FORWARD])
+    assert float(first.done) == 0.0  # x = 30: 10 m short of the wall
+    assert float(second.done) == 1.0 and float(second.info["collision"]) == 1.0
+    assert float(second.reward) == pytest.approx(-50.0)
+    along = make_env(hand_dataset(dataset, labels, (37.0, 20.0, 8.0), math.pi / 2, [(90, 90, 3)]))
+    for state in run(along, [FORWARD, FORWARD, FORWARD]):  # 3 m from the face, moving along it
+        assert float(state.done) == 0.0 and float(state.info["collision"]) == 0.0
+
+
+@pytest.mark.parametrize(("gap", "succeeds"), [(9.9, True), (10.1, False)])
+def test_success_radius_is_ten_metres(dataset, gap, succeeds):
+    target = (30.0 + gap, 48.0, 8.0)
+    env = make_env(hand_dataset(dataset, ground_scene(), (20.0, 48.0, 8.0), 0.0, [target]))
+    (state,) = run(env, [FORWARD])
+    assert float(state.info["success"]) == float(succeeds)
+    assert float(state.done) == float(succeeds)
+    if succeeds:
+        assert float(state.reward) == pytest.approx(50.0)
+
+
+def test_leaving_the_map_grid_terminates(dataset):
+    env = make_env(hand_dataset(dataset, ground_scene(), (48.0, 48.0, 8.0), 0.0, [(90, 90, 3)]))
+    states = run(env, [UP] * 5)  # the map reaches 25 m above the start
+    assert [float(s.done) for s in states] == [0, 0, 0, 0, 1]
+    assert float(states[-1].info["out_of_bounds"]) == 1.0
+    assert float(states[-1].info["truncation"]) == 0.0
+
+
+def test_truncation_is_not_termination(dataset):
+    env = make_env(hand_dataset(dataset, ground_scene(), (48.0, 48.0, 8.0), 0.0, [(90, 90, 3)]),
+                   max_steps=3)
+    states = run(env, [LEFT, LEFT, LEFT])
+    assert [float(s.done) for s in states] == [0, 0, 1]
+    last = states[-1]
+    assert float(last.info["truncation"]) == 1.0
+    assert float(last.info["success"]) == float(last.info["collision"]) == 0.0
+    assert float(last.reward) == 0.0  # no sparse term on truncation
+    # the finished episode's last observation is kept; the state is a new episode
+    assert int(last.pipeline_state.steps) == 0
+    assert float(last.info["final_obs"]["state"][5]) == pytest.approx(1.0)  # steps / max_steps
+
+
+def test_auto_reset_draws_new_tasks_inside_jit(dataset):
+    env = make_env(dataset, max_steps=1)
+    step = jax.jit(lambda e, s, a: jax.vmap(e.step)(s, a))
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 8))
+    tasks = set()
+    for _ in range(4):
+        state = step(env, state, jnp.full(8, LEFT, jnp.int32))
+        assert np.all(np.asarray(state.done) == 1.0)
+        tasks |= set(np.asarray(state.pipeline_state.task).tolist())
+    assert len(tasks) > 1
+    start = np.asarray(env.arrays.tasks.start)[np.asarray(state.pipeline_state.task)]
+    np.testing.assert_allclose(np.asarray(state.pipeline_state.position), start)
+
+
+def test_batch_of_64_steps_under_jit_without_recompiling(dataset):
+    env = make_env(dataset)
+    step = jax.jit(lambda e, s, a: jax.vmap(e.step)(s, a))
+    state = jax.jit(lambda e, k: jax.vmap(e.reset)(k))(env, jax.random.split(jax.random.PRNGKey(0),
+                                                                               64))
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        state = step(env, state, jnp.asarray(rng.integers(0, 6, 64), jnp.int32))
+    assert step._cache_size() == 1
+    assert state.obs["attr"].shape == (64, 10, 20, 20) and state.obs["obst"].shape == (64, 4, 8, 8)
+    for leaf in jax.tree.leaves(state.obs):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+
+
+def test_bad_actions_and_config_are_rejected(dataset):
+    env = make_env(dataset)
+    env.check_action(np.arange(6))
+    for bad in ([6], [-1], np.asarray([0.5])):
+        with pytest.raises(ValueError, match="action"):
+            env.check_action(bad)
+    with pytest.raises(ValueError, match="offline_attr"):
+        AerialObjectNav(dataset, "train", CONFIG)
+    with pytest.raises(ValueError, match="action_set"):
+        EnvConfig(action_set="joystick")
+
+
+def test_offline_maps_score_targets_and_context_above_the_rest(dataset):
+    coverage = offline.CoverageConfig(spacing=40.0, camera=CAMERA)
+    attr = offline.build_offline_maps(dataset, "train", coverage)
+    tasks = dataset.train_tasks
+    assert attr.shape == (tasks.num_tasks, 40, 40, 10) and np.all(np.isfinite(attr))
+    grid = coverage.grid
+    for i in range(tasks.num_tasks):
+        observed = attr[i] > 0
+        assert observed.mean() > 0.01
+        targets = tasks.targets[i, : tasks.num_targets[i]] - tasks.start[i]
+        ijk = np.floor((targets - np.asarray(grid.origin)) / grid.voxel_size).astype(int)
+        inside = np.all((ijk >= 0) & (ijk < np.asarray(grid.shape)), axis=1)
+        target_scores = attr[i][tuple(ijk[inside].T)]
+        seen = target_scores[target_scores > 0]
+        if seen.size:  # every observed target voxel beats the average observed voxel
+            assert seen.mean() > attr[i][observed].mean()
+        assert attr[i].max() >= 0.5  # something target-like or contextual was scored high
