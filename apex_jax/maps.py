@@ -188,7 +188,7 @@ def _update_core(
 
     # Attraction (eq. 8): a candidate (score, depth) per voxel, kept only if closer.
     attr, attr_depth = state.attr.ravel(), state.attr_depth.ravel()
-    if masks is not None:
+    if masks is not None and masks.shape[0] > 0:  # zero detections: nothing to attribute
         s_new, d_new = _owned_observation(point_voxel, hit, depth, masks, scores, grid)
     elif offline_attr is not None:
         s_new = jnp.nan_to_num(offline_attr.ravel(), nan=0.0, posinf=0.0, neginf=0.0)
@@ -340,7 +340,7 @@ def _crop_volume(volume, origin_cells, yaw, side: int, levels: int, pad: float) 
     return jnp.where(inside, values.astype(jnp.float32), pad)
 
 
-def crop(state: MapState, pose: Pose, grid: GridSpec, spec: CropSpec = CropSpec()) -> Crops:  # noqa: B008
+def crop(state: MapState, pose: Pose, grid: GridSpec, spec: CropSpec = CropSpec()) -> Crops:
     """Egocentric crops of the maps for the policy, rotated to the heading (any yaw).
 
     The sample lattice is centred on the UAV position (continuous), so with APEX's map (centred
@@ -348,6 +348,11 @@ def crop(state: MapState, pose: Pose, grid: GridSpec, spec: CropSpec = CropSpec(
     crops are exact rotations of the map. Outside the grid: -1 (attr), -1 (expl), +1 (obst:
     outside counts as blocked). Shapes (defaults): (10, 20, 20), (10, 20, 20), (4, 8, 8).
     """
+    return _crop_jit(Pose(*map(jnp.asarray, pose)), state, grid, spec)
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3))
+def _crop_jit(pose: Pose, state: MapState, grid: GridSpec, spec: CropSpec) -> Crops:
     cells = geometry.world_to_grid(jnp.asarray(pose.position, jnp.float32), grid)
     cells = jnp.where(jnp.isfinite(cells), cells, -1e6)
     yaw = jnp.where(jnp.isfinite(pose.yaw), pose.yaw, 0.0)

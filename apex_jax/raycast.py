@@ -17,6 +17,7 @@ therefore always share a face, and a corner pass lists one extra voxel touched a
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -50,15 +51,23 @@ def max_traversal_steps(grid: GridSpec, max_range: float) -> int:
     return min(by_length, by_grid)
 
 
+def segment_in_grid(origins: jax.Array, ends: jax.Array, grid: GridSpec):
+    """(start, direction) of segments in continuous grid coordinates, f32[..., 3] each.
+
+    The direction is scaled from the world difference, not taken as a difference of converted
+    points: compilers may fuse the two conversions differently (FMA contraction), which would
+    give an axis-aligned segment a tiny spurious slope.
+    """
+    return world_to_grid(origins, grid), (ends - origins) / grid.voxel_size
+
+
 def start_walk(origins: jax.Array, ends: jax.Array, grid: GridSpec) -> Walk:
     """Clip segments origins -> ends (world coords f32[..., 3]) to the grid box and set up the
     counted walk; `advance_walk` then takes one step. Segments that miss have hits_grid False."""
-    p0 = world_to_grid(origins, grid)
-    p1 = world_to_grid(ends, grid)
-    finite = jnp.all(jnp.isfinite(p0) & jnp.isfinite(p1), axis=-1)
+    p0, d = segment_in_grid(origins, ends, grid)
+    finite = jnp.all(jnp.isfinite(p0) & jnp.isfinite(d), axis=-1)
     p0 = jnp.where(finite[..., None], p0, 0.0)
-    p1 = jnp.where(finite[..., None], p1, 0.0)
-    d = p1 - p0
+    d = jnp.where(finite[..., None], d, 0.0)
     size = jnp.asarray(grid.shape, jnp.float32)
 
     # Slab clipping of the parameter t in [0, 1]; an axis the segment does not move along either
@@ -151,6 +160,11 @@ def traverse(
         raise ValueError(f"origins {origins.shape} and ends {ends.shape} must have the same shape")
     if max_steps < 1:
         raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+    return _traverse_jit(origins, ends, grid, max_steps)
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3))
+def _traverse_jit(origins, ends, grid, max_steps):
     flat = jnp.moveaxis(walk_voxels(origins, ends, grid, max_steps), 0, 1)
     valid = flat < grid.num_voxels
     ijk = jnp.stack(jnp.unravel_index(jnp.where(valid, flat, 0), grid.shape), axis=-1)

@@ -16,7 +16,8 @@ import jax
 import jax.numpy as jnp
 import warp as wp
 
-from apex_jax.geometry import GridSpec, world_to_grid
+from apex_jax.geometry import GridSpec
+from apex_jax.raycast import segment_in_grid
 
 wp.config.quiet = True
 
@@ -54,7 +55,7 @@ def _next_face(voxel: int, step: int, p: float, d: float) -> float:
 
 @wp.kernel
 def _mark_visible(
-    ends: wp.array2d(dtype=wp.vec3),
+    directions: wp.array2d(dtype=wp.vec3),
     origins: wp.array(dtype=wp.vec3),
     visible: wp.array2d(dtype=wp.uint8),
     nx: int,
@@ -64,11 +65,10 @@ def _mark_visible(
 ):
     env, ray = wp.tid()
     p0 = origins[env]
-    p1 = ends[env, ray]
+    d = directions[env, ray]
     for axis in range(3):
-        if not wp.isfinite(p0[axis]) or not wp.isfinite(p1[axis]):
+        if not wp.isfinite(p0[axis]) or not wp.isfinite(d[axis]):
             return
-    d = p1 - p0
     t = wp.vec2(0.0, 1.0)
     t = _clip_axis(p0[0], d[0], float(nx), t[0], t[1])
     t = _clip_axis(p0[1], d[1], float(ny), t[0], t[1])
@@ -117,10 +117,11 @@ def _kernel():
 
 def visible_mask(origin: jax.Array, ends: jax.Array, grid: GridSpec, max_steps: int) -> jax.Array:
     """Warp version of `raycast.visible_mask` (same arguments, same result)."""
+    start, directions = segment_in_grid(origin, ends, grid)
     blank = jnp.zeros((1, grid.num_voxels), jnp.uint8)
     (marks,) = _kernel()(
-        world_to_grid(ends, grid).reshape(1, -1, 3),
-        world_to_grid(origin, grid).reshape(1, 3),
+        directions.reshape(1, -1, 3),
+        start.reshape(1, 3),
         blank,
         *grid.shape,
         max_steps,

@@ -1,0 +1,152 @@
+"""Offline attraction maps (paper appendix E.1): one complete attraction map per task.
+
+Before training, the authors flew a scripted coverage path over each task's search area with the
+full perception pipeline and stored the resulting attraction map; during RL each newly observed
+voxel copies its value from it, so no VLM runs inside the loop. Here the "full pipeline" is the
+simulated perception (`sim.relevance.perceive` on rendered labels) feeding the online attraction
+update (`maps.update` with masks and scores: majority ownership, closest observation first).
+
+The coverage path, in the episode's map frame: a lawnmower lattice of waypoints `spacing` metres
+apart over the map's horizontal extent, at each of `altitudes` (metres above the start), with a
+full turn (four headings) at every waypoint, the camera pitched down by `pitch_deg`.
+
+    python -m apex_jax.sim.offline DATASET_DIR     # writes DATASET_DIR/offline_{train,eval}.npz
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from apex_jax import maps
+from apex_jax.geometry import Camera, GridSpec, Pose
+from apex_jax.sim import relevance, render, scenes
+from apex_jax.sim.tasks import Dataset, load_dataset
+
+FORMAT_VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class CoverageConfig:
+    """Scripted coverage flight. spacing: metres between lattice lines (25). altitudes: metres
+    relative to the task's start (0 and +15). headings: turns per waypoint (4 = a full turn).
+    pitch_deg: camera pitch (-30: looking down, to see the ground objects). num_masks: objects
+    the simulated CAP reports per frame (8). camera: the training camera."""
+
+    spacing: float = 25.0
+    altitudes: tuple[float, ...] = (0.0, 15.0)
+    headings: int = 4
+    pitch_deg: float = -30.0
+    num_masks: int = 8
+    camera: Camera = Camera(width=64, height=64, fov_deg=90.0, max_depth=100.0)
+    grid: GridSpec = GridSpec()
+
+
+def coverage_poses(config: CoverageConfig = CoverageConfig()) -> Pose:
+    """Map-frame poses of the coverage path: Pose(position f32[N, 3], yaw f32[N], pitch f32[N])."""
+    half_x, half_y, _ = (0.5 * e for e in config.grid.extent)
+    xs = np.arange(-half_x + config.spacing / 2, half_x, config.spacing)
+    ys = np.arange(-half_y + config.spacing / 2, half_y, config.spacing)
+    poses = []
+    for z in config.altitudes:
+        for row, x in enumerate(xs):
+            for y in ys if row % 2 == 0 else ys[::-1]:  # lawnmower: alternate leg directions
+                for h in range(config.headings):
+                    poses.append((x, y, z, 2 * math.pi * h / config.headings))
+    poses = np.asarray(poses, np.float32)
+    pitch = np.full(len(poses), math.radians(config.pitch_deg), np.float32)
+    return Pose(jnp.asarray(poses[:, :3]), jnp.asarray(poses[:, 3]), jnp.asarray(pitch))
+
+
+def build_offline_maps(dataset: Dataset, split: str = "train",
+                       config: CoverageConfig = CoverageConfig(),
+                       render_params: render.RenderParams = render.RenderParams(),
+                       map_params: maps.MapParams = maps.MapParams()) -> np.ndarray:
+    """Attraction maps f32[T, X, Y, Z] for the split's T tasks (map frame centred on each start).
+
+    Voxels never observed on the coverage flight stay 0.
+    """
+    tasks = dataset.train_tasks if split == "train" else dataset.eval_tasks
+    labels = jnp.asarray(dataset.labels)
+    accel = jnp.asarray(render.build_accel(dataset.labels))
+    scene_grid = scenes.grid(dataset.spec)
+    path = coverage_poses(config)
+    camera, grid = config.camera, config.grid
+
+    def fly(scene, start, target):
+        def frame(state, pose):
+            world = Pose(pose.position + start, pose.yaw, pose.pitch)
+            depth, image = render.render_indexed(labels, accel, scene, world, camera, scene_grid,
+                                                 render_params)
+            masks, scores = relevance.perceive(image, target, config.num_masks)
+            state, _ = maps.update(state, depth, pose, camera, grid, map_params, masks=masks,
+                                   scores=scores)
+            return state, None
+
+        return jax.lax.scan(frame, maps.init(grid), path)[0].attr
+
+    fly_all = jax.jit(jax.vmap(fly))
+    out = fly_all(jnp.asarray(tasks.scene), jnp.asarray(tasks.start), jnp.asarray(tasks.target))
+    return np.asarray(out)
+
+
+def offline_path(dataset_dir, split: str) -> Path:
+    return Path(dataset_dir) / f"offline_{split}.npz"
+
+
+def save_offline_maps(dataset_dir, split: str, attr: np.ndarray, config: CoverageConfig) -> Path:
+    """Write offline_{split}.npz beside the dataset (temp file, then rename)."""
+    path = offline_path(dataset_dir, split)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, attr=attr.astype(np.float32), version=FORMAT_VERSION,
+                        config=repr(config))
+    tmp.replace(path)
+    return path
+
+
+def load_offline_maps(dataset_dir, split: str, num_tasks: int, grid: GridSpec = GridSpec()):
+    """f32[T, X, Y, Z] from offline_{split}.npz; clear errors if missing, corrupt or mismatched."""
+    path = offline_path(dataset_dir, split)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no offline attraction maps; build them with "
+                                f"`python -m apex_jax.sim.offline {dataset_dir}`")
+    try:
+        with np.load(path) as data:
+            attr, version = data["attr"], int(data["version"])
+    except Exception as error:
+        raise ValueError(f"{path}: unreadable offline maps ({error})") from error
+    if version != FORMAT_VERSION:
+        raise ValueError(f"{path}: format version {version}, expected {FORMAT_VERSION}")
+    if attr.shape != (num_tasks, *grid.shape) or not np.all(np.isfinite(attr)):
+        raise ValueError(f"{path}: maps of shape {attr.shape} (finite: "
+                         f"{bool(np.all(np.isfinite(attr)))}), expected {(num_tasks, *grid.shape)}")
+    return attr
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description="Build offline attraction maps for a dataset")
+    parser.add_argument("dataset", type=Path)
+    parser.add_argument("--splits", nargs="+", default=["train", "eval"])
+    parser.add_argument("--backend", default="jax", choices=render.BACKENDS)
+    args = parser.parse_args(argv)
+    dataset = load_dataset(args.dataset)
+    config = CoverageConfig()
+    for split in args.splits:
+        start = time.perf_counter()
+        attr = build_offline_maps(dataset, split, config,
+                                  render.RenderParams(backend=args.backend),
+                                  maps.MapParams(backend=args.backend))
+        path = save_offline_maps(args.dataset, split, attr, config)
+        print(f"{split}: {attr.shape[0]} maps, {np.mean(attr > 0):.1%} voxels scored, "
+              f"{time.perf_counter() - start:.1f} s -> {path}")
+
+
+if __name__ == "__main__":
+    main()

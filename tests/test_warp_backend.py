@@ -1,0 +1,61 @@
+"""The Warp traversal kernel is held to the pure-JAX walk: same visible sets, same maps."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from apex_jax import maps
+from apex_jax.geometry import Camera, GridSpec, make_pose
+from apex_jax.raycast import max_traversal_steps, visible_mask
+
+pytest.importorskip("warp")
+
+GRID = GridSpec(shape=(12, 10, 6), voxel_size=5.0, origin=(-30.0, -25.0, -15.0))
+CAMERA = Camera(width=16, height=12, fov_deg=90.0, max_depth=60.0)
+
+
+def random_segments(rng, n):
+    origin = rng.uniform(-40, 40, 3).astype(np.float32)  # sometimes outside the grid
+    ends = (origin + rng.normal(0, 30, (n, 3))).astype(np.float32)
+    ends[rng.random(n) < 0.05] = np.nan  # rays that cast nothing
+    ends[: n // 10, 2] = origin[2]  # axis-aligned and in-plane segments
+    return origin, ends
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_visible_mask_backends_agree(seed):
+    rng = np.random.default_rng(seed)
+    origin, ends = random_segments(rng, 500)
+    steps = max_traversal_steps(GRID, 60.0)
+    fast = jax.jit(lambda o, e: visible_mask(o, e, GRID, steps, "warp"))(origin, ends)
+    slow = jax.jit(lambda o, e: visible_mask(o, e, GRID, steps, "jax"))(origin, ends)
+    assert int(slow.sum()) > 0
+    np.testing.assert_array_equal(np.asarray(fast), np.asarray(slow))
+
+
+def test_batched_update_backends_agree():
+    rng = np.random.default_rng(7)
+    batch = 5
+    depth = rng.uniform(1.0, 80.0, (batch, CAMERA.height, CAMERA.width)).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.1] = np.nan
+    depth[rng.random(depth.shape) < 0.05] = -1.0
+    pose = make_pose(rng.uniform(-35, 35, (batch, 3)), rng.uniform(-3, 3, batch),
+                     rng.uniform(-0.5, 0.5, batch))
+    state = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch, *x.shape)), maps.init(GRID))
+    offline = rng.uniform(0, 1, (batch, *GRID.shape)).astype(np.float32)
+    results = [
+        maps.update_batch(state, depth, pose, CAMERA, GRID, maps.MapParams(backend=b),
+                          offline_attr=offline)
+        for b in ("jax", "warp")
+    ]
+    assert int(results[0][1].visible.sum()) > 0
+    for a, b in zip(jax.tree.leaves(results[0]), jax.tree.leaves(results[1]), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_unknown_backend_is_rejected():
+    with pytest.raises(ValueError, match="backend"):
+        visible_mask(jnp.zeros(3), jnp.ones((4, 3)), GRID, 8, "cuda")
