@@ -115,8 +115,14 @@ class SceneArrays(NamedTuple):
     offline_attr: jax.Array  # f32[T, *grid.shape]: per task (zeros if none were built)
 
 
+@jax.tree_util.register_pytree_node_class
 class AerialObjectNav(Env):
     """Batched aerial ObjectNav (brax `Env`): `reset(rng) -> State`, `step(state, action) -> State`.
+
+    The env is also a pytree whose leaves are its scene and task arrays: jit functions that take
+    it as an argument (`jax.jit(lambda env, s, a: env.step(s, a))`) instead of closing over it,
+    so that hundreds of MB of scenes are not compiled in as constants (on this CPU: 5 s instead
+    of 21 s to compile a step).
 
     dataset: a `sim.tasks.Dataset`; split: "train" or "eval"; offline_attr: f32[T, X, Y, Z], one
     attraction map per task of the split (`sim.offline`), required for attraction="offline"
@@ -148,10 +154,18 @@ class AerialObjectNav(Env):
             tasks=jax.tree.map(jnp.asarray, tasks),
             offline_attr=jnp.asarray(offline_attr),
         )
-        names, moves = ACTION_SETS[config.action_set]
-        self.action_names = names
-        self._moves = np.asarray(moves, np.float32)
-        self._relevance = jnp.asarray(relevance.relevance_matrix())
+        self.action_names, self._moves = ACTION_SETS[config.action_set]
+
+    def tree_flatten(self):
+        return (self.arrays,), (self.config, self.split, self.scene_grid, self.descriptions)
+
+    @classmethod
+    def tree_unflatten(cls, static, children):
+        env = object.__new__(cls)
+        env.config, env.split, env.scene_grid, env.descriptions = static
+        env.arrays = children[0]
+        env.action_names, env._moves = ACTION_SETS[env.config.action_set]
+        return env
 
     # --- brax Env interface -------------------------------------------------------------------
     @property
@@ -265,7 +279,7 @@ class AerialObjectNav(Env):
         within ceil(drone_radius / voxel) voxels (Chebyshev) of its voxel — accel channel 0.
         """
         cfg, grid = self.config, self.scene_grid
-        longest = float(np.max(np.linalg.norm(self._moves[:, :3], axis=1)))
+        longest = max(math.hypot(*move[:3]) for move in self._moves)
         count = int(math.ceil(longest / cfg.sweep_step)) + 1
         t = jnp.linspace(0.0, 1.0, count)[:, None]
         samples = world_to_grid(start + t * (end - start), grid)

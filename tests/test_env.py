@@ -33,8 +33,9 @@ def hand_dataset(dataset, labels, start, yaw, targets):
     max_targets = dataset.train_tasks.targets.shape[1]
     padded = np.full((1, max_targets, 3), np.nan, np.float32)
     padded[0, : len(targets)] = targets
+    tent = scenes.class_id("tent")
     task = TaskBatch(scene=np.zeros(1, np.int32), start=np.asarray([start], np.float32),
-                     yaw=np.asarray([yaw], np.float32), target=np.asarray([scenes.class_id("tent")]),
+                     yaw=np.asarray([yaw], np.float32), target=np.asarray([tent]),
                      targets=padded, num_targets=np.asarray([len(targets)], np.int32),
                      geodesic=np.ones(1, np.float32), euclidean=np.ones(1, np.float32),
                      seen=np.ones(1, bool))

@@ -1,0 +1,143 @@
+"""Pictures: a scene from above with a task's start, targets and a trajectory, and map slices.
+
+    python -m apex_jax.viz DATASET_DIR --task 0 --out docs/task0.png   # flies a random policy
+
+Matplotlib with the Agg backend (files only, no display).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from apex_jax.sim import scenes  # noqa: E402
+
+_PALETTE = {
+    "air": (1, 1, 1), "grass": (0.55, 0.78, 0.45), "road": (0.35, 0.35, 0.38),
+    "sidewalk": (0.7, 0.7, 0.7), "sand": (0.93, 0.85, 0.6), "water": (0.35, 0.6, 0.9),
+    "plaza": (0.8, 0.75, 0.7), "dirt": (0.6, 0.48, 0.33), "driveway": (0.5, 0.5, 0.5),
+    "building": (0.55, 0.45, 0.5), "house": (0.8, 0.5, 0.4), "roof": (0.65, 0.3, 0.25),
+    "fence": (0.45, 0.35, 0.25), "pier": (0.5, 0.4, 0.3), "tree": (0.15, 0.45, 0.15),
+}
+
+
+def class_colors() -> np.ndarray:
+    """f32[len(CLASSES), 3] RGB per class id; objects get distinct saturated colours."""
+    cmap = plt.get_cmap("tab20")
+    colors = np.zeros((len(scenes.CLASSES), 3), np.float32)
+    objects = 0
+    for i, name in enumerate(scenes.CLASSES):
+        if name in _PALETTE:
+            colors[i] = _PALETTE[name]
+        else:
+            colors[i] = cmap(objects % 20)[:3]
+            objects += 1
+    return colors
+
+
+def top_down(labels: np.ndarray) -> np.ndarray:
+    """RGB image f32[Y, X, 3] of the highest solid voxel of each column (row 0 = north edge),
+    shaded by its height so that buildings and trees stand out."""
+    labels = np.asarray(labels)
+    solid = labels > 0
+    height = np.where(solid.any(axis=2), labels.shape[2] - 1 - np.argmax(solid[:, :, ::-1], 2), 0)
+    top = np.take_along_axis(labels, height[..., None], axis=2)[..., 0]
+    shade = 0.6 + 0.4 * height / max(labels.shape[2] - 1, 1)
+    rgb = class_colors()[top] * shade[..., None]
+    return np.transpose(rgb, (1, 0, 2))[::-1]
+
+
+def plot_task(labels, start, targets, trajectory=None, voxel_size: float = 1.0, title: str = "",
+              map_extent=(200.0, 200.0), ax=None):
+    """Draw a scene from above with the start (triangle), target instances (stars), the episode's
+    map region (dashed) and an optional trajectory f32[T, 3] (metres, scene frame)."""
+    labels = np.asarray(labels)
+    ax = ax or plt.subplots(figsize=(6, 6))[1]
+    size_x, size_y = labels.shape[0] * voxel_size, labels.shape[1] * voxel_size
+    ax.imshow(top_down(labels), extent=(0, size_x, 0, size_y))
+    start = np.asarray(start)
+    ax.add_patch(plt.Rectangle((start[0] - map_extent[0] / 2, start[1] - map_extent[1] / 2),
+                               *map_extent, fill=False, ls="--", color="k", lw=1))
+    targets = np.asarray(targets).reshape(-1, 3)
+    targets = targets[np.all(np.isfinite(targets), axis=1)]
+    ax.scatter(targets[:, 0], targets[:, 1], marker="*", s=160, c="gold", edgecolors="k",
+               label="targets", zorder=3)
+    if trajectory is not None:
+        path = np.asarray(trajectory)
+        ax.plot(path[:, 0], path[:, 1], "-o", color="crimson", ms=3, lw=1.5, label="trajectory")
+    ax.scatter([start[0]], [start[1]], marker="^", s=120, c="white", edgecolors="k",
+               label="start", zorder=4)
+    ax.set(xlim=(0, size_x), ylim=(0, size_y), xlabel="x east (m)", ylabel="y north (m)",
+           title=title)
+    ax.legend(loc="lower right", fontsize=8)
+    return ax
+
+
+def plot_map_slices(map_state, level: int | None = None, axes=None):
+    """Top views of the three maps (attraction, exploration, obstacle): a z level, or the max over
+    z when level is None. map_state: a `maps.MapState` of one environment."""
+    axes = axes if axes is not None else plt.subplots(1, 3, figsize=(12, 4))[1]
+    for ax, name, cmap in zip(axes, ("attr", "expl", "obst"), ("magma", "viridis", "gray_r"),
+                              strict=True):
+        volume = np.asarray(getattr(map_state, name), np.float32)
+        view = volume.max(axis=2) if level is None else volume[:, :, level]
+        image = ax.imshow(view.T[::-1], cmap=cmap)
+        ax.set_title(f"{name} ({'max over z' if level is None else f'z = {level}'})")
+        plt.colorbar(image, ax=ax, fraction=0.046)
+    return axes
+
+
+def main(argv=None) -> None:
+    import jax
+
+    from apex_jax.env import AerialObjectNav, EnvConfig
+    from apex_jax.sim.tasks import load_dataset
+
+    parser = argparse.ArgumentParser(description="Draw a task, a random-policy flight and maps")
+    parser.add_argument("dataset", type=Path)
+    parser.add_argument("--task", type=int, default=0)
+    parser.add_argument("--split", default="train", choices=("train", "eval"))
+    parser.add_argument("--steps", type=int, default=30)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("task.png"))
+    args = parser.parse_args(argv)
+
+    dataset = load_dataset(args.dataset)
+    env = AerialObjectNav(dataset, args.split, EnvConfig(max_steps=args.steps + 1),
+                          allow_empty_attraction=True)
+    state = env.reset_to(args.task, jax.random.PRNGKey(args.seed))
+    step = jax.jit(lambda e, s, a: e.step(s, a))
+    rng = np.random.default_rng(args.seed)
+    path = [np.asarray(state.pipeline_state.position)]
+    for _ in range(args.steps):  # a random policy that avoids turning around, for the picture
+        previous = state
+        state = step(env, state, np.int32(rng.choice([0, 0, 0, 1, 2, 4, 5])))
+        if float(state.done):
+            state = previous
+            break
+        path.append(np.asarray(state.pipeline_state.position))
+    tasks = dataset.train_tasks if args.split == "train" else dataset.eval_tasks
+    scene = int(tasks.scene[args.task])
+    description = (dataset.train_descriptions if args.split == "train"
+                   else dataset.eval_descriptions)[args.task]
+    figure = plt.figure(figsize=(16, 5.5))
+    grid = figure.add_gridspec(1, 4, width_ratios=(1.3, 1, 1, 1))
+    plot_task(dataset.labels[scene], tasks.start[args.task], tasks.targets[args.task],
+              np.asarray(path), dataset.spec.voxel_size,
+              f"{dataset.scene_styles[scene]}: {description}", ax=figure.add_subplot(grid[0]))
+    plot_map_slices(state.pipeline_state.maps,
+                    axes=[figure.add_subplot(grid[i]) for i in (1, 2, 3)])
+    figure.tight_layout()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(args.out, dpi=80)
+    print(f"wrote {args.out} ({len(path) - 1} steps)")
+
+
+if __name__ == "__main__":
+    main()
