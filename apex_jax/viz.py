@@ -79,12 +79,12 @@ def plot_task(labels, start, targets, trajectory=None, voxel_size: float = 1.0, 
     return ax
 
 
-def plot_map_slices(map_state, level: int | None = None, axes=None):
-    """Top views of the three maps (attraction, exploration, obstacle): a z level, or the max over
-    z when level is None. map_state: a `maps.MapState` of one environment."""
+def plot_map_slices(map_state, levels=(None, None, None), axes=None):
+    """Top views (north up) of the three maps (attraction, exploration, obstacle), each at its z
+    level in `levels`, or the max over z where that is None. map_state: one env's `MapState`."""
     axes = axes if axes is not None else plt.subplots(1, 3, figsize=(12, 4))[1]
-    for ax, name, cmap in zip(axes, ("attr", "expl", "obst"), ("magma", "viridis", "gray_r"),
-                              strict=True):
+    for ax, name, cmap, level in zip(axes, ("attr", "expl", "obst"),
+                                     ("magma", "viridis", "gray_r"), levels, strict=True):
         volume = np.asarray(getattr(map_state, name), np.float32)
         view = volume.max(axis=2) if level is None else volume[:, :, level]
         image = ax.imshow(view.T[::-1], cmap=cmap)
@@ -97,6 +97,8 @@ def main(argv=None) -> None:
     import jax
 
     from apex_jax.env import AerialObjectNav, EnvConfig
+    from apex_jax.geometry import world_to_grid
+    from apex_jax.sim import offline
     from apex_jax.sim.tasks import load_dataset
 
     parser = argparse.ArgumentParser(description="Draw a task, a random-policy flight and maps")
@@ -109,8 +111,13 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
 
     dataset = load_dataset(args.dataset)
+    num_tasks = (dataset.train_tasks if args.split == "train" else dataset.eval_tasks).num_tasks
+    try:
+        attr = offline.load_offline_maps(args.dataset, args.split, num_tasks)
+    except FileNotFoundError:
+        attr = None  # no offline maps built: the attraction panel stays empty
     env = AerialObjectNav(dataset, args.split, EnvConfig(max_steps=args.steps + 1),
-                          allow_empty_attraction=True)
+                          offline_attr=attr, allow_empty_attraction=True)
     state = env.reset_to(args.task, jax.random.PRNGKey(args.seed))
     step = jax.jit(lambda e, s, a: e.step(s, a))
     rng = np.random.default_rng(args.seed)
@@ -131,7 +138,9 @@ def main(argv=None) -> None:
     plot_task(dataset.labels[scene], tasks.start[args.task], tasks.targets[args.task],
               np.asarray(path), dataset.spec.voxel_size,
               f"{dataset.scene_styles[scene]}: {description}", ax=figure.add_subplot(grid[0]))
-    plot_map_slices(state.pipeline_state.maps,
+    uav_level = int(np.floor(world_to_grid(state.pipeline_state.position
+                                           - state.pipeline_state.origin, env.config.grid)[2]))
+    plot_map_slices(state.pipeline_state.maps, levels=(None, None, uav_level),
                     axes=[figure.add_subplot(grid[i]) for i in (1, 2, 3)])
     figure.tight_layout()
     args.out.parent.mkdir(parents=True, exist_ok=True)
