@@ -1,0 +1,181 @@
+"""Gymnasium adapters: check_env on the single env, the vector env's shapes, SAME_STEP infos
+(compared with gymnasium's own SyncVectorEnv), final_obs on truncation, action validation,
+seeding and registration. One small dataset, a 16 x 16 camera and max_steps=2 throughout, so
+that every env below shares the same four compiled functions."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium
+import jax
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+from apex_jax.env import AerialObjectNav, EnvConfig
+from apex_jax.geometry import Camera
+from apex_jax.gym import ENV_ID, ApexEnv, ApexVectorEnv, make_env, make_vector_env
+from apex_jax.sim import offline, scenes
+from apex_jax.sim.tasks import make_dataset, save_dataset
+
+CAMERA = Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0)
+CONFIG = EnvConfig(camera=CAMERA, max_steps=2)
+KWARGS = {"camera": CAMERA, "max_steps": 2, "allow_empty_attraction": True}
+LEFT = 1
+N = 3
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    return make_dataset(seed=1, num_train_scenes=2, tasks_per_train_scene=2, num_unseen_scenes=1,
+                        tasks_per_eval_scene=2, spec=scenes.SceneSpec(shape=(96, 96, 40)))
+
+
+@pytest.fixture(scope="module")
+def raw(dataset):
+    return AerialObjectNav(dataset, "train", CONFIG, allow_empty_attraction=True)
+
+
+@pytest.fixture(scope="module")
+def single(raw):
+    return ApexEnv(raw)
+
+
+@pytest.fixture(scope="module")
+def vec(raw):
+    return ApexVectorEnv(raw, N)
+
+
+def structure(tree):
+    """Keys, dtypes and shapes of an info tree (object arrays: per entry), and its masks."""
+    if isinstance(tree, dict):
+        return {k: (v.tolist() if k.startswith("_") else structure(v)) for k, v in tree.items()}
+    if isinstance(tree, np.ndarray) and tree.dtype == object:
+        return [None if x is None else structure(x) for x in tree]
+    return (np.asarray(tree).dtype.str, np.shape(tree))
+
+
+def test_check_env_passes_on_the_single_env_and_through_gymnasium_make(single, dataset):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warnings.filterwarnings("ignore", message=".*infinity.*")  # the expl/state bounds
+        warnings.filterwarnings("ignore", message=".*not having a spec.*")  # `single` has none
+        warnings.filterwarnings("ignore", message=".*different from the unwrapped.*")
+        check_env(single)
+        env = gymnasium.make(ENV_ID, dataset=dataset, **KWARGS)
+        assert isinstance(env.unwrapped, ApexEnv)
+        check_env(env.unwrapped)
+        check_env(env)  # through gymnasium's PassiveEnvChecker and OrderEnforcing wrappers
+        env.close()
+
+
+def test_single_env_keeps_the_pre_reset_observation_and_needs_reset(single):
+    obs, info = single.reset(seed=0, options={"task": 1})
+    assert info == {"task": 1} and obs in single.observation_space
+    obs, reward, terminated, truncated, info = single.step(LEFT)
+    assert (terminated, truncated) == (False, False) and obs["state"][5] == pytest.approx(0.5)
+    obs, reward, terminated, truncated, info = single.step(np.int64(LEFT))
+    assert (terminated, truncated) == (False, True) and isinstance(reward, float)
+    assert obs["state"][5] == pytest.approx(1.0)  # the finished episode, not the next one
+    assert obs in single.observation_space and info["task"] == 1 and not info["success"]
+    assert set(info["metrics"]) >= {"distance_to_target", "path_length"}
+    with pytest.raises(gymnasium.error.ResetNeeded):
+        single.step(LEFT)
+    single.reset()
+    for bad in (6, -1, 0.5, np.array([0, 1])):
+        with pytest.raises(ValueError, match="action"):
+            single.step(bad)
+    with pytest.raises(ValueError, match="task"):
+        single.reset(options={"task": 99})
+
+
+def test_vector_reset_and_step_shapes_dtypes_and_spaces(vec):
+    assert vec.metadata["autoreset_mode"] is AutoresetMode.SAME_STEP
+    assert vec.single_action_space == gymnasium.spaces.Discrete(6)
+    assert vec.action_space == gymnasium.spaces.MultiDiscrete([6] * N)
+    obs, infos = vec.reset(seed=0)
+    assert obs in vec.observation_space and infos["_task"].all()
+    assert {k: v.shape for k, v in obs.items()} == {
+        "attr": (N, 10, 20, 20), "expl": (N, 10, 20, 20), "obst": (N, 4, 8, 8), "state": (N, 6)}
+    assert all(v.dtype == np.float32 and v.flags.writeable for v in obs.values())
+    obs, rewards, terms, truncs, infos = vec.step(np.full(N, LEFT))
+    assert obs in vec.observation_space and "final_obs" not in infos
+    assert rewards.dtype == np.float64 and rewards.shape == (N,)
+    assert terms.dtype == truncs.dtype == np.bool_ and not (terms | truncs).any()
+    assert infos["success"].dtype == np.bool_ and infos["task"].dtype == np.int64
+    assert infos["metrics"]["path_length"].dtype == np.float64 and infos["_metrics"].all()
+
+
+def test_truncation_fills_final_obs_and_infos_like_sync_vector_env(vec, single, raw):
+    sync = SyncVectorEnv([lambda: ApexEnv(raw)] * N, autoreset_mode=AutoresetMode.SAME_STEP)
+    seen = []
+    for env in (vec, sync):
+        env.reset(seed=1)
+        env.step(np.full(N, LEFT))
+        mask = np.array([True, False, False])  # restart env 0: the others end on the next step
+        env.reset(seed=2, options={"reset_mask": mask})
+        obs, _, terms, truncs, infos = env.step(np.full(N, LEFT))
+        assert terms.tolist() == [False] * N and truncs.tolist() == [False, True, True]
+        assert infos["final_obs"][0] is None and infos["_final_obs"].tolist() == truncs.tolist()
+        for i in (1, 2):
+            assert infos["final_obs"][i] in vec.single_observation_space
+            assert infos["final_obs"][i]["state"][5] == pytest.approx(1.0)  # pre-reset
+        np.testing.assert_allclose(obs["state"][:, 5], [0.5, 0.0, 0.0])  # new episodes
+        assert infos["_final_info"].tolist() == truncs.tolist()
+        assert infos["final_info"]["_success"].tolist() == truncs.tolist()
+        assert infos["_success"].tolist() == [True, False, False] and infos["_task"].all()
+        seen.append(structure(infos))
+    assert seen[0] == seen[1]
+    sync.close()
+
+
+def test_bad_actions_raise_value_error(vec):
+    vec.reset(seed=0)
+    for bad in ([0, 6, 0], [-1, 0, 0], np.array([0.5, 0, 0]), [0, 0], 1):
+        with pytest.raises(ValueError, match="action"):
+            vec.step(bad)
+    with pytest.raises(ValueError, match="task"):
+        vec.reset(options={"tasks": [0, 1, 99]})
+
+
+def test_seeded_reset_is_reproducible_and_matches_the_raw_env(vec, single):
+    first, _ = vec.reset(seed=7)
+    # the states of jax.vmap(env.reset)(split(PRNGKey(7), N)): reset keeps split(key)[1]
+    keys = [jax.random.split(key)[1] for key in jax.random.split(jax.random.PRNGKey(7), N)]
+    np.testing.assert_array_equal(np.asarray(vec.state.pipeline_state.key), np.stack(keys))
+    step_1 = vec.step(np.array([0, LEFT, 4]))
+    second, _ = vec.reset(seed=7)
+    step_2 = vec.step(np.array([0, LEFT, 4]))
+    listed, _ = vec.reset(seed=[5, None, 9])  # a list of seeds: PRNGKey(seed) per environment
+    alone, _ = single.reset(seed=9)
+    for key in first:
+        np.testing.assert_array_equal(first[key], second[key])
+        np.testing.assert_array_equal(step_1[0][key], step_2[0][key])
+        np.testing.assert_array_equal(listed[key][2], alone[key])
+    np.testing.assert_array_equal(step_1[1], step_2[1])
+
+
+def test_registration_and_factories(dataset, tmp_path):
+    assert ENV_ID in gymnasium.registry
+    assert gymnasium.spec(ENV_ID).vector_entry_point == "apex_jax.gym:make_vector_env"
+    env = gymnasium.make(ENV_ID, dataset=dataset, **KWARGS)
+    obs, _ = env.reset(seed=0)
+    assert obs in env.observation_space
+    envs = gymnasium.make_vec(ENV_ID, num_envs=N, dataset=dataset, **KWARGS)
+    assert isinstance(envs.unwrapped, ApexVectorEnv)
+    assert envs.metadata["autoreset_mode"] is AutoresetMode.SAME_STEP
+    obs, _ = envs.reset(seed=0)
+    assert obs in envs.observation_space
+    save_dataset(dataset, tmp_path)
+    with pytest.raises(FileNotFoundError, match="offline"):
+        make_env(dataset_dir=tmp_path, camera=CAMERA)
+    attr = np.full((dataset.train_tasks.num_tasks, 40, 40, 10), 0.5, np.float32)
+    offline.save_offline_maps(tmp_path, "train", attr, offline.CoverageConfig())
+    loaded = make_vector_env(N, dataset_dir=tmp_path, config=CONFIG)
+    np.testing.assert_array_equal(np.asarray(loaded.env.arrays.offline_attr), attr)
+    with pytest.raises(TypeError, match="max_step"):
+        make_env(dataset=dataset, max_step=3)
+    with pytest.raises(ValueError, match="render_mode"):
+        make_env(dataset=dataset, render_mode="human", allow_empty_attraction=True)
