@@ -253,6 +253,8 @@ class AerialObjectNav(Env):
                 "collision": flag(collided & ~success), "out_of_bounds": flag(out & ~success),
                 "task": nav.task, "final_obs": self._obs(moved_nav)}
         metrics = self._metrics(moved_nav, observed, flag(success), flag(collided), flag(out))
+        # this step's frame belongs to the next episode when one just finished
+        metrics["visible_voxels"] = jnp.where(done, 0.0, metrics["visible_voxels"])
         return State(pipeline_state=next_nav, obs=self._obs(next_nav), reward=reward,
                      done=flag(done), metrics=metrics, info=info)
 
