@@ -142,7 +142,17 @@ def main() -> None:
 
     grid = geometry.GridSpec()
     key = jax.random.PRNGKey(0)
-    rows = []
+    slug = re.sub(r"[^a-z0-9]+", "-", device_name().lower()).strip("-")
+    out = args.out or ROOT / "benchmarks" / "results" / f"raycast-{slug}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    result = {
+        "device": device_name(), "platform": jax.devices()[0].platform,
+        "jax_version": jax.__version__, "python": platform.python_version(),
+        "command": " ".join(["python", *sys.argv]), "grid": list(grid.shape),
+        "voxel_size": grid.voxel_size, "mode": "offline attraction (training)",
+        "copy_bandwidth_GBps": copy_bandwidth(64 if on_cpu else 2048, args.repeats),
+    }
+    rows = result["rows"] = []
     for side in args.sizes:
         for batch in args.batches:
             if batch * side * side > args.max_rays:
@@ -157,6 +167,7 @@ def main() -> None:
                            "error": f"{type(error).__name__}: {str(error)[:200]}"}
                 rows.append(row)
                 print(json.dumps(row), flush=True)
+                out.write_text(json.dumps(result, indent=2) + "\n")  # partial results survive
             if len(outputs) > 1:  # the fast backends must compute the same maps on this device
                 rows[-1]["same_result_as_" + args.backends[0]] = all(
                     bool(jnp.array_equal(a, b))
@@ -166,19 +177,8 @@ def main() -> None:
 
     reference_s = bench_reference(grid, key)
     single = [r for r in rows if r.get("batch") == 1 and r["depth"] == [64, 64] and "median_s" in r]
-    result = {
-        "device": device_name(), "platform": jax.devices()[0].platform,
-        "jax_version": jax.__version__, "python": platform.python_version(),
-        "command": " ".join(["python", *sys.argv]), "grid": list(grid.shape),
-        "voxel_size": grid.voxel_size, "mode": "offline attraction (training)",
-        "copy_bandwidth_GBps": copy_bandwidth(64 if on_cpu else 2048, args.repeats),
-        "reference_numpy_s_per_64x64_frame": reference_s,
-        "speedup_vs_reference": {r["backend"]: reference_s / r["median_s"] for r in single},
-        "rows": rows,
-    }
-    slug = re.sub(r"[^a-z0-9]+", "-", device_name().lower()).strip("-")
-    out = args.out or ROOT / "benchmarks" / "results" / f"raycast-{slug}.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
+    result["reference_numpy_s_per_64x64_frame"] = reference_s
+    result["speedup_vs_reference"] = {r["backend"]: reference_s / r["median_s"] for r in single}
     out.write_text(json.dumps(result, indent=2) + "\n")
 
     print(f"\n{result['device']}  jax {result['jax_version']}  "
