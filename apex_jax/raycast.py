@@ -61,17 +61,11 @@ def segment_in_grid(origins: jax.Array, ends: jax.Array, grid: GridSpec):
     return world_to_grid(origins, grid), (ends - origins) / grid.voxel_size
 
 
-def start_walk(origins: jax.Array, ends: jax.Array, grid: GridSpec) -> Walk:
-    """Clip segments origins -> ends (world coords f32[..., 3]) to the grid box and set up the
-    counted walk; `advance_walk` then takes one step. Segments that miss have hits_grid False."""
-    p0, d = segment_in_grid(origins, ends, grid)
-    finite = jnp.all(jnp.isfinite(p0) & jnp.isfinite(d), axis=-1)
-    p0 = jnp.where(finite[..., None], p0, 0.0)
-    d = jnp.where(finite[..., None], d, 0.0)
+def grid_box_interval(p0: jax.Array, d: jax.Array, grid: GridSpec) -> tuple[jax.Array, jax.Array]:
+    """Slab test: the parameters (t_lo, t_hi) f32[...] between which p0 + t d (grid coordinates,
+    f32[..., 3]) lies inside the grid box [0, shape]; empty when t_lo > t_hi. An axis the ray
+    does not move along admits every t (p0 inside that slab) or none."""
     size = jnp.asarray(grid.shape, jnp.float32)
-
-    # Slab clipping of the parameter t in [0, 1]; an axis the segment does not move along either
-    # admits every t (start inside the slab) or none.
     moving = d != 0
     safe_d = jnp.where(moving, d, 1.0)
     t_a = (0.0 - p0) / safe_d
@@ -79,8 +73,21 @@ def start_walk(origins: jax.Array, ends: jax.Array, grid: GridSpec) -> Walk:
     in_slab = (p0 >= 0) & (p0 <= size)
     t_lo = jnp.where(moving, jnp.minimum(t_a, t_b), jnp.where(in_slab, -jnp.inf, jnp.inf))
     t_hi = jnp.where(moving, jnp.maximum(t_a, t_b), jnp.where(in_slab, jnp.inf, -jnp.inf))
-    t_enter = jnp.maximum(jnp.max(t_lo, axis=-1), 0.0)
-    t_exit = jnp.minimum(jnp.min(t_hi, axis=-1), 1.0)
+    return jnp.max(t_lo, axis=-1), jnp.min(t_hi, axis=-1)
+
+
+def start_walk(origins: jax.Array, ends: jax.Array, grid: GridSpec) -> Walk:
+    """Clip segments origins -> ends (world coords f32[..., 3]) to the grid box and set up the
+    counted walk; `advance_walk` then takes one step. Segments that miss have hits_grid False."""
+    p0, d = segment_in_grid(origins, ends, grid)
+    finite = jnp.all(jnp.isfinite(p0) & jnp.isfinite(d), axis=-1)
+    p0 = jnp.where(finite[..., None], p0, 0.0)
+    d = jnp.where(finite[..., None], d, 0.0)
+    moving = d != 0
+    safe_d = jnp.where(moving, d, 1.0)
+    t_lo, t_hi = grid_box_interval(p0, d, grid)
+    t_enter = jnp.maximum(t_lo, 0.0)
+    t_exit = jnp.minimum(t_hi, 1.0)
     hits_grid = finite & (t_enter <= t_exit)
 
     last = jnp.asarray(grid.shape, jnp.int32) - 1

@@ -62,6 +62,7 @@ from apex_jax.geometry import (
     pose_is_finite,
     world_to_grid,
 )
+from apex_jax.raycast import grid_box_interval
 
 BACKENDS = ("jax", "warp")
 
@@ -175,21 +176,15 @@ def start_rays(pose: Pose, camera: Camera, grid: GridSpec) -> RayStart:
 
     inside = jnp.all((p0 >= 0) & (p0 < size))
     # A camera outside the box: slab-clip each ray to the box (as raycast.start_walk does).
-    moving = direction != 0
-    safe_d = jnp.where(moving, direction, 1.0)
-    t_a = (0.0 - p0) / safe_d
-    t_b = (size - p0) / safe_d
-    in_slab = (p0 >= 0) & (p0 <= size)
-    t_lo = jnp.where(moving, jnp.minimum(t_a, t_b), jnp.where(in_slab, -jnp.inf, jnp.inf))
-    t_hi = jnp.where(moving, jnp.maximum(t_a, t_b), jnp.where(in_slab, jnp.inf, -jnp.inf))
-    t_enter = jnp.maximum(jnp.max(t_lo, axis=-1), 0.0)
-    t_exit = jnp.min(t_hi, axis=-1)
+    t_lo, t_exit = grid_box_interval(p0, direction, grid)
+    t_enter = jnp.maximum(t_lo, 0.0)
     last = jnp.asarray(grid.shape, jnp.int32) - 1
     entry_voxel = jnp.clip(jnp.floor(p0 + t_enter[:, None] * direction).astype(jnp.int32), 0, last)
     voxel = jnp.where(inside, jnp.floor(p0).astype(jnp.int32), entry_voxel)
     t = jnp.where(inside, 0.0, jnp.where(t_enter < t_exit, t_enter, jnp.inf))
     t = jnp.where(finite, t, jnp.inf).astype(jnp.float32)
-    inverse = jnp.where(moving, 1.0 / safe_d, 0.0)
+    moving = direction != 0
+    inverse = jnp.where(moving, 1.0 / jnp.where(moving, direction, 1.0), 0.0)
     return RayStart(p0, direction, inverse, voxel, t)
 
 

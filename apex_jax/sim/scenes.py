@@ -87,22 +87,7 @@ CLASSES: tuple[str, ...] = (
 )
 """Every class of the project; a class's id is its index (uint8). Id 0 is air."""
 
-TARGETS: tuple[str, ...] = (
-    "car",
-    "bus",
-    "tent",
-    "umbrella",
-    "beach chair",
-    "playground",
-    "sandbox",
-    "bench",
-    "boat",
-    "pool",
-    "picnic table",
-    "fountain",
-    "lamp post",
-    "campfire",
-)
+TARGETS: tuple[str, ...] = CLASSES[CLASSES.index("car"):]
 """The categories a task may ask for."""
 
 GROUND_CLASSES: tuple[str, ...] = (
