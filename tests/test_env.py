@@ -178,3 +178,27 @@ def test_offline_maps_score_targets_and_context_above_the_rest(dataset):
         if seen.size:  # every observed target voxel beats the average observed voxel
             assert seen.mean() > attr[i][observed].mean()
         assert attr[i].max() >= 0.5  # something target-like or contextual was scored high
+
+
+def test_map_period_refreshes_attraction_and_exploration_every_k_steps(dataset):
+    """The paper's asynchrony: obstacle map every step, the slow maps every map_period steps."""
+    env = make_env(dataset, map_period=2)
+    first = env.reset(jax.random.PRNGKey(5)).pipeline_state.maps
+    states = run(env, [LEFT, LEFT, LEFT, LEFT], key=5)  # each turn shows a new quarter
+    expl = [float(first.expl.sum())] + [float(s.pipeline_state.maps.expl.sum()) for s in states]
+    obst = [int(first.obst.sum())] + [int(s.pipeline_state.maps.obst.sum()) for s in states]
+    assert expl[1] == expl[0] and expl[2] > expl[1]  # step 1 stale, step 2 refreshed
+    assert expl[3] == expl[2] and expl[4] > expl[3]
+    assert obst[1] > obst[0] and obst[3] > obst[2]  # obstacles also on the stale steps
+    assert float(states[0].reward) == 0.0 and float(states[1].reward) != 0.0
+
+
+def test_online_attraction_scores_observed_voxels(dataset):
+    """attraction="online": simulated CAP + SEG masks and scores feed the closest-first rule."""
+    env = AerialObjectNav(dataset, "train", dataclasses.replace(CONFIG, attraction="online"))
+    state = run(env, [LEFT, LEFT, LEFT], key=2)[-1]
+    attr = np.asarray(state.pipeline_state.maps.attr)
+    observed = np.isfinite(np.asarray(state.pipeline_state.maps.attr_depth))
+    assert observed.any()
+    assert np.all(attr[observed] >= 0.1) and np.all(attr[observed] <= 1.0)
+    assert np.all(attr[~observed] == 0.0)
