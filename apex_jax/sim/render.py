@@ -467,20 +467,10 @@ def render(
     labels, accel: u8[*grid.shape] (accel = build_accel(labels)); pose: geometry.Pose with
     position [3], yaw [], pitch [] (pitch -pi/2 looks straight down).
     """
-    _check_static(camera, grid, params)
     _check_grid_array("labels", labels, grid.shape)
     _check_grid_array("accel", accel, (*grid.shape, ACCEL_CHANNELS))
-    _check_pose("pose", pose)
-    return _render_indexed_jit(
-        jnp.asarray(labels)[None],
-        jnp.asarray(accel)[None],
-        jnp.int32(0),
-        _as_pose(pose),
-        camera=camera,
-        grid=grid,
-        params=params,
-        count=False,
-    )
+    return render_indexed(jnp.asarray(labels)[None], jnp.asarray(accel)[None], jnp.int32(0),
+                          pose, camera, grid, params)
 
 
 def render_indexed(
