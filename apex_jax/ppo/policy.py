@@ -1,0 +1,211 @@
+"""APEX actor-critic policy network (paper appendix, "Policy Network Architecture").
+
+Three CNN encoders, one per map, each seeing only its own map with the z levels as channels;
+their features are concatenated with the self-state vector and shared by an actor MLP (logits
+over the 6 discrete actions) and a critic MLP (state value). The paper builds on SB3's
+MultiInputPolicy; SB3's NatureCNN (8x8/4, 4x4/2, 3x3/1) does not fit 20x20 / 8x8 maps, so we
+use a NatureCNN-like stack of 3x3 convolutions with "SAME" padding (our choice, documented in
+`PolicyConfig`):
+
+    attr  f32[B,10,20,20] -conv3x3/1-> 32x20x20 -relu-conv3x3/2-> 64x10x10 -relu-conv3x3/2->
+          64x5x5 -relu-flatten(1600)-dense-> 128 -relu
+    expl  same architecture, separate weights                                  -> 128
+    obst  f32[B,4,8,8]   -conv3x3/1-> 32x8x8 -relu-conv3x3/2-> 64x4x4 -relu-flatten(1024)-dense
+          -> 64 -relu
+    state f32[B,6] used as is
+    features = concat(attr 128, expl 128, obst 64, state 6) = f32[B, 326]
+    actor  = dense 64 tanh, dense 64 tanh, dense 6  (final orthogonal scale 0.01) -> logits
+    critic = dense 64 tanh, dense 64 tanh, dense 1  (final orthogonal scale 1.0)  -> value
+
+As SB3's default for PPO, actor and critic share the encoders but have separate MLPs; hidden
+kernels are orthogonal(sqrt 2), biases zero (PureJaxRL / SB3 `ortho_init`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+
+from apex_jax.ppo import nn
+
+MAPS = ("attr", "expl", "obst")
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """Static (hashable) network configuration.
+
+    attr_shape, expl_shape: (Z levels, side, side) of the attraction / exploration crops
+        (env default (10, 20, 20)); obst_shape: the obstacle crop (4, 8, 8); state_size: length
+        of the self-state vector (6). These must match `NavEnv.observation_shapes`.
+    map_channels / map_strides: conv stack of the attraction and exploration encoders
+        (32, 64, 64) with strides (1, 2, 2); map_features: their output width (128).
+    obst_channels / obst_strides: conv stack of the obstacle encoder (32, 64), strides (1, 2);
+        obst_features: its output width (64).
+    kernel: conv kernel size (3, "SAME" padding).
+    hidden: widths of the tanh layers of both the actor and the critic MLP (64, 64).
+    num_actions: number of discrete actions (6); actor_scale / critic_scale: orthogonal scale
+        of the final actor (0.01) and critic (1.0) layers.
+    """
+
+    attr_shape: tuple[int, int, int] = (10, 20, 20)
+    expl_shape: tuple[int, int, int] = (10, 20, 20)
+    obst_shape: tuple[int, int, int] = (4, 8, 8)
+    state_size: int = 6
+    map_channels: tuple[int, ...] = (32, 64, 64)
+    map_strides: tuple[int, ...] = (1, 2, 2)
+    map_features: int = 128
+    obst_channels: tuple[int, ...] = (32, 64)
+    obst_strides: tuple[int, ...] = (1, 2)
+    obst_features: int = 64
+    kernel: int = 3
+    hidden: tuple[int, ...] = (64, 64)
+    num_actions: int = 6
+    actor_scale: float = 0.01
+    critic_scale: float = 1.0
+
+    def __post_init__(self):
+        if len(self.map_channels) != len(self.map_strides):
+            raise ValueError("map_channels and map_strides must have the same length")
+        if len(self.obst_channels) != len(self.obst_strides):
+            raise ValueError("obst_channels and obst_strides must have the same length")
+
+    def encoder_spec(self, name: str):
+        """(input shape (C, H, W), conv channels, conv strides, output features) of a map."""
+        if name in ("attr", "expl"):
+            shape = self.attr_shape if name == "attr" else self.expl_shape
+            return shape, self.map_channels, self.map_strides, self.map_features
+        if name == "obst":
+            return self.obst_shape, self.obst_channels, self.obst_strides, self.obst_features
+        raise ValueError(f"unknown map {name!r}; expected one of {MAPS}")
+
+    @property
+    def feature_size(self) -> int:
+        """Width of the concatenated features fed to the actor and critic."""
+        return 2 * self.map_features + self.obst_features + self.state_size
+
+
+def _flat_size(shape, channels, strides, kernel) -> int:
+    _, h, w = shape
+    for s in strides:
+        h, w = nn.conv_out_size(h, kernel, s), nn.conv_out_size(w, kernel, s)
+    return channels[-1] * h * w
+
+
+def _encoder_init(key, shape, channels, strides, features, kernel) -> dict:
+    keys = jax.random.split(key, len(channels) + 1)
+    convs, c_in = [], shape[0]
+    for k, c_out in zip(keys[:-1], channels, strict=True):
+        convs.append(nn.conv_init(k, c_in, c_out, kernel))
+        c_in = c_out
+    flat = _flat_size(shape, channels, strides, kernel)
+    return {"convs": convs, "dense": nn.dense_init(keys[-1], flat, features)}
+
+
+def _encoder_apply(params, x, strides) -> jax.Array:
+    """x f32[B, C, H, W] -> features f32[B, F] (ReLU after every conv and the dense layer)."""
+    for p, s in zip(params["convs"], strides, strict=True):
+        x = nn.relu(nn.conv(p, x, stride=s, padding="SAME"))
+    x = x.reshape(x.shape[0], -1)
+    return nn.relu(nn.dense(params["dense"], x))
+
+
+def _mlp_init(key, n_in, hidden, n_out, final_scale) -> list:
+    sizes = (n_in, *hidden)
+    keys = jax.random.split(key, len(hidden) + 1)
+    layers = [nn.dense_init(k, a, b) for k, a, b in zip(keys[:-1], sizes[:-1], sizes[1:],
+                                                         strict=True)]
+    layers.append(nn.dense_init(keys[-1], sizes[-1], n_out, scale=final_scale))
+    return layers
+
+
+def _mlp_apply(layers, x) -> jax.Array:
+    for p in layers[:-1]:
+        x = nn.tanh(nn.dense(p, x))
+    return nn.dense(layers[-1], x)
+
+
+def init_policy(key: jax.Array, config: PolicyConfig = PolicyConfig()) -> dict:
+    """Parameters: {"attr", "expl", "obst": {"convs": [conv...], "dense": dense},
+    "actor": [dense...], "critic": [dense...]} (plain pytree of f32 arrays).
+
+    Jitted as one program (config static): op-by-op the ~13 QR initialisations compile one by
+    one and take tens of seconds on CPU.
+    """
+    return _init_policy_jit(key, config)
+
+
+@partial(jax.jit, static_argnums=1)
+def _init_policy_jit(key: jax.Array, config: PolicyConfig) -> dict:
+    k_attr, k_expl, k_obst, k_actor, k_critic = jax.random.split(key, 5)
+    params = {}
+    for name, k in zip(MAPS, (k_attr, k_expl, k_obst), strict=True):
+        shape, channels, strides, features = config.encoder_spec(name)
+        params[name] = _encoder_init(k, shape, channels, strides, features, config.kernel)
+    n = config.feature_size
+    params["actor"] = _mlp_init(k_actor, n, config.hidden, config.num_actions,
+                                config.actor_scale)
+    params["critic"] = _mlp_init(k_critic, n, config.hidden, 1, config.critic_scale)
+    return params
+
+
+def check_obs(obs: dict, config: PolicyConfig = PolicyConfig()) -> int:
+    """Check a batched observation dict eagerly (also at trace time); return the batch size B.
+
+    Expected: attr f32[B, *attr_shape], expl f32[B, *expl_shape], obst f32[B, *obst_shape],
+    state f32[B, state_size].
+    """
+    expected = {"attr": config.attr_shape, "expl": config.expl_shape,
+                "obst": config.obst_shape, "state": (config.state_size,)}
+    missing = set(expected) - set(obs)
+    if missing:
+        raise ValueError(f"obs is missing keys {sorted(missing)}; expected {sorted(expected)}")
+    batch = None
+    for name, shape in expected.items():
+        got = tuple(jnp.shape(obs[name]))
+        if len(got) != len(shape) + 1 or got[1:] != tuple(shape):
+            raise ValueError(f"obs[{name!r}] must have shape [B, {', '.join(map(str, shape))}]"
+                             f" (batched), got {got}")
+        if batch is None:
+            batch = got[0]
+        elif got[0] != batch:
+            raise ValueError(f"obs[{name!r}] has batch size {got[0]}, expected {batch}")
+    return batch
+
+
+def encode(params: dict, obs: dict, config: PolicyConfig = PolicyConfig()) -> dict:
+    """Per-block features of a batched observation dict.
+
+    Returns {"attr": f32[B, map_features], "expl": f32[B, map_features],
+    "obst": f32[B, obst_features], "state": f32[B, state_size]}; each map block depends only
+    on its own map.
+    """
+    check_obs(obs, config)
+    feats = {}
+    for name in MAPS:
+        _, _, strides, _ = config.encoder_spec(name)
+        feats[name] = _encoder_apply(params[name], jnp.asarray(obs[name], jnp.float32), strides)
+    feats["state"] = jnp.asarray(obs["state"], jnp.float32)
+    return feats
+
+
+def apply_policy(params: dict, obs: dict, config: PolicyConfig = PolicyConfig()
+                 ) -> tuple[jax.Array, jax.Array]:
+    """Batched forward pass: obs dict (see `check_obs`) -> (logits f32[B, A], value f32[B]).
+
+    Jit with config static: `jax.jit(apply_policy, static_argnames="config")`.
+    """
+    feats = encode(params, obs, config)
+    x = jnp.concatenate([feats["attr"], feats["expl"], feats["obst"], feats["state"]], axis=-1)
+    logits = _mlp_apply(params["actor"], x)
+    value = _mlp_apply(params["critic"], x)[:, 0]
+    return logits, value
+
+
+def num_params(params: dict) -> int:
+    """Total number of scalars in a parameter pytree."""
+    return sum(math.prod(x.shape) for x in jax.tree_util.tree_leaves(params))
