@@ -1,0 +1,172 @@
+"""PPO (Schulman et al. 2017) as one pure `train(key)`, shaped like PureJaxRL.
+
+`make_train(config, env, init_fn, apply_fn)` returns `train(key) -> (TrainState, metrics)`.
+Inside, everything is `lax.scan`: updates over rollouts of `num_steps` vectorised env steps,
+then `num_epochs` passes of `num_minibatches` shuffled minibatches. Metrics come back once per
+update (means over the rollout), never per step.
+
+Environments follow the brax API of `apex_jax.env`: `reset(key) -> State`, `step(state, action)
+-> State` with auto-reset inside `step`, `done` = termination or truncation, `info["truncation"]`
+and `info["final_obs"]` (the finished episode's last observation). Truncated steps bootstrap
+through V(final_obs); terminated ones do not (`losses.gae`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from apex_jax.ppo import losses
+from apex_jax.ppo.adam import AdamState, adam_init, adam_update, clip_by_global_norm
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyper-parameters; defaults are the authors' (SB3's) where they apply.
+
+    num_envs x num_steps transitions per update (SB3: 4 x 2048; many envs want short rollouts).
+    num_epochs 10, num_minibatches (minibatch = num_envs * num_steps / num_minibatches), lr 3e-4
+    (linearly annealed to 0 over the run if anneal_lr), gamma 0.99, gae_lambda 0.95, clip 0.2,
+    value_coef 0.5, entropy_coef 0.0, max_grad_norm 0.5. num_updates: rollouts per train(key).
+    """
+
+    num_envs: int = 64
+    num_steps: int = 64
+    num_updates: int = 10
+    num_epochs: int = 10
+    num_minibatches: int = 8
+    lr: float = 3e-4
+    anneal_lr: bool = False
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    value_coef: float = 0.5
+    entropy_coef: float = 0.0
+    max_grad_norm: float = 0.5
+
+    def __post_init__(self):
+        if (self.num_envs * self.num_steps) % self.num_minibatches:
+            raise ValueError("num_envs * num_steps must be divisible by num_minibatches")
+
+
+class TrainState(NamedTuple):
+    """Everything `train` carries between updates (a pytree: checkpoint it as is)."""
+
+    params: Any
+    opt: AdamState
+    env_state: Any
+    episode_return: jax.Array  # f32[num_envs]: return so far of each running episode
+    key: jax.Array
+    update: jax.Array  # i32[]: updates done
+
+
+class Transition(NamedTuple):
+    obs: Any
+    action: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    next_value: jax.Array
+    reward: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+
+
+def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable):
+    """Build `train(key)` and `init(key)` for `env` (a brax-style env; see module docstring).
+
+    init_fn(key) -> params; apply_fn(params, obs) -> (logits f32[B, A], value f32[B]) on a batch.
+    Returns (init, update_many) where init(key) -> TrainState and
+    update_many(state, num_updates) -> (state, metrics per update), plus a convenience
+    train(key) = update_many(init(key), config.num_updates), all pure and jittable.
+    """
+    batch = config.num_envs * config.num_steps
+    minibatch = batch // config.num_minibatches
+    total = max(config.num_updates * config.num_epochs * config.num_minibatches, 1)
+
+    def learning_rate(step):
+        fraction = 1.0 - step / total if config.anneal_lr else 1.0
+        return config.lr * jnp.clip(fraction, 0.0, 1.0)
+
+    def init(key) -> TrainState:
+        key_params, key_env, key_next = jax.random.split(key, 3)
+        params = init_fn(key_params)
+        env_state = jax.vmap(env.reset)(jax.random.split(key_env, config.num_envs))
+        return TrainState(params, adam_init(params), env_state, jnp.zeros(config.num_envs),
+                          key_next, jnp.zeros((), jnp.int32))
+
+    def env_step(carry, key):
+        params, env_state, episode_return = carry
+        logits, value = apply_fn(params, env_state.obs)
+        action = losses.sample(key, logits)
+        next_state = jax.vmap(env.step)(env_state, action)
+        truncated = next_state.info["truncation"]
+        done = next_state.done
+        _, final_value = apply_fn(params, next_state.info["final_obs"])
+        _, next_obs_value = apply_fn(params, next_state.obs)
+        next_value = jnp.where(done > 0, final_value, next_obs_value)
+        transition = Transition(env_state.obs, action, losses.log_prob(logits, action), value,
+                                next_value, next_state.reward, done * (1.0 - truncated), truncated)
+        episode_return = episode_return + next_state.reward
+        finished = (jnp.sum(done), jnp.sum(episode_return * done), next_state.metrics)
+        episode_return = episode_return * (1.0 - done)
+        return (params, next_state, episode_return), (transition, finished)
+
+    def loss_fn(params, data: Transition, advantages, returns):
+        logits, values = apply_fn(params, data.obs)
+        return losses.ppo_loss(logits, values, data.action, data.log_prob, data.value,
+                               advantages, returns, clip=config.clip,
+                               value_coef=config.value_coef, entropy_coef=config.entropy_coef)
+
+    def minibatch_step(carry, data):
+        params, opt = carry
+        transitions, advantages, returns = data
+        grads, metrics = jax.grad(loss_fn, has_aux=True)(params, transitions, advantages,
+                                                         returns)
+        grads, grad_norm = clip_by_global_norm(grads, config.max_grad_norm)
+        params, opt = adam_update(grads, opt, params, learning_rate)
+        return (params, opt), {**metrics, "grad_norm": grad_norm}
+
+    def update_step(state: TrainState, _):
+        key, key_roll, key_shuffle = jax.random.split(state.key, 3)
+        (params, env_state, episode_return), (traj, finished) = jax.lax.scan(
+            env_step, (state.params, state.env_state, state.episode_return),
+            jax.random.split(key_roll, config.num_steps))
+        advantages, returns = losses.gae(traj.reward, traj.value, traj.next_value,
+                                         traj.terminated, traj.truncated, config.gamma,
+                                         config.gae_lambda)
+
+        def epoch(carry, epoch_key):
+            order = jax.random.permutation(epoch_key, batch)
+
+            def split(x):
+                flat = x.reshape((batch, *x.shape[2:]))[order]
+                return flat.reshape((config.num_minibatches, minibatch, *x.shape[2:]))
+
+            data = jax.tree.map(split, (traj, advantages, returns))
+            return jax.lax.scan(minibatch_step, carry, data)
+
+        (params, opt), learn = jax.lax.scan(epoch, (params, state.opt),
+                                            jax.random.split(key_shuffle, config.num_epochs))
+        count, return_sum, env_metrics = finished
+        episodes = jnp.sum(count)
+        metrics = {
+            "episodes": episodes,
+            "episode_return": jnp.sum(return_sum) / jnp.maximum(episodes, 1.0),
+            "reward": jnp.mean(traj.reward),
+            **{name: jnp.mean(v) for name, v in learn.items()},
+            **{f"env/{name}": jnp.mean(v) for name, v in env_metrics.items()},
+        }
+        new_state = TrainState(params, opt, env_state, episode_return, key, state.update + 1)
+        return new_state, metrics
+
+    def update_many(state: TrainState, num_updates: int):
+        return jax.lax.scan(update_step, state, None, length=num_updates)
+
+    def train(key):
+        return update_many(init(key), config.num_updates)
+
+    return init, update_many, train
