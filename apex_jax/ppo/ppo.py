@@ -99,21 +99,22 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable):
                           key_next, jnp.zeros((), jnp.int32))
 
     def env_step(carry, key):
-        params, env_state, episode_return = carry
-        logits, value = apply_fn(params, env_state.obs)
+        # The policy's output on the current observation comes from the previous step's
+        # forward pass on the next observation: two passes per step, not three.
+        params, env_state, (logits, value), episode_return = carry
         action = losses.sample(key, logits)
         next_state = jax.vmap(env.step)(env_state, action)
         truncated = next_state.info["truncation"]
         done = next_state.done
         _, final_value = apply_fn(params, next_state.info["final_obs"])
-        _, next_obs_value = apply_fn(params, next_state.obs)
-        next_value = jnp.where(done > 0, final_value, next_obs_value)
+        next_output = apply_fn(params, next_state.obs)
+        next_value = jnp.where(done > 0, final_value, next_output[1])
         transition = Transition(env_state.obs, action, losses.log_prob(logits, action), value,
                                 next_value, next_state.reward, done * (1.0 - truncated), truncated)
         episode_return = episode_return + next_state.reward
         finished = (jnp.sum(done), jnp.sum(episode_return * done), next_state.metrics)
         episode_return = episode_return * (1.0 - done)
-        return (params, next_state, episode_return), (transition, finished)
+        return (params, next_state, next_output, episode_return), (transition, finished)
 
     def loss_fn(params, data: Transition, advantages, returns):
         logits, values = apply_fn(params, data.obs)
@@ -132,8 +133,9 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable):
 
     def update_step(state: TrainState, _):
         key, key_roll, key_shuffle = jax.random.split(state.key, 3)
-        (params, env_state, episode_return), (traj, finished) = jax.lax.scan(
-            env_step, (state.params, state.env_state, state.episode_return),
+        first_output = apply_fn(state.params, state.env_state.obs)
+        (params, env_state, _, episode_return), (traj, finished) = jax.lax.scan(
+            env_step, (state.params, state.env_state, first_output, state.episode_return),
             jax.random.split(key_roll, config.num_steps))
         advantages, returns = losses.gae(traj.reward, traj.value, traj.next_value,
                                          traj.terminated, traj.truncated, config.gamma,
