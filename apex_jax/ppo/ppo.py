@@ -20,7 +20,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from apex_jax.ppo import losses
+from apex_jax.ppo import losses, normalize
 from apex_jax.ppo.adam import AdamState, adam_init, adam_update, clip_by_global_norm
 
 
@@ -32,6 +32,8 @@ class PPOConfig:
     num_epochs 10, num_minibatches (minibatch = num_envs * num_steps / num_minibatches), lr 3e-4
     (linearly annealed to 0 over the run if anneal_lr), gamma 0.99, gae_lambda 0.95, clip 0.2,
     value_coef 0.5, entropy_coef 0.0, max_grad_norm 0.5. num_updates: rollouts per train(key).
+    normalize_obs / normalize_reward: SB3 VecNormalize-style running normalisation (clip 10), as
+    APEX trained; observation statistics are merged after each rollout.
     """
 
     num_envs: int = 64
@@ -47,6 +49,8 @@ class PPOConfig:
     value_coef: float = 0.5
     entropy_coef: float = 0.0
     max_grad_norm: float = 0.5
+    normalize_obs: bool = True
+    normalize_reward: bool = True
 
     def __post_init__(self):
         if (self.num_envs * self.num_steps) % self.num_minibatches:
@@ -60,6 +64,8 @@ class TrainState(NamedTuple):
     opt: AdamState
     env_state: Any
     episode_return: jax.Array  # f32[num_envs]: return so far of each running episode
+    obs_stats: normalize.RunningStats  # observation normaliser
+    reward_scaler: normalize.RewardScaler  # reward normaliser
     key: jax.Array
     update: jax.Array  # i32[]: updates done
 
@@ -95,29 +101,38 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable):
         key_params, key_env, key_next = jax.random.split(key, 3)
         params = init_fn(key_params)
         env_state = jax.vmap(env.reset)(jax.random.split(key_env, config.num_envs))
+        obs_stats = normalize.stats_init(jax.tree.map(lambda x: x[0], env_state.obs))
         return TrainState(params, adam_init(params), env_state, jnp.zeros(config.num_envs),
-                          key_next, jnp.zeros((), jnp.int32))
+                          obs_stats, normalize.scaler_init(config.num_envs), key_next,
+                          jnp.zeros((), jnp.int32))
+
+    def prepare(obs_stats, obs):
+        return normalize.normalize(obs_stats, obs) if config.normalize_obs else obs
 
     def env_step(carry, key):
         # The policy's output on the current observation comes from the previous step's
         # forward pass on the next observation: two passes per step, not three.
-        params, env_state, (logits, value), episode_return = carry
+        params, obs_stats, env_state, (logits, value), episode_return, scaler = carry
         action = losses.sample(key, logits)
         next_state = jax.vmap(env.step)(env_state, action)
         truncated = next_state.info["truncation"]
         done = next_state.done
-        _, final_value = apply_fn(params, next_state.info["final_obs"])
-        next_output = apply_fn(params, next_state.obs)
+        _, final_value = apply_fn(params, prepare(obs_stats, next_state.info["final_obs"]))
+        next_output = apply_fn(params, prepare(obs_stats, next_state.obs))
         next_value = jnp.where(done > 0, final_value, next_output[1])
+        reward = next_state.reward
+        if config.normalize_reward:
+            scaler, reward = normalize.scale_rewards(scaler, reward, done, config.gamma)
         transition = Transition(env_state.obs, action, losses.log_prob(logits, action), value,
-                                next_value, next_state.reward, done * (1.0 - truncated), truncated)
+                                next_value, reward, done * (1.0 - truncated), truncated)
         episode_return = episode_return + next_state.reward
         finished = (jnp.sum(done), jnp.sum(episode_return * done), next_state.metrics)
         episode_return = episode_return * (1.0 - done)
-        return (params, next_state, next_output, episode_return), (transition, finished)
+        carry = (params, obs_stats, next_state, next_output, episode_return, scaler)
+        return carry, (transition, finished)
 
     def loss_fn(params, data: Transition, advantages, returns):
-        logits, values = apply_fn(params, data.obs)
+        logits, values = apply_fn(params, data.obs)  # obs stored already normalised
         return losses.ppo_loss(logits, values, data.action, data.log_prob, data.value,
                                advantages, returns, clip=config.clip,
                                value_coef=config.value_coef, entropy_coef=config.entropy_coef)
@@ -133,10 +148,13 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable):
 
     def update_step(state: TrainState, _):
         key, key_roll, key_shuffle = jax.random.split(state.key, 3)
-        first_output = apply_fn(state.params, state.env_state.obs)
-        (params, env_state, _, episode_return), (traj, finished) = jax.lax.scan(
-            env_step, (state.params, state.env_state, first_output, state.episode_return),
-            jax.random.split(key_roll, config.num_steps))
+        first_output = apply_fn(state.params, prepare(state.obs_stats, state.env_state.obs))
+        carry = (state.params, state.obs_stats, state.env_state, first_output,
+                 state.episode_return, state.reward_scaler)
+        (params, _, env_state, _, episode_return, scaler), (traj, finished) = jax.lax.scan(
+            env_step, carry, jax.random.split(key_roll, config.num_steps))
+        raw_obs = traj.obs
+        traj = traj._replace(obs=prepare(state.obs_stats, raw_obs))
         advantages, returns = losses.gae(traj.reward, traj.value, traj.next_value,
                                          traj.terminated, traj.truncated, config.gamma,
                                          config.gae_lambda)
@@ -162,7 +180,10 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable):
             **{name: jnp.mean(v) for name, v in learn.items()},
             **{f"env/{name}": jnp.mean(v) for name, v in env_metrics.items()},
         }
-        new_state = TrainState(params, opt, env_state, episode_return, key, state.update + 1)
+        obs_stats = (normalize.stats_update(state.obs_stats, raw_obs, axes=2)
+                     if config.normalize_obs else state.obs_stats)
+        new_state = TrainState(params, opt, env_state, episode_return, obs_stats, scaler, key,
+                               state.update + 1)
         return new_state, metrics
 
     def update_many(state: TrainState, num_updates: int):
