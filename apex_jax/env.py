@@ -167,6 +167,15 @@ class AerialObjectNav(Env):
         env.action_names, env._moves = ACTION_SETS[env.config.action_set]
         return env
 
+    def with_config(self, **changes) -> AerialObjectNav:
+        """The same scenes and tasks under an `EnvConfig` with `changes` (no arrays copied), e.g.
+        the curriculum's stage-1 reward. Shape-changing fields (camera, grid) are not allowed."""
+        if {"camera", "grid", "crop_spec"} & set(changes):
+            raise ValueError("with_config cannot change camera, grid or crop_spec")
+        static = (dataclasses.replace(self.config, **changes), self.split, self.scene_grid,
+                  self.descriptions)
+        return AerialObjectNav.tree_unflatten(static, (self.arrays,))
+
     # --- brax Env interface -------------------------------------------------------------------
     @property
     def observation_size(self):

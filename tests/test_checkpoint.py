@@ -47,3 +47,17 @@ def test_bad_checkpoints_give_clear_errors(runner, tmp_path):
     shaped = checkpoint.save(tmp_path / "shaped.npz", {"w": np.zeros(3)})
     with pytest.raises(ValueError, match="leaf 0"):
         checkpoint.load(shaped, {"w": np.zeros(4)})
+
+
+def test_stage_two_keeps_observation_statistics_and_resets_reward_scaling(runner):
+    from apex_jax.ppo.curriculum import begin_stage_two
+
+    init, update_many = runner
+    trained, _ = update_many(init(jax.random.PRNGKey(3)), 2)
+    second = begin_stage_two(trained)
+    for a, b in zip(jax.tree.leaves(trained.obs_stats), jax.tree.leaves(second.obs_stats),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert float(trained.reward_scaler.stats.count) > 1.0
+    assert float(second.reward_scaler.stats.count) < 1e-3
+    assert np.all(np.asarray(second.reward_scaler.discounted) == 0.0)

@@ -202,3 +202,20 @@ def test_online_attraction_scores_observed_voxels(dataset):
     assert observed.any()
     assert np.all(attr[observed] >= 0.1) and np.all(attr[observed] <= 1.0)
     assert np.all(attr[~observed] == 0.0)
+
+
+def test_curriculum_stage_one_drops_attraction_and_success_rewards(dataset):
+    from apex_jax.ppo import curriculum
+    from apex_jax.rewards import RewardParams
+
+    target = (39.9, 48.0, 8.0)  # reached by the first forward move
+    env = make_env(hand_dataset(dataset, ground_scene(), (20.0, 48.0, 8.0), 0.0, [target]))
+    stage_one = curriculum.stage_env(env, 1, RewardParams())
+    assert stage_one.arrays is env.arrays  # no scene copied
+    (full,) = run(env, [FORWARD])
+    (first,) = run(stage_one, [FORWARD])
+    assert float(full.info["success"]) == float(first.info["success"]) == 1.0
+    assert float(full.reward) == pytest.approx(50.0) and float(first.reward) == 0.0
+    assert stage_one.config.reward_params.attr_weight == 0.0
+    with pytest.raises(ValueError, match="camera"):
+        env.with_config(camera=Camera(width=8, height=8))

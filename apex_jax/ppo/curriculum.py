@@ -1,0 +1,33 @@
+"""APEX's two-stage curriculum (facts file, "Reward"): stage 1 trains exploration and safety
+only (no attraction reward, no success reward); stage 2 fine-tunes with the full reward
+R = R_attr + alpha R_expl + R_sparse. Between stages the observation normaliser's statistics are
+carried over and the reward normaliser is reset, as the authors did.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from apex_jax.env import AerialObjectNav
+from apex_jax.ppo import normalize
+from apex_jax.ppo.ppo import TrainState
+from apex_jax.rewards import RewardParams
+
+
+def stage_reward(stage: int, full: RewardParams) -> RewardParams:
+    """Reward constants of curriculum stage 1 (exploration + safety) or 2 (the full reward)."""
+    if stage == 1:
+        return dataclasses.replace(full, attr_weight=0.0, success_reward=0.0)
+    if stage == 2:
+        return full
+    raise ValueError(f"stage must be 1 or 2, got {stage}")
+
+
+def stage_env(env: AerialObjectNav, stage: int, full: RewardParams) -> AerialObjectNav:
+    """`env` (same scenes and tasks) with the reward of `stage`."""
+    return env.with_config(reward_params=stage_reward(stage, full))
+
+
+def begin_stage_two(state: TrainState) -> TrainState:
+    """Carry params, optimiser, observation statistics and envs over; reset the reward scaler."""
+    return state._replace(reward_scaler=normalize.scaler_init(state.episode_return.shape[0]))
