@@ -770,15 +770,22 @@ def _central(blocks, b: _Builder):
 # --------------------------------------------------------------------------------------------
 
 
+def _blocks(b: _Builder, pitch, road_w, side_w, p_special):
+    """Street grid, its blocks (the whole scene if none) and which blocks are special (each with
+    probability p_special, and at least the central one)."""
+    xs, ys, blocks = _street_grid(b, pitch, road_w, side_w)
+    if not blocks:
+        blocks = [(0.0, 0.0, b.W, b.D)]
+    special = [b.rng.random() < p_special for _ in blocks]
+    if not any(special):
+        special[_central(blocks, b)] = True
+    return xs, ys, blocks, special
+
+
 def _downtown(b: _Builder):
     rng = b.rng
     road_w, side_w = 10.0, 4.0
-    xs, ys, blocks = _street_grid(b, (55.0, 75.0), road_w, side_w)
-    if not blocks:
-        blocks = [(0.0, 0.0, b.W, b.D)]
-    plaza = [rng.random() < 0.2 for _ in blocks]
-    if not any(plaza):
-        plaza[_central(blocks, b)] = True
+    xs, ys, blocks, plaza = _blocks(b, (55.0, 75.0), road_w, side_w, 0.2)
     for (x0, y0, x1, y1), is_plaza in zip(blocks, plaza, strict=True):
         if is_plaza:
             _plaza(b, x0, y0, x1, y1)
@@ -817,12 +824,7 @@ def _downtown(b: _Builder):
 def _residential(b: _Builder):
     rng = b.rng
     road_w, side_w = 8.0, 2.0
-    xs, ys, blocks = _street_grid(b, (62.0, 80.0), road_w, side_w)
-    if not blocks:
-        blocks = [(0.0, 0.0, b.W, b.D)]
-    park = [rng.random() < 0.12 for _ in blocks]
-    if not any(park):
-        park[_central(blocks, b)] = True
+    xs, ys, blocks, park = _blocks(b, (62.0, 80.0), road_w, side_w, 0.12)
     for (x0, y0, x1, y1), is_park in zip(blocks, park, strict=True):
         if is_park:
             _pocket_park(b, x0, y0, x1, y1)
