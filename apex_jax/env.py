@@ -60,6 +60,9 @@ class EnvConfig:
     UAV is a cube of this half-size, swept along its move in steps of `sweep_step` metres.
     attraction: "offline" (training: observed voxels copy the task's precomputed map) or
     "online" (masks and scores from `sim.relevance.perceive`, num_masks of them).
+    expose_frame: also return the frame rendered this step as info["depth"] (f32[H, W], planar
+    metres, max_depth = no return) and info["labels"] (u8[H, W]) for evaluation-time target
+    grounding; off in training, where nothing reads it.
     """
 
     camera: Camera = Camera(width=64, height=64, fov_deg=90.0, max_depth=100.0)
@@ -76,6 +79,7 @@ class EnvConfig:
     sweep_step: float = 0.25
     attraction: str = "offline"
     num_masks: int = 8
+    expose_frame: bool = False
 
     def __post_init__(self):
         if self.action_set not in ACTION_SETS:
@@ -204,11 +208,11 @@ class AerialObjectNav(Env):
 
     def reset_to(self, task: jax.Array, key: jax.Array) -> State:
         """Start an episode on task index `task` (i32[]) of the split (first frame included)."""
-        nav, observed = self._observe(self._fresh(task, key), refresh=jnp.bool_(True))
+        nav, observed, frame = self._observe(self._fresh(task, key), refresh=jnp.bool_(True))
         zero = jnp.zeros(())
         obs = self._obs(nav)
         info = {"truncation": zero, "success": zero, "collision": zero, "out_of_bounds": zero,
-                "task": nav.task, "final_obs": obs}
+                "task": nav.task, "final_obs": obs, **self._frame_info(frame)}
         return State(pipeline_state=nav, obs=obs, reward=zero, done=zero,
                      metrics=self._metrics(nav, observed, zero, zero, zero), info=info)
 
@@ -249,7 +253,7 @@ class AerialObjectNav(Env):
         next_nav = jax.tree.map(lambda new, old: jnp.where(done, new, old), fresh,
                                 moved_nav._replace(key=key_keep))
         refresh = done | (steps % cfg.map_period == 0)
-        next_nav, observed = self._observe(next_nav, refresh)
+        next_nav, observed, frame = self._observe(next_nav, refresh)
 
         params = cfg.reward_params
         r_attr = rewards.attraction_reward(next_nav.maps.attr, observed, params)
@@ -260,7 +264,7 @@ class AerialObjectNav(Env):
         flag = lambda x: x.astype(jnp.float32)  # noqa: E731
         info = {"truncation": flag(truncated), "success": flag(success),
                 "collision": flag(collided & ~success), "out_of_bounds": flag(out & ~success),
-                "task": nav.task, "final_obs": self._obs(moved_nav)}
+                "task": nav.task, "final_obs": self._obs(moved_nav), **self._frame_info(frame)}
         metrics = self._metrics(moved_nav, observed, flag(success), flag(collided), flag(out))
         # this step's frame belongs to the next episode when one just finished
         metrics["visible_voxels"] = jnp.where(done, 0.0, metrics["visible_voxels"])
@@ -276,12 +280,24 @@ class AerialObjectNav(Env):
         if action.size and (action.min() < 0 or action.max() >= self.action_size):
             raise ValueError(f"action ids must be in [0, {self.action_size}), got {action}")
 
+    def candidate_moves(self, nav: NavState) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """Where every action would take the UAV from `nav` (one env; vmap for a batch), without
+        checking collisions: positions f32[A, 3] (scene frame, m), yaws f32[A] (rad, in
+        (-pi, pi]) and metres flown f32[A]. Planners (`apex_jax.baselines`) rank these."""
+        return jax.vmap(lambda a: self._move(nav, a))(jnp.arange(self.action_size))
+
     def _move(self, nav: NavState, action: jax.Array):
         forward, left, up, turn = jnp.asarray(self._moves)[action]
         cos, sin = jnp.cos(nav.yaw), jnp.sin(nav.yaw)
         delta = jnp.stack([forward * cos - left * sin, forward * sin + left * cos, up])
         yaw = jnp.arctan2(jnp.sin(nav.yaw + turn), jnp.cos(nav.yaw + turn))
         return nav.position + delta, yaw, jnp.linalg.norm(delta)
+
+    def _frame_info(self, frame) -> dict:
+        if not self.config.expose_frame:
+            return {}
+        depth, labels = frame
+        return {"depth": depth, "labels": labels}
 
     def _collides(self, task, start, end) -> jax.Array:
         """Does the drone cube swept from start to end touch a solid voxel (or leave the scene)?
@@ -329,7 +345,7 @@ class AerialObjectNav(Env):
             expl=jnp.where(refresh, updated.expl, nav.maps.expl),
             obst=updated.obst,
         )
-        return nav._replace(maps=merged), observed
+        return nav._replace(maps=merged), observed, (depth, labels)
 
     def _obs(self, nav: NavState) -> dict:
         cfg = self.config
