@@ -57,6 +57,10 @@ class PPOConfig:
             raise ValueError("num_envs * num_steps must be divisible by num_minibatches")
 
 
+# Per-episode flags of `info` that are reported as rates over the episodes finished per update.
+EPISODE_OUTCOMES = ("success", "collision", "out_of_bounds", "truncation")
+
+
 class TrainState(NamedTuple):
     """Everything `train` carries between updates (a pytree: checkpoint it as is)."""
 
@@ -64,6 +68,7 @@ class TrainState(NamedTuple):
     opt: AdamState
     env_state: Any
     episode_return: jax.Array  # f32[num_envs]: return so far of each running episode
+    episode_length: jax.Array  # f32[num_envs]: steps so far of each running episode
     obs_stats: normalize.RunningStats  # observation normaliser
     reward_scaler: normalize.RewardScaler  # reward normaliser
     key: jax.Array
@@ -102,8 +107,9 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable):
         params = init_fn(key_params)
         env_state = jax.vmap(env.reset)(jax.random.split(key_env, config.num_envs))
         obs_stats = normalize.stats_init(jax.tree.map(lambda x: x[0], env_state.obs))
-        return TrainState(params, adam_init(params), env_state, jnp.zeros(config.num_envs),
-                          obs_stats, normalize.scaler_init(config.num_envs), key_next,
+        zeros = jnp.zeros(config.num_envs)
+        return TrainState(params, adam_init(params), env_state, zeros, zeros, obs_stats,
+                          normalize.scaler_init(config.num_envs), key_next,
                           jnp.zeros((), jnp.int32))
 
     def prepare(obs_stats, obs):
@@ -112,7 +118,8 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable):
     def env_step(carry, key):
         # The policy's output on the current observation comes from the previous step's
         # forward pass on the next observation: two passes per step, not three.
-        params, obs_stats, env_state, (logits, value), episode_return, scaler = carry
+        params, obs_stats, env_state, (logits, value), episode_return, episode_length, scaler = (
+            carry)
         action = losses.sample(key, logits)
         next_state = jax.vmap(env.step)(env_state, action)
         truncated = next_state.info["truncation"]
@@ -126,9 +133,15 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable):
         transition = Transition(env_state.obs, action, losses.log_prob(logits, action), value,
                                 next_value, reward, done * (1.0 - truncated), truncated)
         episode_return = episode_return + next_state.reward
-        finished = (jnp.sum(done), jnp.sum(episode_return * done), next_state.metrics)
+        episode_length = episode_length + 1.0
+        outcomes = {name: jnp.sum(next_state.info[name] * done) for name in EPISODE_OUTCOMES
+                    if name in next_state.info}
+        finished = (jnp.sum(done), jnp.sum(episode_return * done),
+                    jnp.sum(episode_length * done), outcomes, next_state.metrics)
         episode_return = episode_return * (1.0 - done)
-        carry = (params, obs_stats, next_state, next_output, episode_return, scaler)
+        episode_length = episode_length * (1.0 - done)
+        carry = (params, obs_stats, next_state, next_output, episode_return, episode_length,
+                 scaler)
         return carry, (transition, finished)
 
     def loss_fn(params, data: Transition, advantages, returns):
@@ -150,9 +163,10 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable):
         key, key_roll, key_shuffle = jax.random.split(state.key, 3)
         first_output = apply_fn(state.params, prepare(state.obs_stats, state.env_state.obs))
         carry = (state.params, state.obs_stats, state.env_state, first_output,
-                 state.episode_return, state.reward_scaler)
-        (params, _, env_state, _, episode_return, scaler), (traj, finished) = jax.lax.scan(
-            env_step, carry, jax.random.split(key_roll, config.num_steps))
+                 state.episode_return, state.episode_length, state.reward_scaler)
+        (params, _, env_state, _, episode_return, episode_length, scaler), (traj, finished) = (
+            jax.lax.scan(
+            env_step, carry, jax.random.split(key_roll, config.num_steps)))
         raw_obs = traj.obs
         traj = traj._replace(obs=prepare(state.obs_stats, raw_obs))
         advantages, returns = losses.gae(traj.reward, traj.value, traj.next_value,
@@ -171,19 +185,22 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable):
 
         (params, opt), learn = jax.lax.scan(epoch, (params, state.opt),
                                             jax.random.split(key_shuffle, config.num_epochs))
-        count, return_sum, env_metrics = finished
+        count, return_sum, length_sum, outcomes, env_metrics = finished
         episodes = jnp.sum(count)
+        per_episode = lambda total: jnp.sum(total) / jnp.maximum(episodes, 1.0)  # noqa: E731
         metrics = {
             "episodes": episodes,
-            "episode_return": jnp.sum(return_sum) / jnp.maximum(episodes, 1.0),
+            "episode_return": per_episode(return_sum),
+            "episode_length": per_episode(length_sum),
+            **{f"{name}_rate": per_episode(total) for name, total in outcomes.items()},
             "reward": jnp.mean(traj.reward),
             **{name: jnp.mean(v) for name, v in learn.items()},
             **{f"env/{name}": jnp.mean(v) for name, v in env_metrics.items()},
         }
         obs_stats = (normalize.stats_update(state.obs_stats, raw_obs, axes=2)
                      if config.normalize_obs else state.obs_stats)
-        new_state = TrainState(params, opt, env_state, episode_return, obs_stats, scaler, key,
-                               state.update + 1)
+        new_state = TrainState(params, opt, env_state, episode_return, episode_length,
+                               obs_stats, scaler, key, state.update + 1)
         return new_state, metrics
 
     def update_many(state: TrainState, num_updates: int):
