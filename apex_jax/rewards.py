@@ -25,6 +25,10 @@ class RewardParams:
     curriculum stage 1). success_reward / failure_penalty: sparse terms (+50 / -50; failure =
     collision or leaving the grid, nothing on truncation). key_bonus: the authors' code adds
     5 * decay for voxels scoring >= key_score (0.9); off (0) by default, as the paper has none.
+    saturate_expl: use (epsilon - min(M_expl, epsilon)) in eq. 6, so a voxel explored past the
+    saturation point earns 0 instead of a penalty that grows with every look (eq. 6 as printed
+    is unbounded below: re-seen voxels can outweigh the -50 crash penalty and make crashing
+    early pay). Off by default (the paper's equation); a named option for training.
     """
 
     d_thresh: float = 30.0
@@ -35,6 +39,7 @@ class RewardParams:
     failure_penalty: float = -50.0
     key_bonus: float = 0.0
     key_score: float = 0.9
+    saturate_expl: bool = False
 
 
 def _decay(info: UpdateInfo, params: RewardParams) -> jax.Array:
@@ -56,7 +61,10 @@ def exploration_reward(expl_before: jax.Array, info: UpdateInfo, params: RewardP
     """Eq. 6: sum_v (epsilon - M_expl(v)) (1 - d_v / d_thresh) over near visible voxels.
 
     expl_before: f32[X, Y, Z], the exploration map before this update's gain. Returns f32[].
+    With params.saturate_expl, M_expl is clipped at epsilon first (never negative per voxel).
     """
+    if params.saturate_expl:
+        expl_before = jnp.minimum(expl_before, params.epsilon)
     return jnp.sum((params.epsilon - expl_before) * _decay(info, params))
 
 

@@ -85,6 +85,16 @@ def test_exploration_reward_hand_values():
     assert float(r) == pytest.approx(0.72 + 0.3 + 0.2, rel=1e-5)
 
 
+def test_saturated_exploration_reward_never_penalises_a_look():
+    expl_before = jnp.array([0.1, 2.5, 0.0, 0.0]).reshape(4, 1, 1)
+    info = _info(VISIBLE, DISTANCE)
+    # the over-explored voxel at 20 m counts (0.4 - 0.4) = 0 instead of (0.4 - 2.5) * 1/3
+    r = exploration_reward(expl_before, info, RewardParams(saturate_expl=True))
+    assert float(r) == pytest.approx(0.3 * 2.0 / 3.0, rel=1e-5)
+    r_paper = exploration_reward(expl_before, info, RewardParams())
+    assert float(r_paper) == pytest.approx(0.2 - 2.1 / 3.0, rel=1e-5)
+
+
 def test_sparse_reward():
     params = RewardParams()
     success = jnp.array([True, False, False, True])
