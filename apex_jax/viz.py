@@ -1,4 +1,5 @@
-"""Pictures: a scene from above with a task's start, targets and a trajectory, and map slices.
+"""Pictures: a scene from above with a task's start, targets and a trajectory, map slices, and
+learning curves.
 
     python -m apex_jax.viz DATASET_DIR --task 0 --out docs/task0.png   # flies a random policy
 
@@ -91,6 +92,31 @@ def plot_map_slices(map_state, levels=(None, None, None), axes=None):
         ax.set_title(f"{name} ({'max over z' if level is None else f'z = {level}'})")
         plt.colorbar(image, ax=ax, fraction=0.046)
     return axes
+
+
+def plot_learning_curve(rows: list[dict], path, title: str = "", baseline: dict | None = None):
+    """Episode return and success rate per update against env steps (`training.train` rows),
+    with the curriculum's stage switch marked; `baseline` (e.g. a random policy's
+    {"episode_return": r, "success_rate": s}) is drawn as dashed lines. Saves a PNG at `path`."""
+    steps = np.array([row["env_steps"] for row in rows])
+    figure, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for ax, name in zip(axes, ("episode_return", "success_rate"), strict=True):
+        ax.plot(steps, [row[name] for row in rows], label="policy")
+        if baseline is not None and name in baseline:
+            ax.axhline(baseline[name], color="gray", linestyle="--", label="random policy")
+        stage_two = [row["env_steps"] for row in rows if row["stage"] == 2]
+        if stage_two and rows[0]["stage"] == 1:
+            ax.axvline(stage_two[0], color="k", linewidth=0.8, linestyle=":", label="stage 2")
+        ax.set_xlabel("env steps")
+        ax.set_title(name.replace("_", " "))
+        ax.legend(loc="best", fontsize=8)
+    if title:
+        figure.suptitle(title, fontsize=10)
+    figure.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=80)
+    plt.close(figure)
+    return Path(path)
 
 
 def main(argv=None) -> None:

@@ -39,6 +39,18 @@ def save(path, state: Any, meta: dict | None = None) -> Path:
     return path
 
 
+def read_meta(path) -> dict:
+    """The JSON metadata of a checkpoint, without reading its arrays (clear errors as `load`)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no checkpoint")
+    try:
+        with np.load(path) as data:
+            return json.loads(str(data["header"]))["meta"]
+    except Exception as error:
+        raise ValueError(f"{path}: corrupt or unreadable checkpoint ({error})") from error
+
+
 def load(path, like: Any) -> tuple[Any, dict]:
     """Read a checkpoint into the structure of `like`; returns (state, meta)."""
     path = Path(path)

@@ -1,0 +1,316 @@
+"""The two-stage APEX training run around `ppo.make_train`: datasets, curriculum, logs, checkpoints.
+
+`train(config, out_dir)` is what `train.py` calls. The jitted work is `make_train`'s pure
+`update_many` (rollout + GAE + epochs, one `jit` per stage); this host loop only switches the
+curriculum stage, draws the progress bar, writes metrics (JSONL, CSV, TensorBoard when
+`tensorboardX` is installed) and saves atomic checkpoints. Layout of `out_dir`:
+
+    config.json         the TrainConfig (and derived update counts) of the run
+    checkpoint.npz      the whole TrainState + meta (stage, update, env steps, config)
+    policy.npz          params + observation statistics only (what eval.py loads)
+    metrics.jsonl/.csv  one row per update
+    tb/                 TensorBoard events
+    learning_curve.png  episode return and success rate over env steps, stage boundary marked
+
+The curriculum follows the authors (facts file, "Reward"): stage 1 trains exploration + safety
+(no attraction, no success reward) for `stage1_steps`, stage 2 the full reward with `alpha`; the
+observation normaliser carries over and the reward normaliser is reset (`ppo.curriculum`).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import json
+import math
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from apex_jax import maps
+from apex_jax.env import AerialObjectNav, EnvConfig
+from apex_jax.ppo import checkpoint, curriculum, normalize
+from apex_jax.ppo.policy import PolicyConfig, apply_policy, init_policy
+from apex_jax.ppo.ppo import PPOConfig, TrainState, make_train
+from apex_jax.sim import offline, render
+from apex_jax.sim.tasks import build_dataset, load_dataset
+
+DEFAULT_DATASET = Path("data/apex")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """One training run. Defaults are a small budget that finishes in minutes on a 2-core CPU;
+    the paper's schedule is total_steps=1_000_000, stage1_steps=600_000.
+
+    total_steps: env steps over both stages (rounded up to whole updates of num_envs x
+    num_steps). stage1_steps: env steps of stage 1 (None: 60% of total, the paper's 600k of 1M).
+    alpha: exploration weight of stage 2 (0.2, the paper's best). saturate_expl: the bounded
+    exploration reward (`RewardParams.saturate_expl`). backend: kernel backend of rendering and
+    maps ("warp" or "jax"). checkpoint_every: updates between checkpoints (and at the end).
+    ppo: the learner's hyper-parameters (authors' PPO constants; rollout sized for many envs).
+    """
+
+    total_steps: int = 16_384
+    stage1_steps: int | None = None
+    alpha: float = 0.2
+    saturate_expl: bool = False
+    seed: int = 0
+    backend: str = "warp"
+    checkpoint_every: int = 10
+    ppo: PPOConfig = PPOConfig(num_envs=64, num_steps=32, num_minibatches=4)
+
+    def __post_init__(self):
+        if self.total_steps < 1:
+            raise ValueError("total_steps must be >= 1")
+        if self.stage1_steps is not None and not 0 <= self.stage1_steps <= self.total_steps:
+            raise ValueError("stage1_steps must lie in [0, total_steps]")
+        if self.backend not in render.BACKENDS:
+            raise ValueError(f"backend must be one of {render.BACKENDS}")
+        if self.checkpoint_every < 1:
+            raise ValueError("checkpoint_every must be >= 1")
+
+    @property
+    def steps_per_update(self) -> int:
+        return self.ppo.num_envs * self.ppo.num_steps
+
+    @property
+    def stage1_updates(self) -> int:
+        steps = round(0.6 * self.total_steps) if self.stage1_steps is None else self.stage1_steps
+        return math.ceil(steps / self.steps_per_update)
+
+    @property
+    def total_updates(self) -> int:
+        return max(math.ceil(self.total_steps / self.steps_per_update), self.stage1_updates)
+
+    def stage_of(self, update: int) -> int:
+        """Curriculum stage (1 or 2) of update number `update` (0-based)."""
+        return 1 if update < self.stage1_updates else 2
+
+    def to_json(self) -> dict:
+        return {**dataclasses.asdict(self), "stage1_updates": self.stage1_updates,
+                "total_updates": self.total_updates}
+
+
+def prepare_dataset(path: Path, backend: str = "warp", log: Callable = print):
+    """Load the dataset at `path` with its offline training maps, building what is missing
+    (APEX's splits: `sim.tasks.build_dataset`; coverage flights: `sim.offline`)."""
+    path = Path(path)
+    if not (path / "meta.json").is_file():
+        log(f"building the dataset at {path} (APEX splits, seed 0) ...")
+        build_dataset(path)
+    dataset = load_dataset(path)
+    num_tasks = dataset.train_tasks.num_tasks
+    if not offline.offline_path(path, "train").is_file():
+        log(f"flying the coverage path for {num_tasks} offline attraction maps ...")
+        config = offline.CoverageConfig()
+        attr = offline.build_offline_maps(dataset, "train", config,
+                                          render.RenderParams(backend=backend),
+                                          maps.MapParams(backend=backend))
+        offline.save_offline_maps(path, "train", attr, config)
+    return dataset, offline.load_offline_maps(path, "train", num_tasks)
+
+
+def make_env(dataset, offline_attr, config: TrainConfig, env_config: EnvConfig = EnvConfig()):
+    """The training env (offline attraction, full reward with config.alpha, chosen backend)."""
+    env_config = dataclasses.replace(
+        env_config,
+        render_params=dataclasses.replace(env_config.render_params, backend=config.backend),
+        map_params=dataclasses.replace(env_config.map_params, backend=config.backend),
+        reward_params=dataclasses.replace(env_config.reward_params, alpha=config.alpha,
+                                          saturate_expl=config.saturate_expl))
+    return AerialObjectNav(dataset, "train", env_config, offline_attr=offline_attr)
+
+
+def policy_config(env: AerialObjectNav) -> PolicyConfig:
+    """The paper's CNN policy sized for `env`'s observations and actions."""
+    shapes = env.observation_size
+    return PolicyConfig(attr_shape=shapes["attr"], expl_shape=shapes["expl"],
+                        obst_shape=shapes["obst"], state_size=shapes["state"][0],
+                        num_actions=env.action_size)
+
+
+@functools.lru_cache(maxsize=8)
+def compile_stage(ppo: PPOConfig, policy: PolicyConfig):
+    """(update, init): jit(env, state) -> (state, metrics) of one PPO update and
+    jit(env, key) -> TrainState. The env is an argument, not a constant, so its scenes are not
+    baked into the executable; a stage's reward is static, so each stage compiles once (and
+    runs of the same configs in one process share the executables)."""
+
+    def init_fn(key):
+        return init_policy(key, policy)
+
+    def apply_fn(params, obs):
+        return apply_policy(params, obs, policy)
+
+    def update(env, state):
+        return make_train(ppo, env, init_fn, apply_fn)[1](state, 1)
+
+    def init(env, key):
+        return make_train(ppo, env, init_fn, apply_fn)[0](key)
+
+    return jax.jit(update), jax.jit(init)
+
+
+class MetricsLog:
+    """Append-only per-update rows to metrics.jsonl, metrics.csv and TensorBoard (if present)."""
+
+    def __init__(self, out_dir: Path, resume: bool):
+        self.jsonl = out_dir / "metrics.jsonl"
+        self.csv = out_dir / "metrics.csv"
+        if not resume:
+            self.jsonl.unlink(missing_ok=True)
+            self.csv.unlink(missing_ok=True)
+        self.rows = ([json.loads(line) for line in self.jsonl.read_text().splitlines()]
+                     if self.jsonl.is_file() else [])
+        try:
+            from tensorboardX import SummaryWriter
+            self.tb = SummaryWriter(str(out_dir / "tb"))
+        except ImportError:
+            self.tb = None
+
+    def write(self, row: dict) -> None:
+        self.rows.append(row)
+        with self.jsonl.open("a") as handle:
+            handle.write(json.dumps(row) + "\n")
+        new = not self.csv.is_file()
+        with self.csv.open("a", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=list(row), extrasaction="ignore")
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+        if self.tb is not None:
+            for name, value in row.items():
+                self.tb.add_scalar(name, value, row["env_steps"])
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()
+
+
+class ProgressBar:
+    """One self-overwriting line on stderr: steps, SPS, return, success, stage."""
+
+    def __init__(self, total: int, enabled: bool = True, width: int = 24):
+        self.total, self.enabled, self.width = total, enabled, width
+
+    def show(self, steps: int, row: dict) -> None:
+        if not self.enabled:
+            return
+        done = min(steps / self.total, 1.0)
+        bar = "#" * round(done * self.width)
+        sys.stderr.write(f"\r[{bar:<{self.width}}] {done:4.0%} {steps}/{self.total} steps | "
+                         f"{row['sps']:8.0f} SPS | return {row['episode_return']:8.2f} | "
+                         f"success {row['success_rate']:.2f} | stage {row['stage']}")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def _row(metrics: dict, update: int, stage: int, config: TrainConfig, wall: float,
+         seconds: float) -> dict:
+    values = {name: float(np.asarray(value)[-1]) for name, value in metrics.items()}
+    return {"update": update, "stage": stage, "env_steps": update * config.steps_per_update,
+            "wall_s": wall, "sps": config.steps_per_update / seconds, **values}
+
+
+def train(config: TrainConfig, out_dir, dataset_dir=DEFAULT_DATASET, resume: bool = False,
+          progress: bool = True, log: Callable = print, env_config: EnvConfig = EnvConfig(),
+          until_update: int | None = None) -> tuple[TrainState, list[dict]]:
+    """Run (or with `resume`, continue) the two-stage schedule; returns (final state, rows).
+
+    A resumed run must have the same config as the checkpoint's (else ValueError) and continues
+    bit-exactly (same update sequence, RNG and stage switch) where the checkpoint left off.
+    env_config: the simulator beyond the reward (camera, steps; the default is APEX's training
+    setting). until_update: stop after this update with a checkpoint (a time-sliced job), to be
+    continued with resume=True.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out_dir / "checkpoint.npz"
+    if resume and not ckpt_path.is_file():
+        raise FileNotFoundError(f"{ckpt_path}: nothing to resume")
+    if resume and (saved := checkpoint.read_meta(ckpt_path).get("config")) != config.to_json():
+        raise ValueError(f"{ckpt_path}: saved with another config; resume needs the same flags "
+                         f"(saved: {saved})")
+    dataset, offline_attr = prepare_dataset(dataset_dir, config.backend, log)
+    full_env = make_env(dataset, offline_attr, config, env_config)
+    full_reward = full_env.config.reward_params
+    envs = {stage: curriculum.stage_env(full_env, stage, full_reward) for stage in (1, 2)}
+    policy = policy_config(full_env)
+    update_fn, init = compile_stage(config.ppo, policy)
+
+    state = init(envs[1], jax.random.PRNGKey(config.seed))
+    stage = 1
+    if resume:
+        state, meta = checkpoint.load(ckpt_path, state)
+        stage = int(meta["stage"])
+        log(f"resuming at update {int(state.update)} (stage {stage})")
+    (out_dir / "config.json").write_text(json.dumps(config.to_json(), indent=2) + "\n")
+
+    metrics_log = MetricsLog(out_dir, resume)
+    bar = ProgressBar(config.total_updates * config.steps_per_update, progress)
+    wall = metrics_log.rows[-1]["wall_s"] if metrics_log.rows else 0.0
+    try:
+        last = config.total_updates if until_update is None else min(until_update,
+                                                                     config.total_updates)
+        while (update := int(state.update)) < last:
+            if config.stage_of(update) == 2 and stage == 1:
+                state, stage = curriculum.begin_stage_two(state), 2
+            start = time.perf_counter()
+            state, metrics = jax.block_until_ready(update_fn(envs[stage], state))
+            seconds = time.perf_counter() - start
+            wall += seconds
+            row = _row(metrics, update + 1, stage, config, wall, seconds)
+            metrics_log.write(row)
+            bar.show(row["env_steps"], row)
+            if (update + 1) % config.checkpoint_every == 0 or update + 1 == last:
+                checkpoint.save(ckpt_path, state, {"stage": stage, "update": update + 1,
+                                                   "env_steps": row["env_steps"],
+                                                   "config": config.to_json()})
+                save_policy(out_dir / "policy.npz", state, policy, config)
+    finally:
+        bar.close()
+        metrics_log.close()
+    if metrics_log.rows:
+        from apex_jax.viz import plot_learning_curve
+        plot_learning_curve(metrics_log.rows, out_dir / "learning_curve.png")
+    return state, metrics_log.rows
+
+
+def save_policy(path, state: TrainState, policy: PolicyConfig, config: TrainConfig) -> Path:
+    """The deployable part of a run (params + observation statistics) beside the checkpoint, so
+    that evaluation can load it without rebuilding the training env's state."""
+    meta = {"policy": dataclasses.asdict(policy), "normalize_obs": config.ppo.normalize_obs,
+            "update": int(state.update), "config": config.to_json()}
+    return checkpoint.save(path, (state.params, state.obs_stats), meta)
+
+
+def load_policy(run_dir) -> tuple[Callable, dict]:
+    """act(obs) -> (logits f32[B, A], value f32[B]) from `run_dir/policy.npz`, with the run's
+    observation normalisation applied (as in training), and the saved meta."""
+    path = Path(run_dir) / "policy.npz"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no trained policy (run train.py --out {run_dir})")
+    meta = checkpoint.read_meta(path)
+    fields = {name: tuple(v) if isinstance(v, list) else v for name, v in meta["policy"].items()}
+    policy = PolicyConfig(**fields)
+    example = {"attr": np.zeros(policy.attr_shape, np.float32),
+               "expl": np.zeros(policy.expl_shape, np.float32),
+               "obst": np.zeros(policy.obst_shape, np.float32),
+               "state": np.zeros(policy.state_size, np.float32)}
+    like = (init_policy(jax.random.PRNGKey(0), policy), normalize.stats_init(example))
+    (params, obs_stats), meta = checkpoint.load(path, like)
+
+    def act(obs):
+        obs = normalize.normalize(obs_stats, obs) if meta["normalize_obs"] else obs
+        return apply_policy(params, obs, policy)
+
+    return act, meta

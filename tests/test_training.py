@@ -1,0 +1,108 @@
+"""The two-stage training run (`apex_jax.training`, `train.py`) on a tiny dataset: logs, stage
+switch, checkpoints, bit-exact resume, config mismatch errors and the exported policy."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import train as train_cli
+from apex_jax.env import EnvConfig
+from apex_jax.geometry import Camera, GridSpec
+from apex_jax.ppo.ppo import PPOConfig
+from apex_jax.sim import offline, scenes
+from apex_jax.sim.tasks import build_dataset
+from apex_jax.training import TrainConfig, load_policy, train
+
+ENV = EnvConfig(camera=Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0), max_steps=6)
+CONFIG = TrainConfig(total_steps=64, stage1_steps=32, backend="jax", checkpoint_every=1,
+                     ppo=PPOConfig(num_envs=4, num_steps=4, num_epochs=1, num_minibatches=2))
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(tmp_path_factory):
+    path = tmp_path_factory.mktemp("dataset")
+    data = build_dataset(path, seed=3, num_train_scenes=1, tasks_per_train_scene=2,
+                         num_unseen_scenes=1, tasks_per_eval_scene=1,
+                         spec=scenes.SceneSpec(shape=(96, 96, 40)))
+    rng = np.random.default_rng(0)
+    attr = rng.uniform(0.1, 1.0, (data.train_tasks.num_tasks, *GridSpec().shape))
+    offline.save_offline_maps(path, "train", attr, offline.CoverageConfig())
+    return path
+
+
+def run(dataset_dir, out, **kwargs):
+    return train(CONFIG, out, dataset_dir, progress=False, log=lambda *_: None, env_config=ENV,
+                 **kwargs)
+
+
+@pytest.fixture(scope="module")
+def straight(dataset_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("straight")
+    state, rows = run(dataset_dir, out)
+    return out, state, rows
+
+
+def test_two_stages_logs_and_bit_exact_resume(dataset_dir, straight, tmp_path):
+    out, straight, rows = straight
+    assert [row["stage"] for row in rows] == [1, 1, 2, 2]
+    assert [row["env_steps"] for row in rows] == [16, 32, 48, 64]
+    for row in rows:
+        assert np.isfinite(row["episode_return"]) and 0.0 <= row["success_rate"] <= 1.0
+    assert len((out / "metrics.jsonl").read_text().splitlines()) == 4
+    assert len((out / "metrics.csv").read_text().splitlines()) == 5  # header + 4 rows
+    assert (out / "learning_curve.png").stat().st_size > 0
+    assert json.loads((out / "config.json").read_text())["stage1_updates"] == 2
+
+    # interrupted inside stage 1, then resumed across the stage switch
+    run(dataset_dir, tmp_path / "sliced", until_update=1)
+    resumed, resumed_rows = run(dataset_dir, tmp_path / "sliced", resume=True)
+    assert [row["update"] for row in resumed_rows] == [1, 2, 3, 4]
+    for a, b in zip(jax.tree.leaves(straight.params), jax.tree.leaves(resumed.params),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(np.asarray(straight.reward_scaler.discounted),
+                                  np.asarray(resumed.reward_scaler.discounted))
+
+
+def test_resume_errors(dataset_dir, straight, tmp_path):
+    with pytest.raises(FileNotFoundError, match="nothing to resume"):
+        run(dataset_dir, tmp_path / "none", resume=True)
+    other = dataclasses.replace(CONFIG, alpha=0.5)
+    with pytest.raises(ValueError, match="another config"):
+        train(other, straight[0], dataset_dir, resume=True, progress=False,
+              log=lambda *_: None, env_config=ENV)
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "checkpoint.npz").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="corrupt"):
+        run(dataset_dir, tmp_path / "bad", resume=True)
+
+
+def test_exported_policy_acts(straight, tmp_path):
+    act, meta = load_policy(straight[0])
+    assert meta["update"] == 4
+    obs = {"attr": np.zeros((3, 10, 20, 20), np.float32), "expl": np.zeros((3, 10, 20, 20),
+           np.float32), "obst": np.ones((3, 4, 8, 8), np.float32),
+           "state": np.zeros((3, 6), np.float32)}
+    logits, value = act(obs)
+    assert logits.shape == (3, 6) and value.shape == (3,)
+    assert np.all(np.isfinite(np.asarray(logits)))
+    with pytest.raises(FileNotFoundError, match="no trained policy"):
+        load_policy(tmp_path / "missing")
+
+
+def test_config_validation_and_cli_flags():
+    with pytest.raises(ValueError, match="stage1_steps"):
+        TrainConfig(total_steps=10, stage1_steps=20)
+    with pytest.raises(ValueError, match="backend"):
+        TrainConfig(backend="cuda")
+    config, args = train_cli.parse_args(["--num-envs", "8", "--total-steps", "1000",
+                                         "--stage1-steps", "600", "--alpha", "0.5",
+                                         "--out", "runs/x", "--seed", "3"])
+    assert config.ppo.num_envs == 8 and config.alpha == 0.5 and config.seed == 3
+    assert config.stage1_updates == 600 // (8 * config.ppo.num_steps) + 1
+    assert str(args.out) == "runs/x"
