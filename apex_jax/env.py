@@ -10,11 +10,13 @@ function of arrays: batch with `jax.vmap`, run under `jax.jit`.
 Done-handling follows brax: `state.done` is 1 on termination or truncation; `info["truncation"]`
 is 1 when the episode hit `max_steps` without terminating (the learner bootstraps through it).
 Unlike brax's AutoResetWrapper, a finished environment resets itself inside `step` to a *new*
-task drawn from the split (gymnax-style), and `info["final_obs"]` holds the finished episode's
-last observation. Whether a step ends the episode is known from the move alone (collision, out
-of bounds, target distance, step count), so each step renders once: at the new pose, or, for an
-environment that just finished, at its next task's start. The final step of an episode therefore
-earns only the sparse reward, and its `final_obs` shows the maps before that last move's frame.
+task drawn from the split (gymnax-style), `info["final_obs"]` holds the finished episode's
+last observation and `info["position"]` the UAV's position after the move (scene frame, m; for
+a finished episode, where it ended). Whether a step ends the episode is known from the move
+alone (collision, out of bounds, target distance, step count), so each step renders once: at
+the new pose, or, for an environment that just finished, at its next task's start. The final
+step of an episode therefore earns only the sparse reward, and its `final_obs` shows the maps
+before that last move's frame.
 """
 
 from __future__ import annotations
@@ -62,7 +64,9 @@ class EnvConfig:
     "online" (masks and scores from `sim.relevance.perceive`, num_masks of them).
     expose_frame: also return the frame rendered this step as info["depth"] (f32[H, W], planar
     metres, max_depth = no return) and info["labels"] (u8[H, W]) for evaluation-time target
-    grounding; off in training, where nothing reads it.
+    grounding; off in training, where nothing reads it. success_ends_episode: coming within
+    success_radius is a success that ends the episode (APEX training); evaluation turns it off,
+    since there the grounding module ends episodes and proximity only counts for OSR.
     """
 
     camera: Camera = Camera(width=64, height=64, fov_deg=90.0, max_depth=100.0)
@@ -80,6 +84,7 @@ class EnvConfig:
     attraction: str = "offline"
     num_masks: int = 8
     expose_frame: bool = False
+    success_ends_episode: bool = True
 
     def __post_init__(self):
         if self.action_set not in ACTION_SETS:
@@ -212,7 +217,8 @@ class AerialObjectNav(Env):
         zero = jnp.zeros(())
         obs = self._obs(nav)
         info = {"truncation": zero, "success": zero, "collision": zero, "out_of_bounds": zero,
-                "task": nav.task, "final_obs": obs, **self._frame_info(frame)}
+                "task": nav.task, "final_obs": obs, "position": nav.position,
+                **self._frame_info(frame)}
         return State(pipeline_state=nav, obs=obs, reward=zero, done=zero,
                      metrics=self._metrics(nav, observed, zero, zero, zero), info=info)
 
@@ -239,7 +245,7 @@ class AerialObjectNav(Env):
         near = distance <= cfg.success_radius
         if cfg.action_set == "uav-on":  # UAV-ON counts success only when the agent stops
             near &= action == self.action_size - 1
-        success = near
+        success = near & cfg.success_ends_episode
         failure = (collided | out) & ~success
         terminated = success | failure
         steps = nav.steps + 1
@@ -264,7 +270,8 @@ class AerialObjectNav(Env):
         flag = lambda x: x.astype(jnp.float32)  # noqa: E731
         info = {"truncation": flag(truncated), "success": flag(success),
                 "collision": flag(collided & ~success), "out_of_bounds": flag(out & ~success),
-                "task": nav.task, "final_obs": self._obs(moved_nav), **self._frame_info(frame)}
+                "task": nav.task, "final_obs": self._obs(moved_nav), "position": position,
+                **self._frame_info(frame)}
         metrics = self._metrics(moved_nav, observed, flag(success), flag(collided), flag(out))
         # this step's frame belongs to the next episode when one just finished
         metrics["visible_voxels"] = jnp.where(done, 0.0, metrics["visible_voxels"])
@@ -300,14 +307,19 @@ class AerialObjectNav(Env):
         return {"depth": depth, "labels": labels}
 
     def _collides(self, task, start, end) -> jax.Array:
-        """Does the drone cube swept from start to end touch a solid voxel (or leave the scene)?
+        longest = max(math.hypot(*move[:3]) for move in self._moves)
+        count = int(math.ceil(longest / self.config.sweep_step)) + 1
+        return ~jnp.all(self.swept_clear(task, start, end, count))
 
-        Samples the segment every sweep_step metres; a sample collides when a solid voxel lies
-        within ceil(drone_radius / voxel) voxels (Chebyshev) of its voxel — accel channel 0.
+    def swept_clear(self, task, start, end, count: int) -> jax.Array:
+        """bool[count]: is the drone cube clear of solid voxels at each of `count` evenly spaced
+        samples of the segment start -> end (scene frame, m) in task `task`'s scene?
+
+        A sample is blocked when a solid voxel lies within ceil(drone_radius / voxel) voxels
+        (Chebyshev) of its voxel (accel channel 0); samples outside the scene are clear. A move
+        collides when any sample of its sweep (every sweep_step metres) is blocked.
         """
         cfg, grid = self.config, self.scene_grid
-        longest = max(math.hypot(*move[:3]) for move in self._moves)
-        count = int(math.ceil(longest / cfg.sweep_step)) + 1
         t = jnp.linspace(0.0, 1.0, count)[:, None]
         samples = world_to_grid(start + t * (end - start), grid)
         ijk = jnp.floor(samples).astype(jnp.int32)
@@ -316,7 +328,7 @@ class AerialObjectNav(Env):
         scene = self.arrays.tasks.scene[task]
         clearance = self.arrays.accel[scene, ijk[:, 0], ijk[:, 1], ijk[:, 2], 0]
         reach = math.ceil(cfg.drone_radius / grid.voxel_size)
-        return jnp.any(inside & (clearance <= reach))
+        return ~(inside & (clearance <= reach))
 
     def _target_distance(self, position, task) -> jax.Array:
         targets = self.arrays.tasks.targets[task]
