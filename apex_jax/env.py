@@ -229,7 +229,7 @@ class AerialObjectNav(Env):
         start = tasks.start[task]
         return NavState(maps=maps.init(self.config.grid), position=start, yaw=tasks.yaw[task],
                         origin=start, task=task, steps=jnp.zeros((), jnp.int32),
-                        path=jnp.zeros(()), closest=self._target_distance(start, task), key=key)
+                        path=jnp.zeros(()), closest=self.target_distance(start, task), key=key)
 
     def step(self, state: State, action: jax.Array) -> State:
         """Apply `action` (i32[], in [0, action_size)); a finished episode restarts on a new task.
@@ -241,7 +241,7 @@ class AerialObjectNav(Env):
         collided = self._collides(nav.task, nav.position, position)
         local = world_to_grid(position - nav.origin, cfg.grid)
         out = ~jnp.all((local >= 0) & (local < jnp.asarray(cfg.grid.shape)))
-        distance = self._target_distance(position, nav.task)
+        distance = self.target_distance(position, nav.task)
         near = distance <= cfg.success_radius
         if cfg.action_set == "uav-on":  # UAV-ON counts success only when the agent stops
             near &= action == self.action_size - 1
@@ -330,7 +330,8 @@ class AerialObjectNav(Env):
         reach = math.ceil(cfg.drone_radius / grid.voxel_size)
         return ~(inside & (clearance <= reach))
 
-    def _target_distance(self, position, task) -> jax.Array:
+    def target_distance(self, position, task) -> jax.Array:
+        """f32[]: metres from `position` (scene frame) to task `task`'s nearest target instance."""
         targets = self.arrays.tasks.targets[task]
         gap = jnp.linalg.norm(targets - position, axis=-1)
         return jnp.min(jnp.where(jnp.isfinite(gap), gap, jnp.inf))
@@ -371,7 +372,7 @@ class AerialObjectNav(Env):
         return {"attr": crops.attr, "expl": crops.expl, "obst": crops.obst, "state": self_state}
 
     def _metrics(self, nav, observed, success, collided, out) -> dict:
-        distance = self._target_distance(nav.position, nav.task)
+        distance = self.target_distance(nav.position, nav.task)
         return {"distance_to_target": distance, "closest_to_target": nav.closest,
                 "success": success, "collided": collided, "out_of_bounds": out,
                 "visible_voxels": jnp.sum(observed.visible).astype(jnp.float32),

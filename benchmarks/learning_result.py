@@ -1,0 +1,123 @@
+"""Learning result: train with `train.py`'s pipeline, then compare the trained policy with a
+random policy on the 36 training tasks (success rate and mean return of full episodes).
+
+    python benchmarks/learning_result.py --num-envs 4096 --total-steps 1000000 --out runs/learn
+
+Each policy flies every training task `--episodes` times in the training env (offline
+attraction, the full stage-2 reward, 100 steps, success within 10 m ends an episode), each
+episode counted once from its reset to its first end. Writes
+benchmarks/results/learning-<device>.json (or --results) with the run's command, device, the
+training curve rows and both policies' scores, and a PNG of the learning curve with the random
+policy's level dashed, and prints a short table last.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import re
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import train as train_cli  # noqa: E402
+from apex_jax import training  # noqa: E402
+from apex_jax.ppo import curriculum, losses  # noqa: E402
+from apex_jax.viz import plot_learning_curve  # noqa: E402
+
+
+def score_episodes(env, act, tasks, key, num_steps: int) -> dict:
+    """Fly one episode per entry of `tasks` (i32[B]) with act(key, obs) -> actions; mean return,
+    success, collision and out-of-bounds rates of those first episodes (later ones ignored)."""
+
+    def run(env, tasks, key):
+        key_reset, key_run = jax.random.split(key)
+        state = jax.vmap(env.reset_to)(tasks, jax.random.split(key_reset, tasks.shape[0]))
+
+        def body(carry, step_key):
+            state, active, total, outcome = carry
+            state = jax.vmap(env.step)(state, act(step_key, state.obs))
+            total = total + jnp.where(active, state.reward, 0.0)
+            ended = active & (state.done > 0)
+            outcome = {name: value | (ended & (state.info[name] > 0))
+                       for name, value in outcome.items()}
+            return (state, active & ~ended, total, outcome), None
+
+        zeros = jnp.zeros(tasks.shape[0], bool)
+        outcome = {name: zeros for name in ("success", "collision", "out_of_bounds")}
+        carry = (state, ~zeros, jnp.zeros(tasks.shape[0]), outcome)
+        (_, _, total, outcome), _ = jax.lax.scan(body, carry, jax.random.split(key_run,
+                                                                              num_steps))
+        return total, outcome
+
+    total, outcome = jax.jit(run)(env, tasks, key)
+    return {"episode_return": float(jnp.mean(total)),
+            **{f"{name}_rate": float(jnp.mean(value)) for name, value in outcome.items()},
+            "episodes": int(tasks.shape[0])}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=8, help="per training task")
+    parser.add_argument("--results", type=Path, default=None)
+    parser.add_argument("--skip-training", action="store_true",
+                        help="score the run already in --out instead of training it")
+    args, rest = parser.parse_known_args()
+    config, train_args = train_cli.parse_args(rest)
+    started = time.perf_counter()
+    if not args.skip_training:
+        training.train(config, train_args.out, train_args.dataset,
+                       progress=not train_args.no_progress)
+    train_wall = time.perf_counter() - started
+    rows = [json.loads(line) for line in (train_args.out / "metrics.jsonl").read_text()
+            .splitlines()]
+
+    dataset, offline_attr = training.prepare_dataset(train_args.dataset, config.backend)
+    full = training.make_env(dataset, offline_attr, config)
+    env = curriculum.stage_env(full, 2, full.config.reward_params)
+    policy, meta = training.load_policy(train_args.out)
+    tasks = jnp.tile(jnp.arange(env.num_tasks, dtype=jnp.int32), args.episodes)
+    key = jax.random.PRNGKey(12345)
+    steps = env.config.max_steps
+    scores = {
+        "random": score_episodes(env, lambda k, obs: jax.random.randint(
+            k, (tasks.shape[0],), 0, env.action_size), tasks, key, steps),
+        "trained (sampled)": score_episodes(env, lambda k, obs: losses.sample(
+            k, policy(obs)[0]), tasks, key, steps),
+        "trained (greedy)": score_episodes(env, lambda k, obs: jnp.argmax(
+            policy(obs)[0], axis=-1), tasks, key, steps),
+    }
+    device = jax.devices()[0].device_kind
+    slug = re.sub(r"[^a-z0-9]+", "-", device.lower()).strip("-")
+    out = args.results or ROOT / "benchmarks" / "results" / f"learning-{slug}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    plot_learning_curve(rows, out.with_suffix(".png"), baseline=scores["random"],
+                        title=f"{config.total_steps} env steps, {config.ppo.num_envs} envs, "
+                              f"{device}")
+    tail = rows[-max(len(rows) // 5, 1):]
+    result = {"device": device, "jax_version": jax.__version__,
+              "python": platform.python_version(), "command": " ".join(["python", *sys.argv]),
+              "train_config": config.to_json(), "policy_update": meta["update"],
+              "train_wall_s_including_compile": train_wall if not args.skip_training else None,
+              "scores": scores, "curve": rows,
+              "last_fifth_return_slope_per_update": float(np.polyfit(
+                  [r["update"] for r in tail], [r["episode_return"] for r in tail], 1)[0])
+              if len(tail) > 1 else None}
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"\n{device}  jax {jax.__version__}  training {train_wall:.0f} s -> {out}")
+    print(f"{'policy':20} {'return':>9} {'success':>8} {'collision':>9} {'out':>6}")
+    for name, s in scores.items():
+        print(f"{name:20} {s['episode_return']:9.2f} {s['success_rate']:8.3f} "
+              f"{s['collision_rate']:9.3f} {s['out_of_bounds_rate']:6.3f}")
+
+
+if __name__ == "__main__":
+    main()

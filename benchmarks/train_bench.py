@@ -1,0 +1,109 @@
+"""End-to-end training throughput: env steps/s of whole PPO updates (rollout with the policy,
+GAE, 10 epochs of minibatch Adam steps) at several numbers of environments.
+
+    python benchmarks/train_bench.py                           # CPU-sized default (64 envs)
+    python benchmarks/train_bench.py --batches 64 1024 4096    # on a GPU
+
+Each update is the jitted `training.compile_stage` step that `train.py` runs (stage-2 reward),
+timed with `block_until_ready`: compile (first call) apart, median of `--repeats` calls after
+it. Writes benchmarks/results/train-<device>.json (or --out) and prints a table last.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import re
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from apex_jax import training  # noqa: E402
+from apex_jax.ppo import curriculum  # noqa: E402
+from apex_jax.ppo.ppo import PPOConfig  # noqa: E402
+
+
+def bench(dataset, offline_attr, num_envs: int, num_steps: int, minibatch: int, backend: str,
+          repeats: int) -> dict:
+    ppo = PPOConfig(num_envs=num_envs, num_steps=num_steps,
+                    num_minibatches=max(num_envs * num_steps // minibatch, 1))
+    config = training.TrainConfig(backend=backend, ppo=ppo)
+    full = training.make_env(dataset, offline_attr, config)
+    env = curriculum.stage_env(full, 2, full.config.reward_params)
+    update, init = training.compile_stage(ppo, training.policy_config(env))
+    state = jax.block_until_ready(init(env, jax.random.PRNGKey(0)))
+    start = time.perf_counter()
+    state, _ = jax.block_until_ready(update(env, state))
+    compile_s = time.perf_counter() - start
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        state, metrics = jax.block_until_ready(update(env, state))
+        times.append(time.perf_counter() - start)
+    median = float(np.median(times))
+    steps = num_envs * num_steps
+    return {"num_envs": num_envs, "num_steps": num_steps, "backend": backend,
+            "minibatch": steps // ppo.num_minibatches, "epochs": ppo.num_epochs,
+            "compile_plus_first_s": compile_s, "median_update_s": median, "repeats": repeats,
+            "env_steps_per_s": steps / median,
+            "seconds_per_million_steps": 1e6 / (steps / median),
+            "finite_loss": bool(np.isfinite(float(np.asarray(metrics["value_loss"])[-1])))}
+
+
+def main() -> None:
+    on_cpu = jax.devices()[0].platform == "cpu"
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--batches", type=int, nargs="+", default=[64] if on_cpu
+                        else [64, 1024, 4096])
+    parser.add_argument("--num-steps", type=int, default=16)
+    parser.add_argument("--minibatch", type=int, default=4096,
+                        help="samples per minibatch (num_minibatches follows)")
+    parser.add_argument("--backend", default="warp", choices=("warp", "jax"))
+    parser.add_argument("--repeats", type=int, default=2 if on_cpu else 5)
+    parser.add_argument("--dataset", type=Path, default=training.DEFAULT_DATASET)
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+
+    dataset, offline_attr = training.prepare_dataset(args.dataset, args.backend)
+    rows = []
+    for num_envs in args.batches:
+        try:
+            rows.append(bench(dataset, offline_attr, num_envs, args.num_steps, args.minibatch,
+                              args.backend, args.repeats))
+        except Exception as error:  # noqa: BLE001 - an OOM is a result too
+            rows.append({"num_envs": num_envs, "error": f"{type(error).__name__}: "
+                                                        f"{str(error)[:200]}"})
+        print(json.dumps(rows[-1]), flush=True)
+    device = jax.devices()[0].device_kind
+    result = {"device": device, "platform": jax.devices()[0].platform,
+              "jax_version": jax.__version__, "python": platform.python_version(),
+              "command": " ".join(["python", *sys.argv]),
+              "policy": dataclasses.asdict(training.policy_config(training.make_env(
+                  dataset, offline_attr, training.TrainConfig(backend=args.backend)))),
+              "rows": rows}
+    slug = re.sub(r"[^a-z0-9]+", "-", device.lower()).strip("-")
+    out = args.out or ROOT / "benchmarks" / "results" / f"train-{slug}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"\n{device}  jax {jax.__version__}  -> {out}")
+    print(f"{'envs':>6} {'steps/update':>12} {'compile s':>9} {'update s':>9} {'SPS':>9} "
+          f"{'s per 1M':>9}")
+    for r in rows:
+        if "error" in r:
+            print(f"{r['num_envs']:>6} {r['error'][:70]}")
+            continue
+        print(f"{r['num_envs']:>6} {r['num_envs'] * r['num_steps']:>12} "
+              f"{r['compile_plus_first_s']:9.1f} {r['median_update_s']:9.3f} "
+              f"{r['env_steps_per_s']:9.0f} {r['seconds_per_million_steps']:9.1f}")
+
+
+if __name__ == "__main__":
+    main()
