@@ -61,7 +61,8 @@ class EnvConfig:
     paper's asynchrony. success_radius: 10 m to any target instance. drone_radius: metres; the
     UAV is a cube of this half-size, swept along its move in steps of `sweep_step` metres.
     attraction: "offline" (training: observed voxels copy the task's precomputed map) or
-    "online" (masks and scores from `sim.relevance.perceive`, num_masks of them).
+    "online" (masks and scores from `sim.relevance.perceive`, num_masks of them). score_noise:
+    standard deviation of Gaussian noise on the online scores (a VLM's scores are not exact).
     expose_frame: also return the frame rendered this step as info["depth"] (f32[H, W], planar
     metres, max_depth = no return) and info["labels"] (u8[H, W]) for evaluation-time target
     grounding; off in training, where nothing reads it. success_ends_episode: coming within
@@ -83,6 +84,7 @@ class EnvConfig:
     sweep_step: float = 0.25
     attraction: str = "offline"
     num_masks: int = 8
+    score_noise: float = 0.0
     expose_frame: bool = False
     success_ends_episode: bool = True
 
@@ -346,7 +348,9 @@ class AerialObjectNav(Env):
                                               self.scene_grid, cfg.render_params)
         map_pose = Pose(nav.position - nav.origin, pose.yaw, pose.pitch)
         if cfg.attraction == "online":
-            masks, scores = relevance.perceive(labels, tasks.target[nav.task], cfg.num_masks)
+            noise_key = jax.random.fold_in(nav.key, 1) if cfg.score_noise > 0 else None
+            masks, scores = relevance.perceive(labels, tasks.target[nav.task], cfg.num_masks,
+                                               noise_key, cfg.score_noise)
             kwargs = {"masks": masks, "scores": scores}
         else:
             kwargs = {"offline_attr": self.arrays.offline_attr[nav.task]}

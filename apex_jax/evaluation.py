@@ -47,13 +47,16 @@ class EvalConfig:
     """max_steps: decisions per episode (200, APEX's evaluation). grounding: see the module
     docstring. detector: the simulated GD's thresholds. peak_trigger: attraction score at which
     the "w/o TG" rule commits to the map's peak (0.9, the authors' key-object score).
-    flight_samples: samples of the straight flight to an estimate, checked against the scene."""
+    flight_samples: samples of the straight flight to an estimate, checked against the scene.
+    score_noise: standard deviation of the noise on the simulated CAP scores (0.1: a VLM's
+    relevance scores are not exact, so the attraction peak is not always the target)."""
 
     max_steps: int = 200
     grounding: str = "detector"
     detector: DetectorParams = DEFAULT_DETECTOR
     peak_trigger: float = 0.9
     flight_samples: int = 128
+    score_noise: float = 0.1
 
     def __post_init__(self):
         if self.grounding not in GROUNDING:
@@ -63,11 +66,13 @@ class EvalConfig:
 
 
 def eval_env_config(config: EvalConfig, base: EnvConfig = EnvConfig()) -> EnvConfig:
-    """`base` set up for evaluation: online attraction (simulated CAP + SEG), frames exposed to
-    the grounding module, no proximity termination, and one spare step so that the runner, not
-    the env's truncation, ends episodes at max_steps decisions (the last frame keeps its maps)."""
+    """`base` set up for evaluation: online attraction (simulated CAP + SEG, with the config's
+    score noise), frames exposed to the grounding module, no proximity termination, and one
+    spare step so that the runner, not the env's truncation, ends episodes at max_steps
+    decisions (the last frame keeps its maps)."""
     return dataclasses.replace(base, attraction="online", expose_frame=True,
-                               success_ends_episode=False, max_steps=config.max_steps + 1)
+                               success_ends_episode=False, max_steps=config.max_steps + 1,
+                               score_noise=config.score_noise)
 
 
 class Rollout(NamedTuple):
@@ -224,3 +229,54 @@ def to_record(env: AerialObjectNav, tasks, rollout: Rollout, latency_s: float) -
         oracle=oracle, path_length=data.path, geodesic=np.asarray(env.arrays.tasks.geodesic)[tasks],
         collided=data.collided, safe_distance=np.minimum(data.safe, data.path),
         steps=data.steps, latency_s=np.full(tasks.shape, latency_s))
+
+
+# Methods of the paper's Tables 1 and 4: (actions, grounding). "heuristic" is also the paper's
+# "w/o RL-AD" ablation; "no-tg" is "w/o TG" (the policy, grounded at the attraction peak).
+METHODS = {
+    "apex": ("policy", "detector"),
+    "random": ("random", "detector"),
+    "fbe": ("fbe", "detector"),
+    "heuristic": ("heuristic", "detector"),
+    "no-tg": ("policy", "attraction-peak"),
+}
+
+
+def method_actor(name: str, env: AerialObjectNav, policy: Callable | None = None,
+                 greedy: bool = False) -> tuple[Act, str]:
+    """(act, grounding mode) of method `name` (see METHODS); policy: `training.load_policy`'s
+    act, needed by the methods that use the trained policy."""
+    from apex_jax import baselines
+
+    if name not in METHODS:
+        raise ValueError(f"unknown method {name!r}; choose from {tuple(METHODS)}")
+    actions, grounding = METHODS[name]
+    if actions == "policy":
+        if policy is None:
+            raise ValueError(f"method {name!r} needs a trained policy (--checkpoint)")
+        return policy_actor(policy, greedy), grounding
+    return baseline_actor(env, baselines.make(actions)), grounding
+
+
+def evaluate(env: AerialObjectNav, act: Act, tasks, key: jax.Array, config: EvalConfig,
+             batch_size: int | None = None, on_chunk: Callable[[int], None] | None = None):
+    """Run `run_episodes` over `tasks` (host ints) in chunks of `batch_size` (the last one padded,
+    so each method compiles once); returns (EpisodeRecord, Rollout and trajectories as NumPy).
+    on_chunk(done) is called after each chunk with the number of tasks finished."""
+    tasks = np.asarray(tasks, np.int32)
+    batch_size = min(batch_size or len(tasks), len(tasks))
+    run = jax.jit(lambda env, chunk, key: run_episodes(env, act, chunk, key, config))
+    parts, paths = [], []
+    for start in range(0, len(tasks), batch_size):
+        chunk = tasks[start:start + batch_size]
+        padded = np.resize(chunk, batch_size)
+        rollout, trajectory = run(env, jnp.asarray(padded), jax.random.fold_in(key, start))
+        count = len(chunk)
+        parts.append(jax.tree.map(lambda x, n=count: np.asarray(x)[:n], rollout))
+        paths.append(np.asarray(trajectory)[:count])
+        if on_chunk is not None:
+            on_chunk(start + len(chunk))
+    rollout = jax.tree.map(lambda *x: np.concatenate(x), *parts)
+    first = jax.vmap(env.reset_to)(jnp.asarray(tasks[:1]), jax.random.split(key, 1))
+    latency = decision_latency(act, first, key)
+    return to_record(env, tasks, rollout, latency), rollout, np.concatenate(paths)
