@@ -1,0 +1,74 @@
+"""The paper's Table 2: train one policy per exploration weight alpha, evaluate each as APEX.
+
+    python benchmarks/alpha_sweep.py --alphas 0.05 0.1 0.2 0.5 0.8 1.0 -- --num-envs 4096 \
+        --total-steps 1000000 --out runs/alpha
+
+Everything after `--` is passed to train.py's parser (alpha and --out are set per run: OUT/
+alpha_<a>). Each policy flies the whole evaluation suite with the detector (`eval.py`'s apex
+method). Writes OUT/alpha_sweep.json and OUT/alpha_sweep.md and prints the table last.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import train as train_cli  # noqa: E402
+from apex_jax import evaluation, maps, metrics, training  # noqa: E402
+from apex_jax.env import AerialObjectNav, EnvConfig  # noqa: E402
+from apex_jax.sim import render  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--alphas", type=float, nargs="+", default=[0.05, 0.1, 0.2, 0.5, 0.8, 1.0])
+    parser.add_argument("--max-steps", type=int, default=evaluation.EvalConfig().max_steps)
+    parser.add_argument("--batch", type=int, default=120, help="eval tasks flown at once")
+    args, rest = parser.parse_known_args()
+    rest = [arg for arg in rest if arg != "--"]
+    base, train_args = train_cli.parse_args(rest)
+    config = evaluation.EvalConfig(max_steps=args.max_steps)
+
+    results = {}
+    for alpha in args.alphas:
+        run_dir = train_args.out / f"alpha_{alpha:g}"
+        train_config = dataclasses.replace(base, alpha=alpha)
+        training.train(train_config, run_dir, train_args.dataset,
+                       progress=not train_args.no_progress)
+        dataset, _ = training.prepare_dataset(train_args.dataset, base.backend)
+        env_config = dataclasses.replace(
+            EnvConfig(), render_params=render.RenderParams(backend=base.backend),
+            map_params=maps.MapParams(backend=base.backend))
+        env = AerialObjectNav(dataset, "eval", evaluation.eval_env_config(config, env_config))
+        policy, _ = training.load_policy(run_dir)
+        act, grounding = evaluation.method_actor("apex", env, policy)
+        tasks = np.arange(env.num_tasks)
+        record, _, _ = evaluation.evaluate(env, act, tasks, jax.random.PRNGKey(0),
+                                           dataclasses.replace(config, grounding=grounding),
+                                           args.batch)
+        results[f"alpha={alpha:g}"] = metrics.summarize_groups(
+            record, np.asarray(env.arrays.tasks.seen))
+        print(f"alpha {alpha:g}: {results[f'alpha={alpha:g}']['overall']}", flush=True)
+
+    table = metrics.markdown_table(results)
+    out = train_args.out
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "alpha_sweep.md").write_text(table + "\n")
+    (out / "alpha_sweep.json").write_text(json.dumps({
+        "command": " ".join(["python", *sys.argv]), "device": jax.devices()[0].device_kind,
+        "jax_version": jax.__version__, "train_config": base.to_json(), "results": results},
+        indent=2) + "\n")
+    print(table)
+
+
+if __name__ == "__main__":
+    main()
