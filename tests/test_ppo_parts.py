@@ -67,19 +67,24 @@ def _conv_reference(x, w, b, stride):
     return y
 
 
+@pytest.mark.parametrize("impl", ["xla", "im2col"])
 @pytest.mark.parametrize("stride,size", [(1, 5), (2, 5), (2, 6)])
-def test_conv_matches_numpy_loop(stride, size):
+def test_conv_matches_numpy_loop(stride, size, impl):
     rng = np.random.default_rng(stride * 10 + size)
     p = {"w": rng.normal(size=(3, 3, 2, 3)).astype(np.float32),
          "b": rng.normal(size=3).astype(np.float32)}
     x = rng.normal(size=(2, 2, size, size)).astype(np.float32)
-    y = jax.jit(nn.conv, static_argnames=("stride", "padding"))(p, x, stride=stride)
+    y = jax.jit(nn.conv, static_argnames=("stride", "padding", "impl"))(p, x, stride=stride,
+                                                                         impl=impl)
     ref = _conv_reference(np.asarray(x, np.float64), np.asarray(p["w"], np.float64),
                           np.asarray(p["b"], np.float64), stride)
     assert y.shape == ref.shape == (2, 3, math.ceil(size / stride), math.ceil(size / stride))
     np.testing.assert_allclose(y, ref, rtol=1e-4, atol=1e-4)
     # unbatched input gives the same result without the batch axis
-    np.testing.assert_allclose(nn.conv(p, x[1], stride=stride), y[1], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(nn.conv(p, x[1], stride=stride, impl=impl), y[1], rtol=1e-5,
+                               atol=1e-5)
+    valid = [nn.conv(p, x, stride=stride, padding="VALID", impl=i) for i in ("xla", "im2col")]
+    np.testing.assert_allclose(valid[0], valid[1], rtol=1e-5, atol=1e-5)
 
 
 def test_conv_shapes():
@@ -93,6 +98,8 @@ def test_conv_shapes():
     assert nn.conv_out_size(20, 3, 1, "VALID") == 18 and nn.conv_out_size(5, 3, 2) == 3
     with pytest.raises(ValueError, match="conv expects"):
         nn.conv(p, jax.ShapeDtypeStruct((10, 20), jnp.float32))
+    with pytest.raises(ValueError, match="impl"):
+        nn.conv(p, jax.ShapeDtypeStruct((4, 10, 20, 20), jnp.float32), impl="cudnn")
 
 
 def test_activations():

@@ -60,24 +60,54 @@ def conv_init(key: jax.Array, c_in: int, c_out: int, kernel: int = 3,
             "b": jnp.zeros((c_out,), jnp.float32)}
 
 
-def conv(params: dict, x: jax.Array, stride: int = 1, padding: str = "SAME") -> jax.Array:
+CONV_IMPLS = ("auto", "xla", "im2col")
+
+
+def conv(params: dict, x: jax.Array, stride: int = 1, padding: str = "SAME",
+         impl: str = "auto") -> jax.Array:
     """2-D cross-correlation (no kernel flip) plus bias on NCHW inputs.
 
     x: f32[B, C_in, H, W] or unbatched f32[C_in, H, W].
     Returns f32[B, C_out, H', W'] (or f32[C_out, H', W']), with H' = ceil(H / stride) for
     "SAME" (XLA/TensorFlow padding: the odd extra pad goes after) and
     H' = floor((H - k) / stride) + 1 for "VALID".
+
+    impl: "xla" (`lax.conv_general_dilated`), "im2col" (k*k strided slices contracted with the
+    kernel in one einsum) or "auto" (im2col on CPU, xla elsewhere). Same result either way; on
+    XLA:CPU a convolution inside a while loop (PPO's scans) ran 11x slower than at top level in
+    our measurement, while the einsum form runs at full speed there.
     """
+    if impl not in CONV_IMPLS:
+        raise ValueError(f"impl must be one of {CONV_IMPLS}, got {impl!r}")
     unbatched = x.ndim == 3
     if unbatched:
         x = x[None]
     if x.ndim != 4:
         raise ValueError(f"conv expects x of shape [B, C, H, W] or [C, H, W], got {x.shape}")
-    y = jax.lax.conv_general_dilated(
-        x, params["w"], window_strides=(stride, stride), padding=padding,
-        dimension_numbers=("NCHW", "HWIO", "NCHW"))
+    if impl == "auto":
+        impl = "im2col" if jax.default_backend() == "cpu" else "xla"
+    if impl == "xla":
+        y = jax.lax.conv_general_dilated(
+            x, params["w"], window_strides=(stride, stride), padding=padding,
+            dimension_numbers=("NCHW", "HWIO", "NCHW"))
+    else:
+        y = _conv_im2col(x, params["w"], stride, padding)
     y = y + params["b"][None, :, None, None]
     return y[0] if unbatched else y
+
+
+def _conv_im2col(x: jax.Array, w: jax.Array, stride: int, padding: str) -> jax.Array:
+    kernel = w.shape[0]
+    out_h, out_w = (conv_out_size(n, kernel, stride, padding) for n in x.shape[2:])
+    if padding == "SAME":  # XLA's split: the odd extra pad goes after
+        pad_h, pad_w = (max((o - 1) * stride + kernel - n, 0) for o, n in
+                        zip((out_h, out_w), x.shape[2:], strict=True))
+        x = jnp.pad(x, ((0, 0), (0, 0), (pad_h // 2, pad_h - pad_h // 2),
+                        (pad_w // 2, pad_w - pad_w // 2)))
+    patches = jnp.stack([x[:, :, i:i + (out_h - 1) * stride + 1:stride,
+                           j:j + (out_w - 1) * stride + 1:stride]
+                         for i in range(kernel) for j in range(kernel)], axis=2)
+    return jnp.einsum("bckhw,kco->bohw", patches, w.reshape(kernel * kernel, *w.shape[2:]))
 
 
 def conv_out_size(size: int, kernel: int, stride: int, padding: str = "SAME") -> int:
