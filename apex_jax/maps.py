@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from apex_jax import geometry
+from apex_jax.checks import as_array, check_array
 from apex_jax.geometry import Camera, GridSpec, Pose
 from apex_jax.raycast import mark_voxels, max_traversal_steps, visible_mask
 
@@ -222,22 +223,6 @@ def _update_batch_core(state, depth, pose, masks, scores, offline_attr, *, camer
 _update_batch_jit = jax.jit(_update_batch_core, static_argnames=_STATIC)
 
 
-def _check(name: str, x, shape: tuple, kind: str) -> None:
-    """Raise ValueError unless x has exactly `shape` and dtype kind ('f' floating, 'b' bool)."""
-    if not hasattr(x, "shape") or not hasattr(x, "dtype"):
-        raise ValueError(f"{name} must be an array of shape {shape}, got {type(x).__name__}")
-    if tuple(x.shape) != tuple(shape):
-        raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(x.shape)}")
-    if kind == "f" and not jnp.issubdtype(x.dtype, jnp.floating):
-        raise ValueError(f"{name} must be a floating-point array, got dtype {x.dtype}")
-    if kind == "b" and x.dtype != jnp.bool_:
-        raise ValueError(f"{name} must be a bool array, got dtype {x.dtype}")
-
-
-def _as_array(x):
-    return x if isinstance(x, jax.Array) else np.asarray(x)
-
-
 def _validate(state, depth, pose, masks, scores, offline_attr, camera, grid, batch):
     """Check every argument's shape and dtype before tracing; returns them as arrays."""
     if not isinstance(state, MapState):
@@ -245,29 +230,29 @@ def _validate(state, depth, pose, masks, scores, offline_attr, camera, grid, bat
     if not isinstance(pose, Pose):
         raise ValueError(f"pose must be a geometry.Pose, got {type(pose).__name__}")
     lead = batch
-    state = MapState(*map(_as_array, state))
-    pose = Pose(*map(_as_array, pose))
-    depth = _as_array(depth)
+    state = MapState(*map(as_array, state))
+    pose = Pose(*map(as_array, pose))
+    depth = as_array(depth)
     for field, kind in zip(MapState._fields, "fffb", strict=True):
-        _check(f"state.{field}", getattr(state, field), lead + grid.shape, kind)
-    _check("depth", depth, lead + (camera.height, camera.width), "f")
-    _check("pose.position", pose.position, lead + (3,), "f")
-    _check("pose.yaw", pose.yaw, lead, "f")
-    _check("pose.pitch", pose.pitch, lead, "f")
+        check_array(f"state.{field}", getattr(state, field), lead + grid.shape, kind)
+    check_array("depth", depth, lead + (camera.height, camera.width), "f")
+    check_array("pose.position", pose.position, lead + (3,), "f")
+    check_array("pose.yaw", pose.yaw, lead, "f")
+    check_array("pose.pitch", pose.pitch, lead, "f")
     if masks is not None and offline_attr is not None:
         raise ValueError("give either masks/scores (online attraction) or offline_attr, not both")
     if (masks is None) != (scores is None):
         raise ValueError("masks and scores must be given together")
     if masks is not None:
-        masks, scores = _as_array(masks), _as_array(scores)
+        masks, scores = as_array(masks), as_array(scores)
         if masks.ndim != len(lead) + 3:
             raise ValueError(f"masks must have shape {lead + ('K', camera.height, camera.width)}")
         num_masks = masks.shape[len(lead)]
-        _check("masks", masks, lead + (num_masks, camera.height, camera.width), "b")
-        _check("scores", scores, lead + (num_masks,), "f")
+        check_array("masks", masks, lead + (num_masks, camera.height, camera.width), "b")
+        check_array("scores", scores, lead + (num_masks,), "f")
     if offline_attr is not None:
-        offline_attr = _as_array(offline_attr)
-        _check("offline_attr", offline_attr, lead + grid.shape, "f")
+        offline_attr = as_array(offline_attr)
+        check_array("offline_attr", offline_attr, lead + grid.shape, "f")
     return state, depth, pose, masks, scores, offline_attr
 
 

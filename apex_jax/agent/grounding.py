@@ -29,8 +29,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
+from apex_jax.checks import as_array, check_array
 from apex_jax.geometry import Camera, Pose, backproject
 
 
@@ -156,22 +156,6 @@ def _detect_impl(labels, depth, target_class, pose, camera, params):
 _detect_jit = jax.jit(_detect_impl, static_argnames=("camera", "params"))
 
 
-def _check_array(name: str, x, shape: tuple, kind: str) -> None:
-    """ValueError unless x is an array of `shape` and dtype kind ('f' floating, 'i' integer)."""
-    if not hasattr(x, "shape") or not hasattr(x, "dtype"):
-        raise ValueError(f"{name} must be an array of shape {shape}, got {type(x).__name__}")
-    if tuple(x.shape) != tuple(shape):
-        raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(x.shape)}")
-    if kind == "f" and not jnp.issubdtype(x.dtype, jnp.floating):
-        raise ValueError(f"{name} must be a floating-point array, got dtype {x.dtype}")
-    if kind == "i" and not jnp.issubdtype(x.dtype, jnp.integer):
-        raise ValueError(f"{name} must be an integer array (uint8 labels), got dtype {x.dtype}")
-
-
-def _as_array(x):
-    return x if isinstance(x, jax.Array) else np.asarray(x)
-
-
 def detect(
     labels: jax.Array,
     depth: jax.Array,
@@ -196,15 +180,15 @@ def detect(
     if not isinstance(pose, Pose):
         raise ValueError(f"pose must be a geometry.Pose (see make_pose), got {type(pose).__name__}")
     image = (camera.height, camera.width)
-    labels, depth = _as_array(labels), _as_array(depth)
-    target_class = _as_array(target_class)
-    pose = Pose(*map(_as_array, pose))
-    _check_array("labels", labels, image, "i")
-    _check_array("depth", depth, image, "f")
-    _check_array("target_class", target_class, (), "i")
-    _check_array("pose.position", pose.position, (3,), "f")
-    _check_array("pose.yaw", pose.yaw, (), "f")
-    _check_array("pose.pitch", pose.pitch, (), "f")
+    labels, depth = as_array(labels), as_array(depth)
+    target_class = as_array(target_class)
+    pose = Pose(*map(as_array, pose))
+    check_array("labels", labels, image, "i")
+    check_array("depth", depth, image, "f")
+    check_array("target_class", target_class, (), "i")
+    check_array("pose.position", pose.position, (3,), "f")
+    check_array("pose.yaw", pose.yaw, (), "f")
+    check_array("pose.pitch", pose.pitch, (), "f")
     return _detect_jit(
         jnp.asarray(labels),
         jnp.asarray(depth, jnp.float32),
