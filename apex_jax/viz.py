@@ -104,9 +104,9 @@ def plot_learning_curve(rows: list[dict], path, title: str = "", baseline: dict 
         ax.plot(steps, [row[name] for row in rows], label="policy")
         if baseline is not None and name in baseline:
             ax.axhline(baseline[name], color="gray", linestyle="--", label="random policy")
-        stage_two = [row["env_steps"] for row in rows if row["stage"] == 2]
-        if stage_two and rows[0]["stage"] == 1:
-            ax.axvline(stage_two[0], color="k", linewidth=0.8, linestyle=":", label="stage 2")
+        stage_one = [row["env_steps"] for row in rows if row["stage"] == 1]
+        if stage_one and rows[-1]["stage"] == 2:  # stage 2 starts where stage 1's last update ends
+            ax.axvline(stage_one[-1], color="k", linewidth=0.8, linestyle=":", label="stage 2")
         ax.set_xlabel("env steps")
         ax.set_title(name.replace("_", " "))
         ax.legend(loc="best", fontsize=8)
