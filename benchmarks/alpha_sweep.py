@@ -33,30 +33,30 @@ def main() -> None:
     parser.add_argument("--alphas", type=float, nargs="+", default=[0.05, 0.1, 0.2, 0.5, 0.8, 1.0])
     parser.add_argument("--max-steps", type=int, default=evaluation.EvalConfig().max_steps)
     parser.add_argument("--batch", type=int, default=120, help="eval tasks flown at once")
+    parser.add_argument("--tasks", type=int, default=None, help="only the first N eval tasks")
     args, rest = parser.parse_known_args()
     rest = [arg for arg in rest if arg != "--"]
     base, train_args = train_cli.parse_args(rest)
     config = evaluation.EvalConfig(max_steps=args.max_steps)
 
+    dataset, _ = training.prepare_dataset(train_args.dataset, base.backend)
+    env_config = dataclasses.replace(
+        EnvConfig(), render_params=render.RenderParams(backend=base.backend),
+        map_params=maps.MapParams(backend=base.backend))
+    env = AerialObjectNav(dataset, "eval", evaluation.eval_env_config(config, env_config))
+    tasks = np.arange(env.num_tasks if args.tasks is None else min(args.tasks, env.num_tasks))
     results = {}
     for alpha in args.alphas:
         run_dir = train_args.out / f"alpha_{alpha:g}"
-        train_config = dataclasses.replace(base, alpha=alpha)
-        training.train(train_config, run_dir, train_args.dataset,
+        training.train(dataclasses.replace(base, alpha=alpha), run_dir, train_args.dataset,
                        progress=not train_args.no_progress)
-        dataset, _ = training.prepare_dataset(train_args.dataset, base.backend)
-        env_config = dataclasses.replace(
-            EnvConfig(), render_params=render.RenderParams(backend=base.backend),
-            map_params=maps.MapParams(backend=base.backend))
-        env = AerialObjectNav(dataset, "eval", evaluation.eval_env_config(config, env_config))
         policy, _ = training.load_policy(run_dir)
         act, grounding = evaluation.method_actor("apex", env, policy)
-        tasks = np.arange(env.num_tasks)
         record, _, _ = evaluation.evaluate(env, act, tasks, jax.random.PRNGKey(0),
                                            dataclasses.replace(config, grounding=grounding),
                                            args.batch)
         results[f"alpha={alpha:g}"] = metrics.summarize_groups(
-            record, np.asarray(env.arrays.tasks.seen))
+            record, np.asarray(env.arrays.tasks.seen)[tasks])
         print(f"alpha {alpha:g}: {results[f'alpha={alpha:g}']['overall']}", flush=True)
 
     table = metrics.markdown_table(results)
