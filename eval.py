@@ -21,7 +21,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from apex_jax import evaluation, maps, metrics
+from apex_jax import evaluation, metrics
 from apex_jax.env import AerialObjectNav, EnvConfig
 from apex_jax.sim import render
 from apex_jax.sim.tasks import load_dataset
@@ -98,9 +98,8 @@ def main(argv=None) -> None:
 
     dataset = load_dataset(args.dataset)
     config = evaluation.EvalConfig(max_steps=args.max_steps)
-    base = dataclasses.replace(EnvConfig(), render_params=render.RenderParams(backend=args.backend),
-                               map_params=maps.MapParams(backend=args.backend))
-    env = AerialObjectNav(dataset, "eval", evaluation.eval_env_config(config, base))
+    env = AerialObjectNav(dataset, "eval", evaluation.eval_env_config(
+        config, EnvConfig().with_backend(args.backend)))
     tasks = np.arange(env.num_tasks if args.tasks is None else min(args.tasks, env.num_tasks))
     seen = np.asarray(env.arrays.tasks.seen)[tasks]
     results, rows = {}, []

@@ -88,6 +88,12 @@ class EnvConfig:
     expose_frame: bool = False
     success_ends_episode: bool = True
 
+    def with_backend(self, backend: str) -> EnvConfig:
+        """This config with rendering and the map update on kernel backend "jax" or "warp"."""
+        return dataclasses.replace(
+            self, render_params=dataclasses.replace(self.render_params, backend=backend),
+            map_params=dataclasses.replace(self.map_params, backend=backend))
+
     def __post_init__(self):
         if self.action_set not in ACTION_SETS:
             raise ValueError(f"action_set must be one of {tuple(ACTION_SETS)}")

@@ -79,7 +79,7 @@ class Rollout(NamedTuple):
     """Per-episode results of `run_episodes` (arrays with leading axis B = tasks)."""
 
     detected: jax.Array  # bool: the grounding module accepted an estimate
-    point: jax.Array  # f32[3]: the estimate (scene frame, m); the final position if none
+    point: jax.Array  # f32[3]: the accepted estimate (scene frame, m); read it where detected
     position: jax.Array  # f32[3]: where the UAV ended (after any flight to the estimate)
     closest: jax.Array  # f32: the smallest distance to a target instance at any time
     path: jax.Array  # f32: metres flown, the flight to the estimate included
@@ -185,8 +185,7 @@ def run_episodes(env: AerialObjectNav, act: Act, tasks: jax.Array, key: jax.Arra
         reached = jax.vmap(env.target_distance)(end, task)
         record = record._replace(
             detected=record.detected | accept,
-            point=jnp.where(accept[:, None], estimate, jnp.where(
-                (active & ~record.detected)[:, None], position, record.point)),
+            point=jnp.where(accept[:, None], estimate, record.point),
             position=jnp.where(accept[:, None], end, record.position),
             closest=jnp.where(accept, jnp.minimum(record.closest, reached), record.closest),
             path=record.path + jnp.where(accept, flown, 0.0),

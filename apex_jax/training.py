@@ -119,9 +119,7 @@ def prepare_dataset(path: Path, backend: str = "warp", log: Callable = print):
 def make_env(dataset, offline_attr, config: TrainConfig, env_config: EnvConfig = EnvConfig()):
     """The training env (offline attraction, full reward with config.alpha, chosen backend)."""
     env_config = dataclasses.replace(
-        env_config,
-        render_params=dataclasses.replace(env_config.render_params, backend=config.backend),
-        map_params=dataclasses.replace(env_config.map_params, backend=config.backend),
+        env_config.with_backend(config.backend),
         reward_params=dataclasses.replace(env_config.reward_params, alpha=config.alpha,
                                           saturate_expl=config.saturate_expl))
     return AerialObjectNav(dataset, "train", env_config, offline_attr=offline_attr)

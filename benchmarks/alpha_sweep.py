@@ -23,9 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import train as train_cli  # noqa: E402
-from apex_jax import evaluation, maps, metrics, training  # noqa: E402
+from apex_jax import evaluation, metrics, training  # noqa: E402
 from apex_jax.env import AerialObjectNav, EnvConfig  # noqa: E402
-from apex_jax.sim import render  # noqa: E402
 
 
 def main() -> None:
@@ -40,9 +39,7 @@ def main() -> None:
     config = evaluation.EvalConfig(max_steps=args.max_steps)
 
     dataset, _ = training.prepare_dataset(train_args.dataset, base.backend)
-    env_config = dataclasses.replace(
-        EnvConfig(), render_params=render.RenderParams(backend=base.backend),
-        map_params=maps.MapParams(backend=base.backend))
+    env_config = EnvConfig().with_backend(base.backend)
     env = AerialObjectNav(dataset, "eval", evaluation.eval_env_config(config, env_config))
     tasks = np.arange(env.num_tasks if args.tasks is None else min(args.tasks, env.num_tasks))
     results = {}

@@ -14,7 +14,6 @@ Writes benchmarks/results/env-<device>.json (or --out) and prints a table last.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import platform
 import re
@@ -30,9 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from apex_jax import maps  # noqa: E402
 from apex_jax.env import AerialObjectNav, EnvConfig  # noqa: E402
-from apex_jax.sim import render  # noqa: E402
 from apex_jax.sim.tasks import build_dataset, load_dataset  # noqa: E402
 
 
@@ -53,8 +50,7 @@ def rollout_fn(num_steps: int):
 
 
 def bench(dataset, batch, backend, num_steps, repeats):
-    config = dataclasses.replace(EnvConfig(), render_params=render.RenderParams(backend=backend),
-                                 map_params=maps.MapParams(backend=backend))
+    config = EnvConfig().with_backend(backend)
     tasks = dataset.train_tasks.num_tasks
     offline = np.random.default_rng(0).uniform(0, 1, (tasks, *config.grid.shape))
     env = AerialObjectNav(dataset, "train", config, offline_attr=offline.astype(np.float32))

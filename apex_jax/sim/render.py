@@ -454,6 +454,13 @@ def _check_index(name, index, shape):
         raise ValueError(f"{name} must be an integer array, got {jnp.result_type(index)}")
 
 
+def _launch(jitted, scene_labels, scene_accel, scene_index, pose, camera, grid, params, count):
+    """Call a jitted renderer on checked arguments; out-of-range scene indices are clamped."""
+    index = jnp.clip(jnp.asarray(scene_index, jnp.int32), 0, scene_labels.shape[0] - 1)
+    return jitted(jnp.asarray(scene_labels), jnp.asarray(scene_accel), index, _as_pose(pose),
+                  camera=camera, grid=grid, params=params, count=count)
+
+
 def render(
     labels: jax.Array,
     accel: jax.Array,
@@ -490,17 +497,8 @@ def render_indexed(
     _check_scenes(scene_labels, scene_accel, grid)
     _check_index("scene_index", scene_index, ())
     _check_pose("pose", pose)
-    index = jnp.clip(jnp.asarray(scene_index, jnp.int32), 0, scene_labels.shape[0] - 1)
-    return _render_indexed_jit(
-        jnp.asarray(scene_labels),
-        jnp.asarray(scene_accel),
-        index,
-        _as_pose(pose),
-        camera=camera,
-        grid=grid,
-        params=params,
-        count=False,
-    )
+    return _launch(_render_indexed_jit, scene_labels, scene_accel, scene_index, pose, camera,
+                   grid, params, count=False)
 
 
 def render_batch(
@@ -521,17 +519,8 @@ def render_batch(
         raise ValueError(f"scene_index must have shape [B], got {tuple(jnp.shape(scene_index))}")
     _check_index("scene_index", scene_index, tuple(jnp.shape(scene_index)))
     _check_pose("poses", poses, tuple(jnp.shape(scene_index)))
-    index = jnp.clip(jnp.asarray(scene_index, jnp.int32), 0, scene_labels.shape[0] - 1)
-    return _render_batch_jit(
-        jnp.asarray(scene_labels),
-        jnp.asarray(scene_accel),
-        index,
-        _as_pose(poses),
-        camera=camera,
-        grid=grid,
-        params=params,
-        count=False,
-    )
+    return _launch(_render_batch_jit, scene_labels, scene_accel, scene_index, poses, camera,
+                   grid, params, count=False)
 
 
 def render_counted(
@@ -549,13 +538,5 @@ def render_counted(
     _check_grid_array("labels", labels, grid.shape)
     _check_grid_array("accel", accel, (*grid.shape, ACCEL_CHANNELS))
     _check_pose("pose", pose)
-    return _render_indexed_jit(
-        jnp.asarray(labels)[None],
-        jnp.asarray(accel)[None],
-        jnp.int32(0),
-        _as_pose(pose),
-        camera=camera,
-        grid=grid,
-        params=params,
-        count=True,
-    )
+    return _launch(_render_indexed_jit, jnp.asarray(labels)[None], jnp.asarray(accel)[None],
+                   jnp.int32(0), pose, camera, grid, params, count=True)
