@@ -33,6 +33,8 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
     parser.add_argument("--epochs", type=int, default=ppo.num_epochs)
     parser.add_argument("--minibatches", type=int, default=ppo.num_minibatches)
     parser.add_argument("--lr", type=float, default=ppo.lr)
+    parser.add_argument("--map-strides", type=int, nargs="+", default=defaults.map_strides,
+                        help="conv strides of the attraction / exploration encoders")
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--backend", default=defaults.backend, choices=("warp", "jax"))
     parser.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_every,
@@ -48,7 +50,8 @@ def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
         checkpoint_every=args.checkpoint_every,
         ppo=dataclasses.replace(PPOConfig(), num_envs=args.num_envs, num_steps=args.num_steps,
                                 num_epochs=args.epochs, num_minibatches=args.minibatches,
-                                lr=args.lr))
+                                lr=args.lr),
+        map_strides=tuple(args.map_strides))
     return config, args
 
 

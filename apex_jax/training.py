@@ -64,6 +64,7 @@ class TrainConfig:
     backend: str = "warp"
     checkpoint_every: int = 10
     ppo: PPOConfig = PPOConfig(num_envs=64, num_steps=32, num_minibatches=4)
+    map_strides: tuple[int, ...] = PolicyConfig().map_strides
 
     def __post_init__(self):
         if self.total_steps < 1:
@@ -93,8 +94,10 @@ class TrainConfig:
         return 1 if update < self.stage1_updates else 2
 
     def to_json(self) -> dict:
-        return {**dataclasses.asdict(self), "stage1_updates": self.stage1_updates,
-                "total_updates": self.total_updates}
+        """The config as JSON values (tuples as lists, so it compares equal to a loaded one)."""
+        return json.loads(json.dumps({**dataclasses.asdict(self),
+                                      "stage1_updates": self.stage1_updates,
+                                      "total_updates": self.total_updates}))
 
 
 def prepare_dataset(path: Path, backend: str = "warp", log: Callable = print):
@@ -125,12 +128,15 @@ def make_env(dataset, offline_attr, config: TrainConfig, env_config: EnvConfig =
     return AerialObjectNav(dataset, "train", env_config, offline_attr=offline_attr)
 
 
-def policy_config(env: AerialObjectNav) -> PolicyConfig:
-    """The paper's CNN policy sized for `env`'s observations and actions."""
+def policy_config(env: AerialObjectNav, map_strides: tuple[int, ...] | None = None
+                  ) -> PolicyConfig:
+    """The paper's CNN policy sized for `env`'s observations and actions (map encoder strides
+    `map_strides`, default `PolicyConfig`'s)."""
     shapes = env.observation_size
     return PolicyConfig(attr_shape=shapes["attr"], expl_shape=shapes["expl"],
                         obst_shape=shapes["obst"], state_size=shapes["state"][0],
-                        num_actions=env.action_size)
+                        num_actions=env.action_size,
+                        map_strides=tuple(map_strides or PolicyConfig().map_strides))
 
 
 @functools.lru_cache(maxsize=8)
@@ -242,7 +248,7 @@ def train(config: TrainConfig, out_dir, dataset_dir=DEFAULT_DATASET, resume: boo
     full_env = make_env(dataset, offline_attr, config, env_config)
     full_reward = full_env.config.reward_params
     envs = {stage: curriculum.stage_env(full_env, stage, full_reward) for stage in (1, 2)}
-    policy = policy_config(full_env)
+    policy = policy_config(full_env, config.map_strides)
     update_fn, init = compile_stage(config.ppo, policy)
 
     state = init(envs[1], jax.random.PRNGKey(config.seed))

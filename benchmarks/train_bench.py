@@ -31,14 +31,14 @@ from apex_jax.ppo import curriculum  # noqa: E402
 from apex_jax.ppo.ppo import PPOConfig  # noqa: E402
 
 
-def bench(dataset, offline_attr, num_envs: int, num_steps: int, minibatch: int, backend: str,
-          repeats: int) -> dict:
-    ppo = PPOConfig(num_envs=num_envs, num_steps=num_steps,
+def bench(dataset, offline_attr, num_envs: int, num_steps: int, minibatch: int, epochs: int,
+          map_strides: tuple[int, ...], backend: str, repeats: int) -> dict:
+    ppo = PPOConfig(num_envs=num_envs, num_steps=num_steps, num_epochs=epochs,
                     num_minibatches=max(num_envs * num_steps // minibatch, 1))
-    config = training.TrainConfig(backend=backend, ppo=ppo)
+    config = training.TrainConfig(backend=backend, ppo=ppo, map_strides=map_strides)
     full = training.make_env(dataset, offline_attr, config)
     env = curriculum.stage_env(full, 2, full.config.reward_params)
-    update, init = training.compile_stage(ppo, training.policy_config(env))
+    update, init = training.compile_stage(ppo, training.policy_config(env, map_strides))
     state = jax.block_until_ready(init(env, jax.random.PRNGKey(0)))
     start = time.perf_counter()
     state, _ = jax.block_until_ready(update(env, state))
@@ -52,6 +52,7 @@ def bench(dataset, offline_attr, num_envs: int, num_steps: int, minibatch: int, 
     steps = num_envs * num_steps
     return {"num_envs": num_envs, "num_steps": num_steps, "backend": backend,
             "minibatch": steps // ppo.num_minibatches, "epochs": ppo.num_epochs,
+            "map_strides": list(map_strides),
             "compile_plus_first_s": compile_s, "median_update_s": median, "repeats": repeats,
             "env_steps_per_s": steps / median,
             "seconds_per_million_steps": 1e6 / (steps / median),
@@ -66,6 +67,10 @@ def main() -> None:
     parser.add_argument("--num-steps", type=int, default=16)
     parser.add_argument("--minibatch", type=int, default=4096,
                         help="samples per minibatch (num_minibatches follows)")
+    parser.add_argument("--epochs", type=int, default=PPOConfig().num_epochs)
+    parser.add_argument("--map-strides", type=int, nargs="+",
+                        default=training.TrainConfig().map_strides,
+                        help="conv strides of the attraction / exploration encoders")
     parser.add_argument("--backend", default="warp", choices=("warp", "jax"))
     parser.add_argument("--repeats", type=int, default=2 if on_cpu else 5)
     parser.add_argument("--dataset", type=Path, default=training.DEFAULT_DATASET)
@@ -77,7 +82,8 @@ def main() -> None:
     for num_envs in args.batches:
         try:
             rows.append(bench(dataset, offline_attr, num_envs, args.num_steps, args.minibatch,
-                              args.backend, args.repeats))
+                              args.epochs, tuple(args.map_strides), args.backend,
+                              args.repeats))
         except Exception as error:  # noqa: BLE001 - an OOM is a result too
             rows.append({"num_envs": num_envs, "error": f"{type(error).__name__}: "
                                                         f"{str(error)[:200]}"})
@@ -87,21 +93,23 @@ def main() -> None:
               "jax_version": jax.__version__, "python": platform.python_version(),
               "command": " ".join(["python", *sys.argv]),
               "policy": dataclasses.asdict(training.policy_config(training.make_env(
-                  dataset, offline_attr, training.TrainConfig(backend=args.backend)))),
+                  dataset, offline_attr, training.TrainConfig(backend=args.backend)),
+                  tuple(args.map_strides))),
               "rows": rows}
     slug = re.sub(r"[^a-z0-9]+", "-", device.lower()).strip("-")
     out = args.out or ROOT / "benchmarks" / "results" / f"train-{slug}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"\n{device}  jax {jax.__version__}  -> {out}")
-    print(f"{'envs':>6} {'steps/update':>12} {'compile s':>9} {'update s':>9} {'SPS':>9} "
-          f"{'s per 1M':>9}")
+    print(f"{'envs':>6} {'steps/update':>12} {'epochs':>6} {'strides':>9} {'compile s':>9} "
+          f"{'update s':>9} {'SPS':>9} {'s per 1M':>9}")
     for r in rows:
         if "error" in r:
             print(f"{r['num_envs']:>6} {r['error'][:70]}")
             continue
-        print(f"{r['num_envs']:>6} {r['num_envs'] * r['num_steps']:>12} "
-              f"{r['compile_plus_first_s']:9.1f} {r['median_update_s']:9.3f} "
+        print(f"{r['num_envs']:>6} {r['num_envs'] * r['num_steps']:>12} {r['epochs']:>6} "
+              f"{','.join(map(str, r['map_strides'])):>9} {r['compile_plus_first_s']:9.1f} "
+              f"{r['median_update_s']:9.3f} "
               f"{r['env_steps_per_s']:9.0f} {r['seconds_per_million_steps']:9.1f}")
 
 

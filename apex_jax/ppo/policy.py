@@ -4,10 +4,10 @@ Three CNN encoders, one per map, each seeing only its own map with the z levels 
 their features are concatenated with the self-state vector and shared by an actor MLP (logits
 over the 6 discrete actions) and a critic MLP (state value). The paper builds on SB3's
 MultiInputPolicy; SB3's NatureCNN (8x8/4, 4x4/2, 3x3/1) does not fit 20x20 / 8x8 maps, so we
-use a NatureCNN-like stack of 3x3 convolutions with "SAME" padding (our choice, documented in
-`PolicyConfig`):
+use a NatureCNN-like stack of 3x3 convolutions with "SAME" padding whose strides shrink as in
+NatureCNN (our choice, documented in `PolicyConfig`):
 
-    attr  f32[B,10,20,20] -conv3x3/1-> 32x20x20 -relu-conv3x3/2-> 64x10x10 -relu-conv3x3/2->
+    attr  f32[B,10,20,20] -conv3x3/2-> 32x10x10 -relu-conv3x3/2-> 64x5x5 -relu-conv3x3/1->
           64x5x5 -relu-flatten(1600)-dense-> 128 -relu
     expl  same architecture, separate weights                                  -> 128
     obst  f32[B,4,8,8]   -conv3x3/1-> 32x8x8 -relu-conv3x3/2-> 64x4x4 -relu-flatten(1024)-dense
@@ -43,7 +43,11 @@ class PolicyConfig:
         (env default (10, 20, 20)); obst_shape: the obstacle crop (4, 8, 8); state_size: length
         of the self-state vector (6). These must match `NavEnv.observation_shapes`.
     map_channels / map_strides: conv stack of the attraction and exploration encoders
-        (32, 64, 64) with strides (1, 2, 2); map_features: their output width (128).
+        (32, 64, 64) with strides (2, 2, 1); map_features: their output width (128).
+        Downsampling first, as NatureCNN does, costs 3.8 MFLOP per map and sample instead of
+        8.2 for strides (1, 2, 2), and a PPO minibatch gradient step ran 1.85x faster on an
+        H100 (benchmarks/results/policy-grad-nvidia-h100-80gb-hbm3.json) while a CPU run
+        learned as well (benchmarks/results/learning-cpu-paper-reward-strides221.json).
     obst_channels / obst_strides: conv stack of the obstacle encoder (32, 64), strides (1, 2);
         obst_features: its output width (64).
     kernel: conv kernel size (3, "SAME" padding).
@@ -57,7 +61,7 @@ class PolicyConfig:
     obst_shape: tuple[int, int, int] = (4, 8, 8)
     state_size: int = 6
     map_channels: tuple[int, ...] = (32, 64, 64)
-    map_strides: tuple[int, ...] = (1, 2, 2)
+    map_strides: tuple[int, ...] = (2, 2, 1)
     map_features: int = 128
     obst_channels: tuple[int, ...] = (32, 64)
     obst_strides: tuple[int, ...] = (1, 2)

@@ -1,0 +1,114 @@
+"""Policy network throughput: one minibatch gradient step and one forward pass of the APEX
+actor-critic (`ppo.policy`) per encoder architecture, on random observations.
+
+    python benchmarks/policy_bench.py                       # CPU-sized batch (256)
+    python benchmarks/policy_bench.py --batch 4096          # the PPO minibatch on a GPU
+
+A gradient step is `jax.grad` of sum(logits^2) + sum(value^2) followed by an SGD update, eight
+of them in one `lax.scan` (so nothing is hoisted out of the loop); the forward pass is the
+jitted `apply_policy`. Median of --repeats calls after a compiling one. Writes
+benchmarks/results/policy-grad-<device>.json (or --out) and prints a table last.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from apex_jax.ppo.policy import PolicyConfig, apply_policy, init_policy  # noqa: E402
+
+ARCHITECTURES = {
+    "strides (2,2,1) [default]": PolicyConfig(),
+    "strides (1,2,2)": PolicyConfig(map_strides=(1, 2, 2)),
+    "strides (2,1,2)": PolicyConfig(map_strides=(2, 1, 2)),
+    "channels (16,32,64), strides (1,2,2)": PolicyConfig(map_channels=(16, 32, 64),
+                                                         map_strides=(1, 2, 2)),
+    "2 convs (32,64), strides (2,2)": PolicyConfig(map_channels=(32, 64), map_strides=(2, 2)),
+}
+SCAN_STEPS = 8
+
+
+def median_ms(fn, *args, repeats: int) -> tuple[float, float]:
+    """(seconds of the first, compiling call, median milliseconds of `repeats` later calls)."""
+    start = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - start
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - start)
+    return first, float(np.median(times)) * 1e3
+
+
+def bench(name: str, config: PolicyConfig, batch: int, repeats: int) -> dict:
+    key_params, key_obs = jax.random.split(jax.random.PRNGKey(0))
+    params = init_policy(key_params, config)
+    shapes = {"attr": config.attr_shape, "expl": config.expl_shape,
+              "obst": config.obst_shape, "state": (config.state_size,)}
+    keys = dict(zip(shapes, jax.random.split(key_obs, len(shapes)), strict=True))
+    obs = {k: jax.random.normal(keys[k], (SCAN_STEPS, batch, *s)) for k, s in shapes.items()}
+
+    def loss(p, o):
+        logits, value = apply_policy(p, o, config)
+        return jnp.sum(logits ** 2) + jnp.sum(value ** 2)
+
+    def sgd_step(p, o):
+        grads = jax.grad(loss)(p, o)
+        return jax.tree.map(lambda a, g: a - 1e-4 * g, p, grads), None
+
+    grad_steps = jax.jit(lambda p, o: jax.lax.scan(sgd_step, p, o)[0])
+    forward = jax.jit(lambda p, o: apply_policy(p, o, config))
+    grad_compile, grad_ms = median_ms(grad_steps, params, obs, repeats=repeats)
+    first = jax.tree.map(lambda x: x[0], obs)
+    forward_compile, forward_ms = median_ms(forward, params, first, repeats=repeats)
+    flops = jax.jit(forward).lower(params, first).compile().cost_analysis()
+    flops = (flops[0] if isinstance(flops, list) else flops or {}).get("flops")
+    return {"architecture": name, "map_channels": list(config.map_channels),
+            "map_strides": list(config.map_strides), "batch": batch,
+            "grad_step_ms": grad_ms / SCAN_STEPS, "forward_ms": forward_ms,
+            "grad_compile_s": grad_compile, "forward_compile_s": forward_compile,
+            "forward_mflop_per_sample": flops / batch / 1e6 if flops else None,
+            "repeats": repeats}
+
+
+def main() -> None:
+    on_cpu = jax.devices()[0].platform == "cpu"
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--batch", type=int, default=256 if on_cpu else 4096)
+    parser.add_argument("--repeats", type=int, default=3 if on_cpu else 8)
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+    rows = []
+    for name, config in ARCHITECTURES.items():
+        rows.append(bench(name, config, args.batch, args.repeats))
+        print(json.dumps(rows[-1]), flush=True)
+    device = jax.devices()[0].device_kind
+    slug = re.sub(r"[^a-z0-9]+", "-", device.lower()).strip("-")
+    out = args.out or ROOT / "benchmarks" / "results" / f"policy-grad-{slug}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"device": device, "platform": jax.devices()[0].platform,
+                               "jax_version": jax.__version__,
+                               "command": " ".join(["python", *sys.argv]), "rows": rows},
+                              indent=2) + "\n")
+    print(f"\n{device}  jax {jax.__version__}  batch {args.batch}  -> {out}")
+    print(f"{'architecture':40} {'grad step ms':>12} {'forward ms':>10} {'MFLOP/sample':>12}")
+    for r in rows:
+        mflop = r["forward_mflop_per_sample"]
+        print(f"{r['architecture']:40} {r['grad_step_ms']:12.3f} {r['forward_ms']:10.3f} "
+              f"{mflop if mflop is None else round(mflop, 2):>12}")
+
+
+if __name__ == "__main__":
+    main()
