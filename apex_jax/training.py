@@ -75,6 +75,7 @@ class TrainConfig:
             raise ValueError(f"backend must be one of {render.BACKENDS}")
         if self.checkpoint_every < 1:
             raise ValueError("checkpoint_every must be >= 1")
+        PolicyConfig(map_strides=tuple(self.map_strides))  # one stride per conv, or an error
 
     @property
     def steps_per_update(self) -> int:

@@ -85,6 +85,7 @@ def test_resume_errors(dataset_dir, straight, tmp_path):
 def test_exported_policy_acts(straight, tmp_path):
     act, meta = load_policy(straight[0])
     assert meta["update"] == 4
+    assert tuple(meta["policy"]["map_strides"]) == TrainConfig().map_strides
     obs = {"attr": np.zeros((3, 10, 20, 20), np.float32), "expl": np.zeros((3, 10, 20, 20),
            np.float32), "obst": np.ones((3, 4, 8, 8), np.float32),
            "state": np.zeros((3, 6), np.float32)}
@@ -106,3 +107,8 @@ def test_config_validation_and_cli_flags():
     assert config.ppo.num_envs == 8 and config.alpha == 0.5 and config.seed == 3
     assert config.stage1_updates == 600 // (8 * config.ppo.num_steps) + 1
     assert str(args.out) == "runs/x"
+    config, _ = train_cli.parse_args(["--map-strides", "1", "2", "2"])
+    assert config.map_strides == (1, 2, 2)
+    assert json.loads(json.dumps(config.to_json())) == config.to_json()
+    with pytest.raises(ValueError, match="map_strides"):
+        train_cli.parse_args(["--map-strides", "2", "2"])
