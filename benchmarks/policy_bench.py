@@ -16,17 +16,16 @@ import argparse
 import json
 import re
 import sys
-import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from apex_jax.ppo.policy import PolicyConfig, apply_policy, init_policy  # noqa: E402
+from benchmarks.timing import time_call  # noqa: E402
 
 ARCHITECTURES = {
     "strides (2,2,1) [default]": PolicyConfig(),
@@ -37,19 +36,6 @@ ARCHITECTURES = {
     "2 convs (32,64), strides (2,2)": PolicyConfig(map_channels=(32, 64), map_strides=(2, 2)),
 }
 SCAN_STEPS = 8
-
-
-def median_ms(fn, *args, repeats: int) -> tuple[float, float]:
-    """(seconds of the first, compiling call, median milliseconds of `repeats` later calls)."""
-    start = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    first = time.perf_counter() - start
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - start)
-    return first, float(np.median(times)) * 1e3
 
 
 def bench(name: str, config: PolicyConfig, batch: int, repeats: int) -> dict:
@@ -70,14 +56,14 @@ def bench(name: str, config: PolicyConfig, batch: int, repeats: int) -> dict:
 
     grad_steps = jax.jit(lambda p, o: jax.lax.scan(sgd_step, p, o)[0])
     forward = jax.jit(lambda p, o: apply_policy(p, o, config))
-    grad_compile, grad_ms = median_ms(grad_steps, params, obs, repeats=repeats)
+    grad_compile, grad_s = time_call(grad_steps, (params, obs), repeats)
     first = jax.tree.map(lambda x: x[0], obs)
-    forward_compile, forward_ms = median_ms(forward, params, first, repeats=repeats)
+    forward_compile, forward_s = time_call(forward, (params, first), repeats)
     flops = jax.jit(forward).lower(params, first).compile().cost_analysis()
     flops = (flops[0] if isinstance(flops, list) else flops or {}).get("flops")
     return {"architecture": name, "map_channels": list(config.map_channels),
             "map_strides": list(config.map_strides), "batch": batch,
-            "grad_step_ms": grad_ms / SCAN_STEPS, "forward_ms": forward_ms,
+            "grad_step_ms": grad_s * 1e3 / SCAN_STEPS, "forward_ms": forward_s * 1e3,
             "grad_compile_s": grad_compile, "forward_compile_s": forward_compile,
             "forward_mflop_per_sample": flops / batch / 1e6 if flops else None,
             "repeats": repeats}

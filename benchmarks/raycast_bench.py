@@ -31,6 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 from apex_jax import geometry, maps  # noqa: E402
 from apex_jax.raycast import max_traversal_steps, walk_voxels  # noqa: E402
+from benchmarks.timing import time_call  # noqa: E402
 from tests import reference  # noqa: E402
 
 
@@ -50,19 +51,6 @@ def random_frames(key, batch: int, side: int, camera: geometry.Camera, grid: geo
     position = jax.random.uniform(k_pos, (batch, 3), minval=-half, maxval=half)
     yaw = jax.random.uniform(k_yaw, (batch,), minval=-np.pi, maxval=np.pi)
     return depth, geometry.make_pose(position, yaw, jnp.zeros(batch))
-
-
-def time_call(fn, args, repeats: int) -> tuple[float, float]:
-    """(compile + first run seconds, median seconds of `repeats` further runs)."""
-    start = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    first = time.perf_counter() - start
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - start)
-    return first, float(np.median(times))
 
 
 def copy_bandwidth(megabytes: int, repeats: int) -> float:
