@@ -129,15 +129,15 @@ def make_env(dataset, offline_attr, config: TrainConfig, env_config: EnvConfig =
     return AerialObjectNav(dataset, "train", env_config, offline_attr=offline_attr)
 
 
-def policy_config(env: AerialObjectNav, map_strides: tuple[int, ...] | None = None
-                  ) -> PolicyConfig:
-    """The paper's CNN policy sized for `env`'s observations and actions (map encoder strides
-    `map_strides`, default `PolicyConfig`'s)."""
+def policy_config(env: AerialObjectNav,
+                  map_strides: tuple[int, ...] = PolicyConfig().map_strides) -> PolicyConfig:
+    """The paper's CNN policy sized for `env`'s observations and actions, with map encoder
+    strides `map_strides`."""
     shapes = env.observation_size
     return PolicyConfig(attr_shape=shapes["attr"], expl_shape=shapes["expl"],
                         obst_shape=shapes["obst"], state_size=shapes["state"][0],
                         num_actions=env.action_size,
-                        map_strides=tuple(map_strides or PolicyConfig().map_strides))
+                        map_strides=tuple(map_strides))
 
 
 @functools.lru_cache(maxsize=8)

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import re
 import sys
 import tempfile
 import time
@@ -31,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from apex_jax.env import AerialObjectNav, EnvConfig  # noqa: E402
 from apex_jax.sim.tasks import build_dataset, load_dataset  # noqa: E402
+from benchmarks.common import result_path  # noqa: E402
 
 
 def rollout_fn(num_steps: int):
@@ -103,8 +103,7 @@ def main() -> None:
               "jax_version": jax.__version__, "python": platform.python_version(),
               "command": " ".join(["python", *sys.argv]), "camera": [64, 64],
               "map": [40, 40, 10], "scene": list(dataset.labels.shape[1:]), "rows": rows}
-    slug = re.sub(r"[^a-z0-9]+", "-", device.lower()).strip("-")
-    out = args.out or ROOT / "benchmarks" / "results" / f"env-{slug}.json"
+    out = args.out or result_path("env")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"\n{device}  jax {jax.__version__}  -> {out}")

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import re
 import sys
 import time
 from pathlib import Path
@@ -32,6 +31,7 @@ import train as train_cli  # noqa: E402
 from apex_jax import training  # noqa: E402
 from apex_jax.ppo import curriculum, losses  # noqa: E402
 from apex_jax.viz import plot_learning_curve  # noqa: E402
+from benchmarks.common import result_path  # noqa: E402
 
 
 def score_episodes(env, act, tasks, key, num_steps: int) -> dict:
@@ -96,8 +96,7 @@ def main() -> None:
             policy(obs)[0], axis=-1), tasks, key, steps),
     }
     device = jax.devices()[0].device_kind
-    slug = re.sub(r"[^a-z0-9]+", "-", device.lower()).strip("-")
-    out = args.results or ROOT / "benchmarks" / "results" / f"learning-{slug}.json"
+    out = args.results or result_path("learning")
     out.parent.mkdir(parents=True, exist_ok=True)
     plot_learning_curve(rows, out.with_suffix(".png"), baseline=scores["random"],
                         title=f"{config.total_steps} env steps, {config.ppo.num_envs} envs, "

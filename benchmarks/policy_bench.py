@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 from pathlib import Path
 
@@ -25,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from apex_jax.ppo.policy import PolicyConfig, apply_policy, init_policy  # noqa: E402
-from benchmarks.timing import time_call  # noqa: E402
+from benchmarks.common import result_path, time_call  # noqa: E402
 
 ARCHITECTURES = {
     "strides (2,2,1) [default]": PolicyConfig(),
@@ -59,7 +58,7 @@ def bench(name: str, config: PolicyConfig, batch: int, repeats: int) -> dict:
     grad_compile, grad_s = time_call(grad_steps, (params, obs), repeats)
     first = jax.tree.map(lambda x: x[0], obs)
     forward_compile, forward_s = time_call(forward, (params, first), repeats)
-    flops = jax.jit(forward).lower(params, first).compile().cost_analysis()
+    flops = forward.lower(params, first).compile().cost_analysis()
     flops = (flops[0] if isinstance(flops, list) else flops or {}).get("flops")
     return {"architecture": name, "map_channels": list(config.map_channels),
             "map_strides": list(config.map_strides), "batch": batch,
@@ -81,8 +80,7 @@ def main() -> None:
         rows.append(bench(name, config, args.batch, args.repeats))
         print(json.dumps(rows[-1]), flush=True)
     device = jax.devices()[0].device_kind
-    slug = re.sub(r"[^a-z0-9]+", "-", device.lower()).strip("-")
-    out = args.out or ROOT / "benchmarks" / "results" / f"policy-grad-{slug}.json"
+    out = args.out or result_path("policy-grad")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"device": device, "platform": jax.devices()[0].platform,
                                "jax_version": jax.__version__,

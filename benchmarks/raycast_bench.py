@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import re
 import sys
 import time
 from pathlib import Path
@@ -31,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from apex_jax import geometry, maps  # noqa: E402
 from apex_jax.raycast import max_traversal_steps, walk_voxels  # noqa: E402
-from benchmarks.timing import time_call  # noqa: E402
+from benchmarks.common import result_path, time_call  # noqa: E402
 from tests import reference  # noqa: E402
 
 
@@ -130,8 +129,7 @@ def main() -> None:
 
     grid = geometry.GridSpec()
     key = jax.random.PRNGKey(0)
-    slug = re.sub(r"[^a-z0-9]+", "-", device_name().lower()).strip("-")
-    out = args.out or ROOT / "benchmarks" / "results" / f"raycast-{slug}.json"
+    out = args.out or result_path("raycast")
     out.parent.mkdir(parents=True, exist_ok=True)
     result = {
         "device": device_name(), "platform": jax.devices()[0].platform,

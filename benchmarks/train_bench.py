@@ -15,7 +15,6 @@ import argparse
 import dataclasses
 import json
 import platform
-import re
 import sys
 import time
 from pathlib import Path
@@ -29,6 +28,7 @@ sys.path.insert(0, str(ROOT))
 from apex_jax import training  # noqa: E402
 from apex_jax.ppo import curriculum  # noqa: E402
 from apex_jax.ppo.ppo import PPOConfig  # noqa: E402
+from benchmarks.common import result_path  # noqa: E402
 
 
 def bench(dataset, offline_attr, num_envs: int, num_steps: int, minibatch: int, epochs: int,
@@ -96,8 +96,7 @@ def main() -> None:
                   dataset, offline_attr, training.TrainConfig(backend=args.backend)),
                   tuple(args.map_strides))),
               "rows": rows}
-    slug = re.sub(r"[^a-z0-9]+", "-", device.lower()).strip("-")
-    out = args.out or ROOT / "benchmarks" / "results" / f"train-{slug}.json"
+    out = args.out or result_path("train")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"\n{device}  jax {jax.__version__}  -> {out}")
