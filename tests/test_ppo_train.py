@@ -1,4 +1,5 @@
-"""make_train end to end: PPO solves a tiny jittable corridor in a few seconds on the CPU."""
+"""make_train end to end: PPO solves a tiny jittable corridor in a few seconds on the CPU; the
+rollout's truncation bootstrap matches a per-env loop."""
 
 from __future__ import annotations
 
@@ -6,10 +7,12 @@ import time
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+import pytest
 from brax.envs.base import State
 
 from apex_jax.ppo import nn
-from apex_jax.ppo.ppo import PPOConfig, make_train
+from apex_jax.ppo.ppo import PPOConfig, make_train, truncated_values
 
 LENGTH, MAX_STEPS = 6, 20
 
@@ -72,3 +75,20 @@ def test_ppo_solves_the_corridor():
     assert int(state.update) == config.num_updates
     for value in metrics.values():
         assert bool(jnp.all(jnp.isfinite(value)))
+
+
+@pytest.mark.parametrize("num_truncated", [0, 1, 3, 4, 5, 12])
+def test_truncated_values_match_a_loop_over_envs(num_truncated):
+    num_envs, capacity = 12, 4
+    params = init_mlp(jax.random.PRNGKey(1))
+    rng = np.random.default_rng(num_truncated)
+    final_obs = rng.normal(size=(num_envs, LENGTH + 1)).astype(np.float32)
+    truncated = np.zeros(num_envs, np.float32)
+    truncated[rng.permutation(num_envs)[:num_truncated]] = 1.0
+    values = jax.jit(truncated_values, static_argnums=(0, 4))(
+        apply_mlp, params, jnp.asarray(final_obs), jnp.asarray(truncated), capacity)
+    expected = np.zeros(num_envs, np.float32)
+    for env in range(num_envs):
+        if truncated[env]:
+            expected[env] = float(apply_mlp(params, jnp.asarray(final_obs[env:env + 1]))[1][0])
+    np.testing.assert_allclose(np.asarray(values), expected, rtol=1e-5, atol=1e-6)

@@ -56,7 +56,7 @@ def gae(rewards: jax.Array, values: jax.Array, next_values: jax.Array, terminate
     rewards[t]     r_t, reward of step t;
     values[t]      V(s_t), value of the observation the action of step t was taken in;
     next_values[t] V of the state step t reached before any auto-reset: V(final_obs) when the
-                   episode ended at step t, else V(s_{t+1});
+                   episode was truncated at step t, else V(s_{t+1}) (unused on termination);
     terminated[t], truncated[t]  episode end flags of step t (bool or 0/1).
 
         delta_t = r_t + gamma * (1 - terminated_t) * next_values[t] - values[t]

@@ -75,6 +75,33 @@ class TrainState(NamedTuple):
     update: jax.Array  # i32[]: updates done
 
 
+def truncated_values(apply_fn: Callable, params, final_obs, truncated: jax.Array,
+                     capacity: int) -> jax.Array:
+    """V(final_obs) f32[N] of the envs whose episode was truncated this step, 0 elsewhere.
+
+    Only truncated steps bootstrap through the finished episode's last observation (`losses.gae`:
+    terminations do not), and few envs hit `max_steps` on the same step, so the critic runs on a
+    fixed-size gather of `capacity` of them; on a step where more truncate (synchronised envs),
+    it runs on all N. final_obs: pytree of [N, ...] arrays as `apply_fn` takes them (already
+    normalised); truncated: [N] bool or 0/1.
+    """
+    is_truncated = jnp.asarray(truncated) > 0
+    num_envs = is_truncated.shape[0]
+
+    def some():
+        # Fill slots repeat env 0; the scatter then writes V(final_obs[0]) to it several times.
+        index = jnp.nonzero(is_truncated, size=capacity, fill_value=0)[0]
+        _, value = apply_fn(params, jax.tree.map(lambda x: x[index], final_obs))
+        return jnp.zeros(num_envs, value.dtype).at[index].set(value)
+
+    def every():
+        return apply_fn(params, final_obs)[1]
+
+    values = (every() if capacity >= num_envs else
+              jax.lax.cond(jnp.sum(is_truncated) <= capacity, some, every))
+    return jnp.where(is_truncated, values, 0.0)
+
+
 class Transition(NamedTuple):
     obs: Any
     action: jax.Array
@@ -97,6 +124,7 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable):
     batch = config.num_envs * config.num_steps
     minibatch = batch // config.num_minibatches
     total = max(config.num_updates * config.num_epochs * config.num_minibatches, 1)
+    truncation_capacity = max(config.num_envs // 8, 1)
 
     def learning_rate(step):
         fraction = 1.0 - step / total if config.anneal_lr else 1.0
@@ -117,16 +145,18 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable):
 
     def env_step(carry, key):
         # The policy's output on the current observation comes from the previous step's
-        # forward pass on the next observation: two passes per step, not three.
+        # forward pass on the next observation; V(final_obs) is needed for truncations only.
         params, obs_stats, env_state, (logits, value), episode_return, episode_length, scaler = (
             carry)
         action = losses.sample(key, logits)
         next_state = jax.vmap(env.step)(env_state, action)
         truncated = next_state.info["truncation"]
         done = next_state.done
-        _, final_value = apply_fn(params, prepare(obs_stats, next_state.info["final_obs"]))
+        final_value = truncated_values(apply_fn, params,
+                                       prepare(obs_stats, next_state.info["final_obs"]),
+                                       truncated, truncation_capacity)
         next_output = apply_fn(params, prepare(obs_stats, next_state.obs))
-        next_value = jnp.where(done > 0, final_value, next_output[1])
+        next_value = jnp.where(truncated > 0, final_value, next_output[1])
         reward = next_state.reward
         if config.normalize_reward:
             scaler, reward = normalize.scale_rewards(scaler, reward, done, config.gamma)
