@@ -82,8 +82,8 @@ def truncated_values(apply_fn: Callable, params, final_obs, truncated: jax.Array
     Only truncated steps bootstrap through the finished episode's last observation (`losses.gae`:
     terminations do not), and few envs hit `max_steps` on the same step, so the critic runs on a
     fixed-size gather of `capacity` of them; on a step where more truncate (synchronised envs),
-    it runs on all N. final_obs: pytree of [N, ...] arrays as `apply_fn` takes them (already
-    normalised); truncated: [N] bool or 0/1.
+    it runs on all N. final_obs: pytree of [N, ...] arrays as `apply_fn(params, obs) -> (logits,
+    value)` takes them; truncated: [N] bool or 0/1.
     """
     is_truncated = jnp.asarray(truncated) > 0
     num_envs = is_truncated.shape[0]
@@ -152,9 +152,10 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable):
         next_state = jax.vmap(env.step)(env_state, action)
         truncated = next_state.info["truncation"]
         done = next_state.done
-        final_value = truncated_values(apply_fn, params,
-                                       prepare(obs_stats, next_state.info["final_obs"]),
-                                       truncated, truncation_capacity)
+        # Normalised after the gather: only the envs whose value is needed are touched.
+        final_value = truncated_values(lambda p, obs: apply_fn(p, prepare(obs_stats, obs)),
+                                       params, next_state.info["final_obs"], truncated,
+                                       truncation_capacity)
         next_output = apply_fn(params, prepare(obs_stats, next_state.obs))
         next_value = jnp.where(truncated > 0, final_value, next_output[1])
         reward = next_state.reward
