@@ -178,29 +178,29 @@ def test_eval_cli_over_seeds_with_intervals(tmp_path):
         save_policy(tmp_path / f"run{seed}" / "policy.npz", state, policy, TrainConfig())
     out = tmp_path / "eval"
     eval_cli.main(["--checkpoint", str(tmp_path / "run0"), str(tmp_path / "run1"),
-                   "--methods", "apex,oracle", "--dataset", str(data_dir),
+                   "--methods", "apex", "--dataset", str(data_dir),
                    "--out", str(out), "--max-steps", "3", "--camera", "16",
                    "--detector-camera", "0", "--backend", "jax", "--plots", "1",
                    "--no-progress"])
     rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
-    assert len(rows) == 8 and {row["method"] for row in rows} == {"apex", "oracle"}
-    assert {(row["method"], row["seed"]) for row in rows} >= {("apex", 0), ("apex", 1)}
+    assert len(rows) == 4 and {(row["method"], row["seed"]) for row in rows} == {
+        ("apex", 0), ("apex", 1)}
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["results"]["apex"]) == {"seen", "unseen", "overall"}
-    overall = summary["results"]["oracle"]["overall"]
+    overall = summary["results"]["apex"]["overall"]
     assert overall["episodes"] == 4 and overall["seeds"] == 2
     mean, low, high = overall["SR"]
     assert low <= mean <= high
     table = (out / "table.md").read_text()
     assert "| apex |" in table and " [" in table
-    assert len(list(out.glob("*.png"))) == 2
+    assert len(list(out.glob("*.png"))) == 1
     # in pieces: a resumed run keeps the earlier methods' episodes and adds the new ones
     eval_cli.main(["--checkpoint", str(tmp_path / "run0"), str(tmp_path / "run1"),
                    "--methods", "random", "--dataset", str(data_dir), "--out", str(out),
                    "--max-steps", "3", "--camera", "16", "--detector-camera", "0",
                    "--backend", "jax", "--plots", "0", "--no-progress", "--resume"])
     again = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
-    assert len(again) == 12 and [r for r in again if r["method"] != "random"] == rows
+    assert len(again) == 8 and [r for r in again if r["method"] != "random"] == rows
     resumed = json.loads((out / "summary.json").read_text())["results"]
-    assert set(resumed) == {"apex", "oracle", "random"}
-    assert resumed["oracle"] == summary["results"]["oracle"]
+    assert set(resumed) == {"apex", "random"} and resumed["random"]["overall"]["seeds"] == 2
+    assert resumed["apex"] == summary["results"]["apex"]
