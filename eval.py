@@ -4,8 +4,8 @@
 
 Every task of the eval split (12 scenes x 10: 9 seen, 3 unseen) is flown once per method and
 seed for up to 200 decisions with online attraction (simulated CAP + SEG with their error
-models) and target grounding (`apex_jax.evaluation`). Policy methods run once per checkpoint
-(seed i flies checkpoint i); the other methods run --seeds times (at least once per
+models) and target grounding (`apex_jax.experiments.evaluation`). Policy methods run once per
+checkpoint (seed i flies checkpoint i); the other methods run --seeds times (at least once per
 checkpoint). Means come with 95 % bootstrap intervals over seeds and tasks. Writes under --out:
 episodes.jsonl (one row per method, seed and task), summary.json (seen / unseen / overall per
 method), table.md (the markdown tables printed last) and trajectory PNGs of the first --plots
@@ -25,12 +25,13 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from apex_jax import evaluation, metrics
-from apex_jax.env import AerialObjectNav, EnvConfig
-from apex_jax.geometry import Camera
+from apex_jax.agent.policy import load_policy
+from apex_jax.core.geometry import Camera
+from apex_jax.experiments import evaluation, metrics
+from apex_jax.experiments.training import DEFAULT_DATASET
 from apex_jax.sim import render
+from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.tasks import EVAL_CAMERA, build_dataset, load_dataset
-from apex_jax.training import DEFAULT_DATASET, load_policy
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -107,7 +108,7 @@ def record_from_rows(rows: list, env, tasks) -> metrics.EpisodeRecord:
 def plot_episodes(env, dataset, method, tasks, record, trajectories, out_dir, count):
     """Top-down pictures of the first `count` episodes: path, start, goal, distractors,
     estimate."""
-    from apex_jax.viz import plot_task, plt
+    from apex_jax.experiments.viz import plot_task, plt
 
     split = env.arrays.tasks
     for i, task in enumerate(tasks[:count]):

@@ -14,8 +14,8 @@ import argparse
 import dataclasses
 from pathlib import Path
 
+from apex_jax.experiments.training import DEFAULT_DATASET, TrainConfig, train
 from apex_jax.ppo.ppo import PPOConfig
-from apex_jax.training import DEFAULT_DATASET, TrainConfig, train
 
 
 def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:

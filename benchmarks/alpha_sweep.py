@@ -23,8 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import train as train_cli  # noqa: E402
-from apex_jax import evaluation, metrics, training  # noqa: E402
-from apex_jax.env import AerialObjectNav, EnvConfig  # noqa: E402
+from apex_jax.agent.policy import load_policy  # noqa: E402
+from apex_jax.experiments import evaluation, metrics, training  # noqa: E402
+from apex_jax.sim.env import AerialObjectNav, EnvConfig  # noqa: E402
 
 
 def main() -> None:
@@ -47,7 +48,7 @@ def main() -> None:
         run_dir = train_args.out / f"alpha_{alpha:g}"
         training.train(dataclasses.replace(base, alpha=alpha), run_dir, train_args.dataset,
                        progress=not train_args.no_progress)
-        policy, _ = training.load_policy(run_dir)
+        policy, _ = load_policy(run_dir)
         act, grounding = evaluation.method_actor("apex", env, policy)
         record, _, _ = evaluation.evaluate(env, act, tasks, jax.random.PRNGKey(0),
                                            dataclasses.replace(config, grounding=grounding),

@@ -28,7 +28,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from apex_jax.env import AerialObjectNav, EnvConfig  # noqa: E402
+from apex_jax.sim.env import AerialObjectNav, EnvConfig  # noqa: E402
 from apex_jax.sim.tasks import build_dataset, load_dataset  # noqa: E402
 from benchmarks.common import result_path  # noqa: E402
 

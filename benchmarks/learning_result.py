@@ -28,9 +28,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import train as train_cli  # noqa: E402
-from apex_jax import training  # noqa: E402
-from apex_jax.ppo import curriculum, losses  # noqa: E402
-from apex_jax.viz import plot_learning_curve  # noqa: E402
+from apex_jax.agent.policy import load_policy  # noqa: E402
+from apex_jax.experiments import curriculum, training  # noqa: E402
+from apex_jax.experiments.viz import plot_learning_curve  # noqa: E402
+from apex_jax.ppo import losses  # noqa: E402
 from benchmarks.common import result_path  # noqa: E402
 
 
@@ -83,7 +84,7 @@ def main() -> None:
     dataset, offline_attr = training.prepare_dataset(train_args.dataset, config.backend)
     full = training.make_env(dataset, offline_attr, config)
     env = curriculum.stage_env(full, 2, full.config.reward_params)
-    policy, meta = training.load_policy(train_args.out)
+    policy, meta = load_policy(train_args.out)
     tasks = jnp.tile(jnp.arange(env.num_tasks, dtype=jnp.int32), args.episodes)
     key = jax.random.PRNGKey(12345)
     steps = env.config.max_steps

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from apex_jax.ppo.policy import PolicyConfig, apply_policy, init_policy  # noqa: E402
+from apex_jax.agent.policy import PolicyConfig, apply_policy, init_policy  # noqa: E402
 from benchmarks.common import result_path, time_call  # noqa: E402
 
 ARCHITECTURES = {

@@ -1,4 +1,4 @@
-"""Throughput of `apex_jax.maps.update` (ray casting + the three map updates) per backend.
+"""Throughput of `apex_jax.core.maps.update` (ray casting + the three map updates) per backend.
 
 For each batch size and depth size on the default 40 x 40 x 10 map: env-updates/s, rays/s and
 voxel-steps/s of the jitted batched update (offline-attraction mode, as in training), compile
@@ -28,8 +28,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from apex_jax import geometry, maps  # noqa: E402
-from apex_jax.raycast import max_traversal_steps, walk_voxels  # noqa: E402
+from apex_jax.core import geometry, maps  # noqa: E402
+from apex_jax.core.raycast import max_traversal_steps, walk_voxels  # noqa: E402
 from benchmarks.common import result_path, time_call  # noqa: E402
 from tests import reference  # noqa: E402
 

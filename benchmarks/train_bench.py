@@ -25,8 +25,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from apex_jax import training  # noqa: E402
-from apex_jax.ppo import curriculum  # noqa: E402
+from apex_jax.experiments import curriculum, training  # noqa: E402
 from apex_jax.ppo.ppo import PPOConfig  # noqa: E402
 from benchmarks.common import result_path  # noqa: E402
 

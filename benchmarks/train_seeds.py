@@ -25,9 +25,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import train as train_cli  # noqa: E402
-from apex_jax import training  # noqa: E402
+from apex_jax.experiments import training  # noqa: E402
+from apex_jax.experiments.viz import plot_learning_curve  # noqa: E402
 from apex_jax.ppo import checkpoint  # noqa: E402
-from apex_jax.viz import plot_learning_curve  # noqa: E402
 from benchmarks.common import result_path  # noqa: E402
 
 

@@ -282,7 +282,7 @@ def map_update(
     offline_attr=None,
     tol: float = TOL,
 ) -> dict:
-    """Reference of `apex_jax.maps.update`, one pixel and one ray at a time.
+    """Reference of `apex_jax.core.maps.update`, one pixel and one ray at a time.
 
     `state` holds NumPy arrays attr, attr_depth, expl, obst. Returns a dict with
     - attr, attr_depth, obst: the updated maps (float64 / bool);

@@ -1,4 +1,4 @@
-"""Slow, independent reference of the evaluation metrics (`apex_jax.metrics`): one Python loop
+"""Slow, independent reference of the evaluation metrics (`experiments.metrics`): one Python loop
 over episodes, plain floats and `math`, no `apex_jax` import. Input: lists of per-episode dicts
 with the `EpisodeRecord` field names."""
 

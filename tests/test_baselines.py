@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from tiny import small_dataset
 
-from apex_jax import baselines
-from apex_jax.env import AerialObjectNav, EnvConfig
-from apex_jax.geometry import Camera, GridSpec
-from apex_jax.maps import MapState
+from apex_jax.agent import baselines
+from apex_jax.core.geometry import Camera, GridSpec
+from apex_jax.core.maps import MapState
+from apex_jax.sim.env import AerialObjectNav, EnvConfig
 
 GRID = GridSpec(shape=(16, 16, 8), voxel_size=5.0, origin=(-40.0, -40.0, -20.0))
 CAMERA = Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0)

@@ -50,7 +50,7 @@ def test_bad_checkpoints_give_clear_errors(runner, tmp_path):
 
 
 def test_stage_two_keeps_observation_statistics_and_resets_reward_scaling(runner):
-    from apex_jax.ppo.curriculum import begin_stage_two
+    from apex_jax.experiments.curriculum import begin_stage_two
 
     init, update_many = runner
     trained, _ = update_many(init(jax.random.PRNGKey(3)), 2)

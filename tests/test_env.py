@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from tiny import SPEC, TENT, ground_scene, hand_dataset, small_dataset, task_batch
 
-from apex_jax.env import AerialObjectNav, EnvConfig
-from apex_jax.geometry import Camera
+from apex_jax.core.geometry import Camera
 from apex_jax.sim import offline, scenes
+from apex_jax.sim.env import AerialObjectNav, EnvConfig
 
 CAMERA = Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0)
 CONFIG = EnvConfig(camera=CAMERA)
@@ -222,8 +222,8 @@ def test_online_attraction_scores_observed_voxels(dataset):
 
 
 def test_curriculum_stage_one_drops_attraction_and_success_rewards(dataset):
-    from apex_jax.ppo import curriculum
-    from apex_jax.rewards import RewardParams
+    from apex_jax.core.rewards import RewardParams
+    from apex_jax.experiments import curriculum
 
     target = (39.9, 48.0, 8.0)  # reached by the first forward move
     env = make_env(hand(ground_scene(), (20.0, 48.0, 8.0), 0.0, target))

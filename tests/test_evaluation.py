@@ -1,10 +1,9 @@
-"""Evaluation runner (`apex_jax.evaluation`) on hand-built scenes, and `eval.py` end to end on a
-small suite."""
+"""Evaluation runner (`apex_jax.experiments.evaluation`) on hand-built scenes, and `eval.py` end
+to end on a small suite."""
 
 from __future__ import annotations
 
 import json
-import types
 
 import jax
 import jax.numpy as jnp
@@ -13,14 +12,15 @@ import pytest
 from tiny import SPEC, TASKS, TENT, ground_scene, hand_dataset, task_batch
 
 import eval as eval_cli
-from apex_jax import evaluation, metrics
 from apex_jax.agent.grounding import DetectorParams
-from apex_jax.env import AerialObjectNav, EnvConfig
-from apex_jax.geometry import Camera
+from apex_jax.agent.policy import save_policy
+from apex_jax.core.geometry import Camera
+from apex_jax.experiments import evaluation, metrics
+from apex_jax.experiments.training import policy_config
 from apex_jax.sim import offline
+from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.scenes import COLOURS
 from apex_jax.sim.tasks import build_dataset
-from apex_jax.training import TrainConfig, policy_config, save_policy
 
 FORWARD, LEFT = 0, 1
 CAMERA = Camera(width=32, height=32, fov_deg=90.0, max_depth=100.0)
@@ -167,15 +167,15 @@ def test_eval_cli_over_seeds_with_intervals(tmp_path):
     offline.save_offline_maps(data_dir, "train", np.zeros((1, 40, 40, 10)),
                               offline.CoverageConfig())
     env = AerialObjectNav(data, "eval", EnvConfig(camera=CAMERA), allow_empty_attraction=True)
+    from apex_jax.agent.policy import init_policy
     from apex_jax.ppo import normalize
-    from apex_jax.ppo.policy import init_policy
 
     policy = policy_config(env)
     obs = env.reset(jax.random.PRNGKey(0)).obs
     for seed in (0, 1):
-        state = types.SimpleNamespace(params=init_policy(jax.random.PRNGKey(seed), policy),
-                                      obs_stats=normalize.stats_init(obs), update=0)
-        save_policy(tmp_path / f"run{seed}" / "policy.npz", state, policy, TrainConfig())
+        save_policy(tmp_path / f"run{seed}" / "policy.npz",
+                    init_policy(jax.random.PRNGKey(seed), policy), normalize.stats_init(obs),
+                    policy, normalize_obs=True)
     out = tmp_path / "eval"
     eval_cli.main(["--checkpoint", str(tmp_path / "run0"), str(tmp_path / "run1"),
                    "--methods", "apex", "--dataset", str(data_dir),

@@ -12,7 +12,7 @@ import reference as ref
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from apex_jax.geometry import (
+from apex_jax.core.geometry import (
     Camera,
     GridSpec,
     backproject,

@@ -21,7 +21,7 @@ import reference_grounding as ref
 
 from apex_jax.agent import grounding as gd
 from apex_jax.agent.grounding import Detection, DetectorParams, candidates, detect
-from apex_jax.geometry import Camera, GridSpec, body_to_world_rotation, make_pose
+from apex_jax.core.geometry import Camera, GridSpec, body_to_world_rotation, make_pose
 from apex_jax.sim.render import build_accel, render
 from apex_jax.sim.scenes import CLASSES, COLOURS, class_id
 

@@ -15,10 +15,10 @@ from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from tiny import small_dataset
 
-from apex_jax.env import AerialObjectNav, EnvConfig
-from apex_jax.geometry import Camera
-from apex_jax.gym import ENV_ID, ApexEnv, ApexVectorEnv, make_env, make_vector_env
+from apex_jax.core.geometry import Camera
 from apex_jax.sim import offline
+from apex_jax.sim.env import AerialObjectNav, EnvConfig
+from apex_jax.sim.gym import ENV_ID, ApexEnv, ApexVectorEnv, make_env, make_vector_env
 from apex_jax.sim.tasks import save_dataset
 
 CAMERA = Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0)
@@ -161,7 +161,7 @@ def test_seeded_reset_is_reproducible_and_matches_the_raw_env(vec, single):
 
 def test_registration_and_factories(dataset, tmp_path):
     assert ENV_ID in gymnasium.registry
-    assert gymnasium.spec(ENV_ID).vector_entry_point == "apex_jax.gym:make_vector_env"
+    assert gymnasium.spec(ENV_ID).vector_entry_point == "apex_jax.sim.gym:make_vector_env"
     env = gymnasium.make(ENV_ID, dataset=dataset, **KWARGS)
     obs, _ = env.reset(seed=0)
     assert obs in env.observation_space

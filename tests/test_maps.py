@@ -1,4 +1,4 @@
-"""The three maps (`apex_jax.maps`, paper eq. 1-4 and 8) and the egocentric crops, against the
+"""The three maps (`apex_jax.core.maps`, paper eq. 1-4 and 8) and the egocentric crops, against the
 loop references in `reference.py`, hand-built cases, and invariants over successive updates.
 
 Comparisons tolerate only what float32 rounding can change: voxels whose obstacle/attraction
@@ -19,9 +19,9 @@ import reference as ref
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from apex_jax import maps
-from apex_jax.geometry import Camera, GridSpec, Pose, make_pose
-from apex_jax.maps import CropSpec, MapParams, MapState, crop, init, update, update_batch
+from apex_jax.core import maps
+from apex_jax.core.geometry import Camera, GridSpec, Pose, make_pose
+from apex_jax.core.maps import CropSpec, MapParams, MapState, crop, init, update, update_batch
 
 # 50 x 50 x 25 m at 5 m; the camera's max_depth (30 m) is below max_range (35 m) so that
 # no-return rays end at max_depth inside the range on the image centre, while far hits towards

@@ -1,4 +1,4 @@
-"""Evaluation metrics (`apex_jax.metrics`) on hand-computed episodes, against the episode loop of
+"""Evaluation metrics (`experiments.metrics`) on hand-computed episodes, against the episode loop of
 `reference_metrics.py` on random consistent records, and on inconsistent or malformed records."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import reference_metrics as ref
 
-from apex_jax.metrics import (
+from apex_jax.experiments.metrics import (
     EpisodeRecord,
     check_record,
     is_success,
@@ -206,7 +206,7 @@ def test_bad_mask_and_record_type():
 
 
 def test_bootstrap_interval_over_seeds_and_tasks():
-    from apex_jax.metrics import interval
+    from apex_jax.experiments.metrics import interval
 
     rng = np.random.default_rng(3)
     constant = np.full((3, 50), 40.0)
@@ -227,7 +227,7 @@ def test_bootstrap_interval_over_seeds_and_tasks():
 
 
 def test_summarize_seeds_means_and_groups():
-    from apex_jax.metrics import episode_values, summarize_seeds
+    from apex_jax.experiments.metrics import episode_values, summarize_seeds
 
     rng = np.random.default_rng(4)
     records = [_random_record(rng, 12) for _ in range(3)]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import reference_routes as ref
 
-from apex_jax.geometry import GridSpec
+from apex_jax.core.geometry import GridSpec
 from apex_jax.sim import motion, oracle, render, scenes
 
 GRID = GridSpec(shape=(12, 12, 6), voxel_size=5.0, origin=(-30.0, -30.0, -15.0))

@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from apex_jax.ppo import losses, policy
+from apex_jax.agent import policy
+from apex_jax.ppo import losses
 
 # NumPy randomness for the inputs: eager jax.random calls each compile and cost time on CPU.
 

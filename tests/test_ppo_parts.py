@@ -9,7 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from apex_jax.ppo import adam, nn, policy
+from apex_jax.agent import policy
+from apex_jax.ppo import adam, nn
 
 # ---------------------------------------------------------------------------------------------
 # nn (calls are jitted or shape-only: eager op-by-op dispatch compiles every op and is slow)
@@ -303,8 +304,8 @@ def test_policy_grad_jits(params):
 
 
 def test_config_defaults_match_env_crops():
-    # apex_jax.env (SELF_STATE_SIZE = 6, Discrete(6)) is slow to import; its crops come from here
-    from apex_jax.maps import CropSpec
+    # sim.env (SELF_STATE_SIZE = 6, Discrete(6)) is slow to import; its crops come from here
+    from apex_jax.core.maps import CropSpec
 
     spec = CropSpec()
     assert CONFIG.attr_shape == CONFIG.expl_shape == (

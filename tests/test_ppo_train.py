@@ -20,7 +20,7 @@ LENGTH, MAX_STEPS = 6, 20
 class Corridor:
     """Start in cell 0 of a corridor; action 1 moves right, 0 left. Reaching the last cell
     terminates with +1; each step costs 0.01; episodes truncate after MAX_STEPS. Optimal return
-    1 - 0.01 * (LENGTH - 1) = 0.95. Follows apex_jax.env's auto-reset and info conventions."""
+    1 - 0.01 * (LENGTH - 1) = 0.95. Follows apex_jax.sim.env's auto-reset and info conventions."""
 
     action_size = 2
 
@@ -64,7 +64,7 @@ def apply_mlp(params, obs):
 def test_ppo_solves_the_corridor():
     config = PPOConfig(num_envs=16, num_steps=32, num_updates=30, num_epochs=4,
                        num_minibatches=4, lr=3e-3, entropy_coef=0.01)
-    _, _, train = make_train(config, Corridor(), init_mlp, apply_mlp)
+    train = make_train(config, Corridor(), init_mlp, apply_mlp).train
     start = time.perf_counter()
     state, metrics = jax.jit(train)(jax.random.PRNGKey(0))
     jax.block_until_ready(metrics)

@@ -1,4 +1,4 @@
-"""Voxel traversal (`apex_jax.raycast.traverse`) against a brute-force reference.
+"""Voxel traversal (`apex_jax.core.raycast.traverse`) against a brute-force reference.
 
 For every segment the reference tests every voxel of a small grid with an exact slab test
 (`reference.segment_sets`) and densely samples the segment (`reference.sampled_voxels`). The
@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 import reference as ref
 
-from apex_jax.geometry import GridSpec
-from apex_jax.raycast import max_traversal_steps, traverse
+from apex_jax.core.geometry import GridSpec
+from apex_jax.core.raycast import max_traversal_steps, traverse
 
 # Voxel size a power of two and an integer origin: grid coordinates of integer / quarter-integer
 # grid points are exact in float32, so exact ties (edges, corners, faces) really are ties.

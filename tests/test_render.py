@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import reference_render as ref
 
-from apex_jax.geometry import Camera, GridSpec, make_pose
+from apex_jax.core.geometry import Camera, GridSpec, make_pose
 from apex_jax.sim import render as render_mod
 from apex_jax.sim.render import (
     RenderParams,

@@ -1,4 +1,4 @@
-"""Rewards (`apex_jax.rewards`, paper eq. 5-7) against hand-computed cases and loop references,
+"""Rewards (`apex_jax.core.rewards`, paper eq. 5-7) against hand-computed cases and loop references,
 and the end-to-end wiring with a real map update (attraction after, exploration before)."""
 
 from __future__ import annotations
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import reference as ref
 
-from apex_jax.geometry import Camera, GridSpec, make_pose
-from apex_jax.maps import MapParams, UpdateInfo, init, update
-from apex_jax.rewards import (
+from apex_jax.core.geometry import Camera, GridSpec, make_pose
+from apex_jax.core.maps import MapParams, UpdateInfo, init, update
+from apex_jax.core.rewards import (
     RewardParams,
     attraction_reward,
     exploration_reward,

@@ -8,7 +8,7 @@ import functools
 import numpy as np
 import pytest
 
-from apex_jax.geometry import GridSpec
+from apex_jax.core.geometry import GridSpec
 from apex_jax.sim import scenes
 from apex_jax.sim.scenes import (
     CLASSES,

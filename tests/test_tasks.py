@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 from tiny import SPEC, TASKS, small_dataset
 
-from apex_jax.env import AerialObjectNav, EnvConfig
 from apex_jax.sim import render, scenes, tasks, visibility
+from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.scenes import CLASSES, COLOURS, TARGETS, build_scene, class_id
+from apex_jax.sim.tasks import __main__ as tasks_cli
 from apex_jax.sim.tasks import load_dataset, save_dataset
 
 
@@ -318,15 +319,15 @@ def test_bad_datasets(saved, tmp_path):
 
 def test_cli(tmp_path, capsys):
     out = tmp_path / "cli"
-    rc = tasks.main(["build", str(out), "--seed", "2", "--shape", "96", "96", "40",
+    rc = tasks_cli.main(["build", str(out), "--seed", "2", "--shape", "96", "96", "40",
                      "--num-train-scenes", "2", "--tasks-per-train-scene", "1",
                      "--num-unseen-scenes", "1", "--tasks-per-eval-scene", "1", "-q"])
     assert rc == 0 and "wrote" in capsys.readouterr().out
     ds = load_dataset(out)
     assert ds.train_tasks.num_tasks == 2 and ds.eval_tasks.num_tasks == 3 and ds.seed == 2
-    assert tasks.main(["info", str(out)]) == 0
+    assert tasks_cli.main(["info", str(out)]) == 0
     assert "3 scenes" in capsys.readouterr().out
-    assert tasks.main(["info", str(tmp_path / "missing")]) == 1
+    assert tasks_cli.main(["info", str(tmp_path / "missing")]) == 1
     assert "does not exist" in capsys.readouterr().err
 
 
@@ -336,7 +337,7 @@ def test_stats_cli_reports_the_difficulty(tmp_path, capsys):
     data = small_dataset(seed=2, train_scenes=1, train_tasks=1, unseen_scenes=1, eval_tasks=1)
     save_dataset(data, tmp_path / "data")
     out = tmp_path / "stats.json"
-    assert tasks.main(["stats", str(tmp_path / "data"), "--camera", "16", "--detector-camera",
+    assert tasks_cli.main(["stats", str(tmp_path / "data"), "--camera", "16", "--detector-camera",
                        "32", "--max-steps", "4", "--splits", "eval", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "goal visible at the start: 0 tasks in the start frame, 0 in any heading" in text

@@ -1,4 +1,4 @@
-"""The two-stage training run (`apex_jax.training`, `train.py`) on a tiny dataset: logs, stage
+"""The two-stage training run (`experiments.training`, `train.py`) on a tiny dataset: logs, stage
 switch, checkpoints, bit-exact resume, config mismatch errors and the exported policy."""
 
 from __future__ import annotations
@@ -12,12 +12,13 @@ import pytest
 from tiny import SPEC, TASKS
 
 import train as train_cli
-from apex_jax.env import EnvConfig
-from apex_jax.geometry import Camera, GridSpec
+from apex_jax.agent.policy import load_policy
+from apex_jax.core.geometry import Camera, GridSpec
+from apex_jax.experiments.training import TrainConfig, train
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import offline
+from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.tasks import build_dataset
-from apex_jax.training import TrainConfig, load_policy, train
 
 ENV = EnvConfig(camera=Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0), max_steps=6)
 CONFIG = TrainConfig(total_steps=64, stage1_steps=32, backend="jax", checkpoint_every=1,

@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from apex_jax import maps
-from apex_jax.geometry import Camera, GridSpec, make_pose
-from apex_jax.raycast import max_traversal_steps, visible_mask
+from apex_jax.core import maps
+from apex_jax.core.geometry import Camera, GridSpec, make_pose
+from apex_jax.core.raycast import max_traversal_steps, visible_mask
 
 pytest.importorskip("warp")
 

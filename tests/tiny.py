@@ -8,7 +8,7 @@ import functools
 
 import numpy as np
 
-from apex_jax.geometry import Camera
+from apex_jax.core.geometry import Camera
 from apex_jax.sim import scenes
 from apex_jax.sim.tasks import Dataset, TaskBatch, TaskConfig, make_dataset
 

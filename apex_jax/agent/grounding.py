@@ -47,8 +47,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apex_jax.checks import as_array, check_array
-from apex_jax.geometry import (
+from apex_jax.core.checks import as_array, check_array
+from apex_jax.core.geometry import (
     Camera,
     Pose,
     body_to_world_rotation,

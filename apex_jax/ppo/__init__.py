@@ -1,4 +1,4 @@
-"""Pure-JAX PPO learner for APEX (see DESIGN.md, "Learner").
+"""Pure-JAX PPO learner for APEX (docs/architecture.md, "Learner").
 
 No optax, no flax modules: parameters are plain pytrees (dicts and lists of arrays) and every
 layer is an ``init``/``apply`` pair of pure functions.
@@ -6,5 +6,8 @@ layer is an ``init``/``apply`` pair of pure functions.
 Modules:
     nn      -- orthogonal initialiser, dense and NCHW conv layers, activations.
     adam    -- Adam (Kingma & Ba, with bias correction), global-norm clipping, linear schedule.
-    policy  -- the paper's actor-critic network (three map CNNs + self state, actor/critic MLPs).
+    losses  -- GAE and the clipped PPO objective.
+    normalize -- running observation / reward normalisers.
+    ppo     -- `make_train`: rollout, GAE, epochs and minibatches as scans.
+    checkpoint -- atomic save / load of train states.
 """

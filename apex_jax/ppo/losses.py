@@ -4,7 +4,7 @@ Everything is a pure, jittable function of arrays (no optax / flax / distrax).
 
 Categorical helpers take logits f32[..., A] (unnormalised; log_softmax keeps them stable).
 
-`gae` follows the environment's done-handling (`apex_jax.env`): `done = terminated | truncated`,
+`gae` follows the environment's done-handling (`apex_jax.sim.env`): `done = terminated | truncated`,
 the environment auto-resets inside `step`, and `info["final_obs"]` holds the finished episode's
 last observation. The learner therefore passes `next_values[t]` = V(final_obs) where the episode
 ended at step t and V(s_{t+1}) otherwise; termination cuts the bootstrap, truncation bootstraps

@@ -1,14 +1,15 @@
 """PPO (Schulman et al. 2017) as one pure `train(key)`, shaped like PureJaxRL.
 
-`make_train(config, env, init_fn, apply_fn)` returns `train(key) -> (TrainState, metrics)`.
+`make_train(config, env, init_fn, apply_fn)` returns a `Learner` whose `train(key) -> (TrainState,
+metrics)` runs the whole schedule.
 Inside, everything is `lax.scan`: updates over rollouts of `num_steps` vectorised env steps,
 then `num_epochs` passes of `num_minibatches` shuffled minibatches. Metrics come back once per
 update (means over the rollout), never per step.
 
-Environments follow the brax API of `apex_jax.env`: `reset(key) -> State`, `step(state, action)
--> State` with auto-reset inside `step`, `done` = termination or truncation, `info["truncation"]`
-and `info["final_obs"]` (the finished episode's last observation). Truncated steps bootstrap
-through V(final_obs); terminated ones do not (`losses.gae`).
+Environments follow the brax API (as `apex_jax.sim.env` does): `reset(key) -> State`, `step(state,
+action) -> State` with auto-reset inside `step`, `done` = termination or truncation,
+`info["truncation"]` and `info["final_obs"]` (the finished episode's last observation). Truncated
+steps bootstrap through V(final_obs); terminated ones do not (`losses.gae`).
 """
 
 from __future__ import annotations
@@ -113,13 +114,20 @@ class Transition(NamedTuple):
     truncated: jax.Array
 
 
-def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable):
-    """Build `train(key)` and `init(key)` for `env` (a brax-style env; see module docstring).
+class Learner(NamedTuple):
+    """`make_train`'s pure, jittable functions. init(key) -> TrainState; update_many(state,
+    num_updates) -> (state, metrics per update); train(key) = update_many(init(key),
+    config.num_updates)."""
+
+    init: Callable
+    update_many: Callable
+    train: Callable
+
+
+def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable) -> Learner:
+    """The learner for `env` (a brax-style env; see module docstring): a `Learner`.
 
     init_fn(key) -> params; apply_fn(params, obs) -> (logits f32[B, A], value f32[B]) on a batch.
-    Returns (init, update_many) where init(key) -> TrainState and
-    update_many(state, num_updates) -> (state, metrics per update), plus a convenience
-    train(key) = update_many(init(key), config.num_updates), all pure and jittable.
     """
     batch = config.num_envs * config.num_steps
     minibatch = batch // config.num_minibatches
@@ -240,4 +248,4 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable):
     def train(key):
         return update_many(init(key), config.num_updates)
 
-    return init, update_many, train
+    return Learner(init, update_many, train)

@@ -5,12 +5,12 @@ environment (`env.AerialObjectNav.step`), the evaluation runner's straight fligh
 offline route planner (`sim.oracle`).
 
 Action sets: each action is (forward m, left m, up m, turn rad) in the body frame of the pose it
-starts from. APEX's Discrete(6) (facts file, "Environment"): forward 10 m, turn left / right
+starts from. APEX's Discrete(6) (the authors' code): forward 10 m, turn left / right
 90 deg, turn 180 deg, ascend 5 m, descend 5 m; headings stay cardinal. UAV-ON's fixed mode: 5 m
 horizontal, 2 m vertical, 15 deg turns, and stop.
 
-Collision (DESIGN.md, "Motion"): the UAV is a cube of half-size `drone_radius`; a move is swept
-in samples along its segment and is blocked when a solid voxel lies within
+Collision (docs/architecture.md, "Simulator"): the UAV is a cube of half-size `drone_radius`;
+a move is swept in samples along its segment and is blocked when a solid voxel lies within
 ceil(drone_radius / voxel) voxels (Chebyshev) of a sample's voxel, read from channel 0 of the
 render acceleration structure (`sim.render.build_accel`: the capped 3D Chebyshev distance to the
 nearest solid voxel). Samples outside the scene are clear (leaving the map is judged apart).
@@ -23,7 +23,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from apex_jax.geometry import GridSpec, world_to_grid
+from apex_jax.core.geometry import GridSpec, world_to_grid
 
 APEX_ACTIONS = ("forward", "turn_left", "turn_right", "turn_around", "ascend", "descend")
 _APEX_MOVES = ((10.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, math.pi / 2), (0.0, 0.0, 0.0, -math.pi / 2),

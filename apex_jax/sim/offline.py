@@ -25,8 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apex_jax import maps
-from apex_jax.geometry import Camera, GridSpec, Pose
+from apex_jax.core import maps
+from apex_jax.core.geometry import Camera, GridSpec, Pose
 from apex_jax.sim import relevance, render, scenes
 from apex_jax.sim.tasks import Dataset, load_dataset
 

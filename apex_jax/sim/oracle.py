@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apex_jax.geometry import GridSpec
+from apex_jax.core.geometry import GridSpec
 from apex_jax.sim import motion
 
 _FORWARD, _LEFT, _RIGHT, _AROUND, _UP, _DOWN = range(6)

@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apex_jax.checks import as_array, check_array
+from apex_jax.core.checks import as_array, check_array
 from apex_jax.sim.scenes import CLASSES, COLOURS, TARGETS, class_id
 
 DEFAULT_RELEVANCE = 0.1

@@ -4,7 +4,7 @@ A scene is a label grid `labels u8[X, Y, Z]` (class id per voxel, 0 = air, anyth
 on a `GridSpec` (scene frame = world frame: x east, y north, z up). Per pixel, the ray of
 `geometry.pixel_rays` rotated by the pose is marched through the grid and the renderer returns
 the **planar** depth (along the optical axis, as AirSim's DepthPlanar) of the point where the ray
-enters the first solid voxel, and that voxel's label (DESIGN.md, "Simulator").
+enters the first solid voxel, and that voxel's label (docs/architecture.md, "Simulator").
 
 Conventions of the output:
 - no return (nothing solid within `camera.max_depth`, or the ray leaves the scene box): depth is
@@ -53,16 +53,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apex_jax.geometry import (
+from apex_jax.core.geometry import (
     Camera,
     GridSpec,
     Pose,
     body_to_world_rotation,
+    grid_box_interval,
     pixel_rays,
     pose_is_finite,
     world_to_grid,
 )
-from apex_jax.raycast import grid_box_interval
 
 BACKENDS = ("jax", "warp")
 
@@ -365,7 +365,7 @@ def _render_indexed_impl(scene_labels, scene_accel, scene_instances, scene_index
                          grid, params, count):
     start = start_rays(pose, camera, grid)
     if params.backend == "warp":
-        from apex_jax.backends import warp_render
+        from apex_jax.core.backends import warp_render
 
         depth, label, voxel, its = warp_render.march(
             scene_labels, scene_accel, scene_index, start, grid, camera.max_depth, params

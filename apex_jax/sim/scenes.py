@@ -1,8 +1,8 @@
 """Deterministic procedural worlds: the project's class table and uint8 label grids.
 
-Scene frame (DESIGN.md conventions): right-handed, metres, x east, y north, z up, origin (0, 0, 0)
-at the scene's low corner; voxel (i, j, k) covers [i s, (i + 1) s) x [j s, (j + 1) s) x
-[k s, (k + 1) s) with s = `SceneSpec.voxel_size` (`grid(spec)` is the matching `GridSpec`).
+Scene frame (docs/architecture.md, "Conventions"): right-handed, metres, x east, y north, z up,
+origin (0, 0, 0) at the scene's low corner; voxel (i, j, k) covers [i s, (i + 1) s) x [j s, (j + 1)
+s) x [k s, (k + 1) s) with s = `SceneSpec.voxel_size` (`grid(spec)` is the matching `GridSpec`).
 A label grid is `uint8[X, Y, Z]`; label 0 is air (empty space), any other label is a solid voxel
 of class `CLASSES[label]`. The bottom `SceneSpec.ground_layers` layers are ground (the surface
 class of each column repeated downwards: grass, road, water, a pool, ...), so the ground surface
@@ -44,7 +44,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from apex_jax.geometry import GridSpec
+from apex_jax.core.geometry import GridSpec
 
 # --------------------------------------------------------------------------------------------
 # Class table

@@ -13,7 +13,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from apex_jax.geometry import Camera, GridSpec, make_pose
+from apex_jax.core.geometry import Camera, GridSpec, make_pose
 from apex_jax.sim import render
 
 

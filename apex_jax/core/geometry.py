@@ -1,9 +1,9 @@
 """Camera, pose and voxel-grid geometry: the paper's Reconstruction Projector (RP, section 3.3).
 
-Conventions (DESIGN.md): world frame right-handed, metres, x east, y north, z up. The body frame
-is x forward, y left, z up; the camera's optical axis is the body's +x. Image pixel (v, u) is row
-v (down) and column u (right); pixel centres sit at (u + 0.5, v + 0.5). Depth is planar (along the
-optical axis), as AirSim's DepthPlanar.
+Conventions (docs/architecture.md): world frame right-handed, metres, x east, y north, z up. The
+body frame is x forward, y left, z up; the camera's optical axis is the body's +x. Image pixel (v,
+u) is row v (down) and column u (right); pixel centres sit at (u + 0.5, v + 0.5). Depth is planar
+(along the optical axis), as AirSim's DepthPlanar.
 
 Everything here is a pure function of arrays that works for one camera; batch with `jax.vmap`.
 """
@@ -90,7 +90,7 @@ class GridSpec:
 
 
 def intrinsics(camera: Camera) -> tuple[float, float, float, float]:
-    """(fx, fy, cx, cy) in pixels for the pinhole model of DESIGN.md."""
+    """(fx, fy, cx, cy) in pixels for the pinhole model of docs/architecture.md."""
     cx, cy = camera.principal_point
     return camera.focal, camera.focal, cx, cy
 
@@ -195,3 +195,28 @@ def ravel_voxel(ijk: jax.Array, grid: GridSpec) -> jax.Array:
     """Flat index i32[...] of voxel ijk i32[..., 3] in a C-ordered [X, Y, Z] array."""
     _, ny, nz = grid.shape
     return (ijk[..., 0] * ny + ijk[..., 1]) * nz + ijk[..., 2]
+
+
+def segment_in_grid(origins: jax.Array, ends: jax.Array, grid: GridSpec):
+    """(start, direction) of segments in continuous grid coordinates, f32[..., 3] each.
+
+    The direction is scaled from the world difference, not taken as a difference of converted
+    points: compilers may fuse the two conversions differently (FMA contraction), which would
+    give an axis-aligned segment a tiny spurious slope.
+    """
+    return world_to_grid(origins, grid), (ends - origins) / grid.voxel_size
+
+
+def grid_box_interval(p0: jax.Array, d: jax.Array, grid: GridSpec) -> tuple[jax.Array, jax.Array]:
+    """Slab test: the parameters (t_lo, t_hi) f32[...] between which p0 + t d (grid coordinates,
+    f32[..., 3]) lies inside the grid box [0, shape]; empty when t_lo > t_hi. An axis the ray
+    does not move along admits every t (p0 inside that slab) or none."""
+    size = jnp.asarray(grid.shape, jnp.float32)
+    moving = d != 0
+    safe_d = jnp.where(moving, d, 1.0)
+    t_a = (0.0 - p0) / safe_d
+    t_b = (size - p0) / safe_d
+    in_slab = (p0 >= 0) & (p0 <= size)
+    t_lo = jnp.where(moving, jnp.minimum(t_a, t_b), jnp.where(in_slab, -jnp.inf, jnp.inf))
+    t_hi = jnp.where(moving, jnp.maximum(t_a, t_b), jnp.where(in_slab, jnp.inf, -jnp.inf))
+    return jnp.max(t_lo, axis=-1), jnp.min(t_hi, axis=-1)

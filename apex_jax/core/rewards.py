@@ -13,7 +13,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from apex_jax.maps import UpdateInfo
+from apex_jax.core.maps import UpdateInfo
 
 
 @dataclasses.dataclass(frozen=True)

@@ -23,14 +23,20 @@ kernels are orthogonal(sqrt 2), biases zero (PureJaxRL / SB3 `ortho_init`).
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.tree_util import Partial
 
-from apex_jax.ppo import nn
+from apex_jax.ppo import checkpoint, nn, normalize
 
 MAPS = ("attr", "expl", "obst")
 
@@ -213,3 +219,45 @@ def apply_policy(params: dict, obs: dict, config: PolicyConfig = PolicyConfig()
 def num_params(params: dict) -> int:
     """Total number of scalars in a parameter pytree."""
     return sum(math.prod(x.shape) for x in jax.tree_util.tree_leaves(params))
+
+
+def save_policy(path, params, obs_stats, policy: PolicyConfig, normalize_obs: bool,
+                **meta) -> Path:
+    """The deployable part of a run (params + observation statistics, `ppo.checkpoint` format)
+    that evaluation loads without rebuilding the training env's state. meta: JSON-able facts
+    saved beside them (the run's update and configuration)."""
+    return checkpoint.save(path, (params, obs_stats),
+                           {"policy": dataclasses.asdict(policy), "normalize_obs": normalize_obs,
+                            **meta})
+
+
+@functools.cache
+def _saved_apply(policy: PolicyConfig, normalize_obs: bool) -> Callable:
+    """apply(params, obs_stats, obs) of a saved policy; one function per configuration, so that
+    policies of the same network share compiled code (`jax.tree_util.Partial` treedefs)."""
+
+    def apply(params, obs_stats, obs):
+        obs = normalize.normalize(obs_stats, obs) if normalize_obs else obs
+        return apply_policy(params, obs, policy)
+
+    return apply
+
+
+def load_policy(run_dir) -> tuple[Callable, dict]:
+    """act(obs) -> (logits f32[B, A], value f32[B]) from `run_dir/policy.npz`, with the run's
+    observation normalisation applied (as in training), and the saved meta. act is a
+    `jax.tree_util.Partial` whose leaves are the parameters: pass it into jitted functions as
+    an argument and policies of the same network compile once."""
+    path = Path(run_dir) / "policy.npz"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no trained policy (run train.py --out {run_dir})")
+    meta = checkpoint.read_meta(path)
+    fields = {name: tuple(v) if isinstance(v, list) else v for name, v in meta["policy"].items()}
+    policy = PolicyConfig(**fields)
+    example = {"attr": np.zeros(policy.attr_shape, np.float32),
+               "expl": np.zeros(policy.expl_shape, np.float32),
+               "obst": np.zeros(policy.obst_shape, np.float32),
+               "state": np.zeros(policy.state_size, np.float32)}
+    like = (init_policy(jax.random.PRNGKey(0), policy), normalize.stats_init(example))
+    (params, obs_stats), meta = checkpoint.load(path, like)
+    return Partial(_saved_apply(policy, bool(meta["normalize_obs"])), params, obs_stats), meta

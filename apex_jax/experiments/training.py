@@ -12,7 +12,7 @@ curriculum stage, draws the progress bar, writes metrics (JSONL, CSV, TensorBoar
     tb/                 TensorBoard events
     learning_curve.png  episode return and success rate over env steps, stage boundary marked
 
-The curriculum follows the authors (facts file, "Reward"): stage 1 trains exploration + safety
+The curriculum follows the authors (their code): stage 1 trains exploration + safety
 (no attraction, no success reward) for `stage1_steps`, stage 2 the full reward with `alpha`; the
 observation normaliser carries over and the reward normaliser is reset (`ppo.curriculum`).
 """
@@ -31,14 +31,14 @@ from pathlib import Path
 
 import jax
 import numpy as np
-from jax.tree_util import Partial
 
-from apex_jax import maps
-from apex_jax.env import AerialObjectNav, EnvConfig
-from apex_jax.ppo import checkpoint, curriculum, normalize
-from apex_jax.ppo.policy import PolicyConfig, apply_policy, init_policy
+from apex_jax.agent.policy import PolicyConfig, apply_policy, init_policy, save_policy
+from apex_jax.core import maps
+from apex_jax.experiments import curriculum
+from apex_jax.ppo import checkpoint
 from apex_jax.ppo.ppo import PPOConfig, TrainState, make_train
 from apex_jax.sim import offline, render
+from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.tasks import build_dataset, load_dataset
 
 DEFAULT_DATASET = Path("data/apex")
@@ -155,10 +155,10 @@ def compile_stage(ppo: PPOConfig, policy: PolicyConfig):
         return apply_policy(params, obs, policy)
 
     def update(env, state):
-        return make_train(ppo, env, init_fn, apply_fn)[1](state, 1)
+        return make_train(ppo, env, init_fn, apply_fn).update_many(state, 1)
 
     def init(env, key):
-        return make_train(ppo, env, init_fn, apply_fn)[0](key)
+        return make_train(ppo, env, init_fn, apply_fn).init(key)
 
     return jax.jit(update), jax.jit(init)
 
@@ -281,51 +281,13 @@ def train(config: TrainConfig, out_dir, dataset_dir=DEFAULT_DATASET, resume: boo
                 checkpoint.save(ckpt_path, state, {"stage": stage, "update": update + 1,
                                                    "env_steps": row["env_steps"],
                                                    "config": config.to_json()})
-                save_policy(out_dir / "policy.npz", state, policy, config)
+                save_policy(out_dir / "policy.npz", state.params, state.obs_stats, policy,
+                            config.ppo.normalize_obs, update=int(state.update),
+                            config=config.to_json())
     finally:
         bar.close()
         metrics_log.close()
     if metrics_log.rows:
-        from apex_jax.viz import plot_learning_curve
+        from apex_jax.experiments.viz import plot_learning_curve
         plot_learning_curve(metrics_log.rows, out_dir / "learning_curve.png")
     return state, metrics_log.rows
-
-
-def save_policy(path, state: TrainState, policy: PolicyConfig, config: TrainConfig) -> Path:
-    """The deployable part of a run (params + observation statistics) beside the checkpoint, so
-    that evaluation can load it without rebuilding the training env's state."""
-    meta = {"policy": dataclasses.asdict(policy), "normalize_obs": config.ppo.normalize_obs,
-            "update": int(state.update), "config": config.to_json()}
-    return checkpoint.save(path, (state.params, state.obs_stats), meta)
-
-
-@functools.cache
-def _saved_apply(policy: PolicyConfig, normalize_obs: bool) -> Callable:
-    """apply(params, obs_stats, obs) of a saved policy; one function per configuration, so that
-    policies of the same network share compiled code (`jax.tree_util.Partial` treedefs)."""
-
-    def apply(params, obs_stats, obs):
-        obs = normalize.normalize(obs_stats, obs) if normalize_obs else obs
-        return apply_policy(params, obs, policy)
-
-    return apply
-
-
-def load_policy(run_dir) -> tuple[Callable, dict]:
-    """act(obs) -> (logits f32[B, A], value f32[B]) from `run_dir/policy.npz`, with the run's
-    observation normalisation applied (as in training), and the saved meta. act is a
-    `jax.tree_util.Partial` whose leaves are the parameters: pass it into jitted functions as
-    an argument and policies of the same network compile once."""
-    path = Path(run_dir) / "policy.npz"
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no trained policy (run train.py --out {run_dir})")
-    meta = checkpoint.read_meta(path)
-    fields = {name: tuple(v) if isinstance(v, list) else v for name, v in meta["policy"].items()}
-    policy = PolicyConfig(**fields)
-    example = {"attr": np.zeros(policy.attr_shape, np.float32),
-               "expl": np.zeros(policy.expl_shape, np.float32),
-               "obst": np.zeros(policy.obst_shape, np.float32),
-               "state": np.zeros(policy.state_size, np.float32)}
-    like = (init_policy(jax.random.PRNGKey(0), policy), normalize.stats_init(example))
-    (params, obs_stats), meta = checkpoint.load(path, like)
-    return Partial(_saved_apply(policy, bool(meta["normalize_obs"])), params, obs_stats), meta

@@ -1,4 +1,4 @@
-"""Warp kernel for the exploration visibility of `apex_jax.raycast` (same walk, one thread per ray).
+"""Warp kernel for the exploration visibility of `core.raycast` (same walk, one thread per ray).
 
 The pure-JAX walk runs every ray for the full step bound (it is vectorised across rays); here each
 ray walks only as far as it goes and stores straight into the visibility mask (an idempotent
@@ -16,8 +16,7 @@ import jax
 import jax.numpy as jnp
 import warp as wp
 
-from apex_jax.geometry import GridSpec
-from apex_jax.raycast import segment_in_grid
+from apex_jax.core.geometry import GridSpec, segment_in_grid
 
 wp.config.quiet = True
 

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from apex_jax.geometry import GridSpec, ravel_voxel, world_to_grid
+from apex_jax.core.geometry import GridSpec, grid_box_interval, ravel_voxel, segment_in_grid
 
 BACKENDS = ("jax", "warp")
 
@@ -49,31 +49,6 @@ def max_traversal_steps(grid: GridSpec, max_range: float) -> int:
     by_length = 4 + math.floor(math.sqrt(3.0) * max_range / grid.voxel_size)
     by_grid = 1 + sum(n - 1 for n in grid.shape)
     return min(by_length, by_grid)
-
-
-def segment_in_grid(origins: jax.Array, ends: jax.Array, grid: GridSpec):
-    """(start, direction) of segments in continuous grid coordinates, f32[..., 3] each.
-
-    The direction is scaled from the world difference, not taken as a difference of converted
-    points: compilers may fuse the two conversions differently (FMA contraction), which would
-    give an axis-aligned segment a tiny spurious slope.
-    """
-    return world_to_grid(origins, grid), (ends - origins) / grid.voxel_size
-
-
-def grid_box_interval(p0: jax.Array, d: jax.Array, grid: GridSpec) -> tuple[jax.Array, jax.Array]:
-    """Slab test: the parameters (t_lo, t_hi) f32[...] between which p0 + t d (grid coordinates,
-    f32[..., 3]) lies inside the grid box [0, shape]; empty when t_lo > t_hi. An axis the ray
-    does not move along admits every t (p0 inside that slab) or none."""
-    size = jnp.asarray(grid.shape, jnp.float32)
-    moving = d != 0
-    safe_d = jnp.where(moving, d, 1.0)
-    t_a = (0.0 - p0) / safe_d
-    t_b = (size - p0) / safe_d
-    in_slab = (p0 >= 0) & (p0 <= size)
-    t_lo = jnp.where(moving, jnp.minimum(t_a, t_b), jnp.where(in_slab, -jnp.inf, jnp.inf))
-    t_hi = jnp.where(moving, jnp.maximum(t_a, t_b), jnp.where(in_slab, jnp.inf, -jnp.inf))
-    return jnp.max(t_lo, axis=-1), jnp.min(t_hi, axis=-1)
 
 
 def start_walk(origins: jax.Array, ends: jax.Array, grid: GridSpec) -> Walk:
@@ -188,7 +163,7 @@ def visible_mask(
     scatters into the mask; "warp" runs `backends.warp_raycast` (one thread per ray, early exit).
     """
     if backend == "warp":
-        from apex_jax.backends import warp_raycast
+        from apex_jax.core.backends import warp_raycast
 
         return warp_raycast.visible_mask(origin, ends, grid, max_steps)
     if backend != "jax":

@@ -22,9 +22,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from apex_jax import evaluation, metrics
-from apex_jax.env import AerialObjectNav, EnvConfig
+from apex_jax.experiments import evaluation, metrics
 from apex_jax.sim import render, visibility
+from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.scenes import CLASSES, grid
 from apex_jax.sim.tasks import Dataset
 

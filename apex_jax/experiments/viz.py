@@ -1,7 +1,7 @@
 """Pictures: a scene from above with a task's start, goal instance, distractors and a trajectory,
 map slices, and learning curves.
 
-    python -m apex_jax.viz DATASET_DIR --task 0 --out docs/task0.png   # flies a random policy
+    python -m apex_jax.experiments.viz DATASET_DIR --task 0 --out docs/task0.png  # random policy
 
 Matplotlib with the Agg backend (files only, no display).
 """
@@ -131,9 +131,9 @@ def plot_learning_curve(runs, path, title: str = "", baseline: dict | None = Non
 def main(argv=None) -> None:
     import jax
 
-    from apex_jax.env import AerialObjectNav, EnvConfig
-    from apex_jax.geometry import world_to_grid
+    from apex_jax.core.geometry import world_to_grid
     from apex_jax.sim import offline
+    from apex_jax.sim.env import AerialObjectNav, EnvConfig
     from apex_jax.sim.tasks import load_dataset
 
     parser = argparse.ArgumentParser(description="Draw a task, a random-policy flight and maps")

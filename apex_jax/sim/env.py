@@ -33,8 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
-from apex_jax import maps, rewards
-from apex_jax.geometry import Camera, GridSpec, make_pose, world_to_grid
+from apex_jax.core import maps, rewards
+from apex_jax.core.geometry import Camera, GridSpec, make_pose, world_to_grid
 from apex_jax.sim import motion, relevance, render, scenes
 from apex_jax.sim.geodesic import SUCCESS_RADIUS
 from apex_jax.sim.motion import ACTION_SETS
@@ -309,7 +309,7 @@ class AerialObjectNav(Env):
     def candidate_moves(self, nav: NavState) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Where every action would take the UAV from `nav` (one env; vmap for a batch), without
         checking collisions: positions f32[A, 3] (scene frame, m), yaws f32[A] (rad, in
-        (-pi, pi]) and metres flown f32[A]. Planners (`apex_jax.baselines`) rank these."""
+        (-pi, pi]) and metres flown f32[A]. Planners (`apex_jax.agent.baselines`) rank these."""
         return jax.vmap(lambda a: self._move(nav, a))(jnp.arange(self.action_size))
 
     def _move(self, nav: NavState, action: jax.Array):

@@ -1,4 +1,4 @@
-"""APEX's two-stage curriculum (facts file, "Reward"): stage 1 trains exploration and safety
+"""APEX's two-stage curriculum (the authors' code): stage 1 trains exploration and safety
 only (no attraction reward, no success reward); stage 2 fine-tunes with the full reward
 R = R_attr + alpha R_expl + R_sparse. Between stages the observation normaliser's statistics are
 carried over and the reward normaliser is reset, as the authors did.
@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import dataclasses
 
-from apex_jax.env import AerialObjectNav
+from apex_jax.core.rewards import RewardParams
 from apex_jax.ppo import normalize
 from apex_jax.ppo.ppo import TrainState
-from apex_jax.rewards import RewardParams
+from apex_jax.sim.env import AerialObjectNav
 
 
 def stage_reward(stage: int, full: RewardParams) -> RewardParams:

@@ -33,7 +33,7 @@ Registration (on import of this module): `ApexAerialNav-v0`, with entry point `m
 vector entry point `make_vector_env`::
 
     import gymnasium
-    import apex_jax.gym  # noqa: F401  (registers the id)
+    import apex_jax.sim.gym  # noqa: F401  (registers the id)
     env = gymnasium.make("ApexAerialNav-v0", dataset_dir="data/apex", max_steps=200)
     envs = gymnasium.make_vec("ApexAerialNav-v0", num_envs=64, dataset=dataset)
 """
@@ -52,8 +52,8 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from apex_jax.env import SELF_STATE_SIZE, AerialObjectNav, EnvConfig
 from apex_jax.sim import offline
+from apex_jax.sim.env import SELF_STATE_SIZE, AerialObjectNav, EnvConfig
 from apex_jax.sim.tasks import Dataset, load_dataset
 
 __all__ = ["ENV_ID", "ApexEnv", "ApexVectorEnv", "make_env", "make_vector_env",

@@ -1,6 +1,6 @@
 """Evaluation episodes: each task of a split flown once by a method, batched in one `lax.scan`.
 
-The runner follows the paper's evaluation (facts file, "Metrics"): no proximity termination — an
+The runner follows the paper's evaluation (and the authors' code): no proximity termination — an
 episode ends when the target grounding module accepts a target estimate (then the UAV flies
 straight to it and the estimate is scored), when the method stops (an estimate at its own
 position), on a collision or on leaving the map, or after `max_steps` decisions. The grounding
@@ -37,12 +37,12 @@ import numpy as np
 from brax.envs.base import State
 from jax.tree_util import Partial
 
+from apex_jax.agent.baselines import attraction_peak
 from apex_jax.agent.grounding import DEFAULT_DETECTOR, DetectorParams, detect
-from apex_jax.baselines import attraction_peak
-from apex_jax.env import AerialObjectNav, EnvConfig
-from apex_jax.geometry import Camera, make_pose
-from apex_jax.metrics import EpisodeRecord, is_success
+from apex_jax.core.geometry import Camera, make_pose
+from apex_jax.experiments.metrics import EpisodeRecord, is_success
 from apex_jax.ppo import losses
+from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.tasks import EVAL_CAMERA
 
 GROUNDING = ("detector", "attraction-peak", "none")
@@ -53,7 +53,7 @@ HOLD = -2
 Act = Callable[[jax.Array, State], jax.Array]
 
 DETECTOR_CAMERA = Camera(width=512, height=512, fov_deg=90.0, max_depth=100.0)
-"""APEX's grounding frame: GroundingDINO reads 512 x 512 RGB (facts file)."""
+"""APEX's grounding frame: GroundingDINO reads 512 x 512 RGB (the authors' code)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,14 +116,14 @@ def _policy_greedy(policy, key, state):
 
 
 def policy_actor(policy: Callable, greedy: bool = False) -> Act:
-    """A trained policy (`training.load_policy`'s act: obs -> (logits, value)) as a method:
+    """A trained policy (`agent.policy.load_policy`'s act: obs -> (logits, value)) as a method:
     the argmax action if greedy, else a sample (as in training). A `Partial` over the policy,
     so policies of one network evaluate with one compiled runner."""
     return Partial(_policy_greedy if greedy else _policy_sample, policy)
 
 
 def baseline_actor(env: AerialObjectNav, rule: Callable) -> Act:
-    """An `apex_jax.baselines` rule act(env, key, state_of_one_env) as a batched method."""
+    """An `apex_jax.agent.baselines` rule act(env, key, state_of_one_env) as a batched method."""
 
     def act(key, state):
         keys = jax.random.split(key, state.done.shape[0])
@@ -343,9 +343,9 @@ POLICY_METHODS = tuple(name for name, (actions, _) in METHODS.items() if actions
 
 def method_actor(name: str, env: AerialObjectNav, policy: Callable | None = None,
                  greedy: bool = False) -> tuple[Act, str]:
-    """(act, grounding mode) of method `name` (see METHODS); policy: `training.load_policy`'s
+    """(act, grounding mode) of method `name` (see METHODS); policy: `agent.policy.load_policy`'s
     act, needed by the methods that use the trained policy."""
-    from apex_jax import baselines
+    from apex_jax.agent import baselines
 
     if name not in METHODS:
         raise ValueError(f"unknown method {name!r}; choose from {tuple(METHODS)}")

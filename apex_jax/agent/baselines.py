@@ -28,11 +28,11 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import State
 
-from apex_jax import geometry, rewards
-from apex_jax.env import AerialObjectNav, NavState
-from apex_jax.geometry import Camera, GridSpec
-from apex_jax.maps import MapState, UpdateInfo
-from apex_jax.raycast import max_traversal_steps, walk_voxels
+from apex_jax.core import geometry, rewards
+from apex_jax.core.geometry import Camera, GridSpec
+from apex_jax.core.maps import MapState, UpdateInfo
+from apex_jax.core.raycast import max_traversal_steps, walk_voxels
+from apex_jax.sim.env import AerialObjectNav, NavState
 from apex_jax.sim.motion import ACTION_SETS
 
 Action = Callable[[AerialObjectNav, jax.Array, State], jax.Array]

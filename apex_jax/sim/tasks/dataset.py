@@ -1,0 +1,383 @@
+"""APEX's train / eval splits and the dataset directory (`build_dataset`, `save_dataset`,
+`load_dataset`)."""
+
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+import zipfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from apex_jax.sim import motion, render
+from apex_jax.sim.geodesic import GeodesicOracle
+from apex_jax.sim.scenes import (
+    CLASSES,
+    COLOURS,
+    STYLES,
+    TARGETS,
+    SceneSpec,
+    build_scene,
+    colour_table,
+)
+from apex_jax.sim.tasks.episodes import (
+    _TARGET_IDS,
+    DEFAULT_SPEC,
+    FORMAT_VERSION,
+    Task,
+    TaskBatch,
+    TaskConfig,
+    stack_tasks,
+    unstack_tasks,
+)
+from apex_jax.sim.tasks.sampling import geodesic_ceiling, sample_tasks, scene_stack
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Dataset:
+    """Scenes and tasks of one dataset.
+
+    labels, instances: uint8[S, X, Y, Z] label and instance grids (scene frame,
+    `scenes.grid(spec)`). train_tasks, eval_tasks: `TaskBatch`es (indices into labels in
+    `.scene`); *_descriptions: their texts. scene_styles, scene_seeds: per scene. train_scenes:
+    scene indices used for training; eval_scenes: scene indices of the eval suite (seen ones
+    first); objects: per scene, class name -> f32[N, 3] object centres (metres); colours: per
+    scene, class name -> u8[N] colour ids. config: the task rules; seed: the dataset seed.
+    """
+
+    labels: np.ndarray
+    instances: np.ndarray
+    spec: SceneSpec
+    train_tasks: TaskBatch
+    eval_tasks: TaskBatch
+    train_descriptions: tuple[str, ...]
+    eval_descriptions: tuple[str, ...]
+    scene_styles: tuple[str, ...]
+    scene_seeds: tuple[int, ...]
+    train_scenes: tuple[int, ...]
+    eval_scenes: tuple[int, ...]
+    objects: tuple[dict[str, np.ndarray], ...]
+    colours: tuple[dict[str, np.ndarray], ...]
+    config: TaskConfig
+    seed: int
+
+    @property
+    def num_scenes(self) -> int:
+        """S, the number of scenes."""
+        return int(self.labels.shape[0])
+
+    @property
+    def unseen_scenes(self) -> tuple[int, ...]:
+        """Eval scenes never used in training."""
+        return tuple(i for i in self.eval_scenes if i not in self.train_scenes)
+
+    @property
+    def colour_tables(self) -> np.ndarray:
+        """u8[S, C, 256]: per scene, [class id, instance value] -> colour id
+        (`scenes.colour_table`)."""
+        return np.stack([colour_table(c) for c in self.colours])
+
+    def tasks(self, split: str) -> TaskBatch:
+        """The `TaskBatch` of split "train" or "eval"."""
+        return {"train": self.train_tasks, "eval": self.eval_tasks}[_split(split)]
+
+    def descriptions(self, split: str) -> tuple[str, ...]:
+        """The task texts of split "train" or "eval"."""
+        return {"train": self.train_descriptions, "eval": self.eval_descriptions}[_split(split)]
+
+
+def _split(split: str) -> str:
+    if split not in ("train", "eval"):
+        raise ValueError(f"split must be 'train' or 'eval', got {split!r}")
+    return split
+
+
+def scene_seed(seed: int, index: int) -> int:
+    """Seed of scene `index` of the dataset with seed `seed`."""
+    return int(np.random.SeedSequence([int(seed), 0, int(index)]).generate_state(1)[0])
+
+
+def make_dataset(seed: int = 0, num_train_scenes: int = 9, tasks_per_train_scene: int = 4,
+                 num_unseen_scenes: int = 3, tasks_per_eval_scene: int = 10,
+                 num_seen_eval_scenes: int | None = None, spec: SceneSpec = DEFAULT_SPEC,
+                 config: TaskConfig = TaskConfig(), styles: Sequence[str] = STYLES,
+                 verbose: bool = False, params: render.RenderParams = render.RenderParams()
+                 ) -> Dataset:
+    """Generate scenes and tasks in memory (APEX's splits by default; module docstring).
+
+    Scenes 0..num_train_scenes-1 are training scenes, the next num_unseen_scenes are held out.
+    The eval suite covers the first num_seen_eval_scenes (default min(9, num_train_scenes))
+    training scenes and the held-out ones. Scene i has style styles[i % len(styles)]. params:
+    the renderer of the visibility checks (its backend; the output does not depend on it).
+    """
+    if num_train_scenes < 1 or num_unseen_scenes < 0:
+        raise ValueError("need num_train_scenes >= 1 and num_unseen_scenes >= 0")
+    seen_eval = min(9, num_train_scenes) if num_seen_eval_scenes is None else num_seen_eval_scenes
+    if not 0 <= seen_eval <= num_train_scenes:
+        raise ValueError(f"num_seen_eval_scenes must be in [0, {num_train_scenes}]")
+    styles = tuple(styles)
+    n_scenes = num_train_scenes + num_unseen_scenes
+    labels = np.empty((n_scenes, *spec.shape), np.uint8)
+    instances = np.empty((n_scenes, *spec.shape), np.uint8)
+    seeds, scene_styles, objects, colours = [], [], [], []
+    train, evals = [], []
+    ceiling = geodesic_ceiling(spec, config)
+    eval_scenes = tuple(range(seen_eval)) + tuple(range(num_train_scenes, n_scenes))
+    for i in range(n_scenes):
+        t0 = time.perf_counter()
+        style = styles[i % len(styles)]
+        scene = build_scene(scene_seed(seed, i), style, spec)
+        labels[i], instances[i] = scene.labels, scene.instance_ids
+        seeds.append(scene.seed)
+        scene_styles.append(style)
+        objects.append(scene.objects)
+        colours.append(scene.colours)
+        caches = {"geodesic": GeodesicOracle(scene.labels, spec.voxel_size, config.cell_size,
+                                             ceiling, config.success_radius),
+                  "stack": scene_stack(scene), "config": config, "params": params}
+        mine: list[Task] = []
+        if i < num_train_scenes:
+            mine = sample_tasks(scene, tasks_per_train_scene, [seed, 1, i], scene_index=i,
+                                split="train", seen=True, **caches)
+            train += mine
+        if i in eval_scenes:
+            evals += sample_tasks(scene, tasks_per_eval_scene, [seed, 2, i], scene_index=i,
+                                  split="eval", seen=i < num_train_scenes, avoid=mine, **caches)
+        if verbose:
+            print(f"scene {i:3d} {style:12s} {time.perf_counter() - t0:6.2f} s", flush=True)
+    return Dataset(
+        labels=labels, instances=instances, spec=spec,
+        train_tasks=stack_tasks(train, config.route_budget),
+        eval_tasks=stack_tasks(evals, config.route_budget),
+        train_descriptions=tuple(t.description for t in train),
+        eval_descriptions=tuple(t.description for t in evals),
+        scene_styles=tuple(scene_styles), scene_seeds=tuple(seeds),
+        train_scenes=tuple(range(num_train_scenes)), eval_scenes=eval_scenes,
+        objects=tuple(objects), colours=tuple(colours), config=config, seed=int(seed),
+    )
+
+
+def _write_atomic(path: Path, write) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def save_dataset(dataset: Dataset, path) -> Path:
+    """Write `scenes.npz`, `tasks.json` and `meta.json` into directory `path` (created)."""
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    records = []
+    for split in ("train", "eval"):
+        for task in unstack_tasks(dataset.tasks(split), dataset.descriptions(split), split):
+            records.append(task.to_json(task_id=len(records)))
+    split_of = {i: "train" for i in dataset.train_scenes}
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "kind": "apex_jax.sim dataset",
+        "seed": dataset.seed,
+        "spec": dataset.spec.to_dict(),
+        "classes": list(CLASSES),
+        "colours": list(COLOURS),
+        "targets": list(TARGETS),
+        "task_config": dataset.config.to_dict(),
+        "num_scenes": dataset.num_scenes,
+        "train_scenes": list(dataset.train_scenes),
+        "eval_scenes": list(dataset.eval_scenes),
+        "geodesic": {
+            "cell_size": dataset.config.cell_size,
+            "ceiling": geodesic_ceiling(dataset.spec, dataset.config),
+            "success_radius": dataset.config.success_radius,
+            "connectivity": "26-neighbour, metric step lengths, no corner cutting",
+        },
+        "scenes": [
+            {"index": i, "seed": dataset.scene_seeds[i], "style": dataset.scene_styles[i],
+             "split": split_of.get(i, "unseen"),
+             "objects": {k: np.round(v.astype(np.float64), 4).tolist()
+                         for k, v in dataset.objects[i].items()},
+             "colours": {k: v.tolist() for k, v in dataset.colours[i].items()}}
+            for i in range(dataset.num_scenes)
+        ],
+    }
+
+    def write_npz(p):
+        with open(p, "wb") as f:
+            np.savez_compressed(f, labels=dataset.labels, instances=dataset.instances)
+
+    _write_atomic(path / "scenes.npz", write_npz)
+    _write_atomic(path / "tasks.json", lambda p: p.write_text(
+        json.dumps({"format_version": FORMAT_VERSION, "tasks": records}, indent=1)))
+    _write_atomic(path / "meta.json", lambda p: p.write_text(json.dumps(meta, indent=1)))
+    return path
+
+
+def build_dataset(path, seed: int = 0, num_train_scenes: int = 9, tasks_per_train_scene: int = 4,
+                  num_unseen_scenes: int = 3, tasks_per_eval_scene: int = 10,
+                  num_seen_eval_scenes: int | None = None, spec: SceneSpec = DEFAULT_SPEC,
+                  config: TaskConfig = TaskConfig(), verbose: bool = False,
+                  params: render.RenderParams = render.RenderParams()) -> Dataset:
+    """`make_dataset(...)` then `save_dataset(..., path)`; returns the dataset."""
+    dataset = make_dataset(seed, num_train_scenes, tasks_per_train_scene, num_unseen_scenes,
+                           tasks_per_eval_scene, num_seen_eval_scenes, spec, config,
+                           verbose=verbose, params=params)
+    save_dataset(dataset, path)
+    return dataset
+
+
+# -- loading ------------------------------------------------------------------------------------
+
+
+def _read_json(file: Path) -> dict:
+    if not file.is_file():
+        raise FileNotFoundError(f"dataset file {file} is missing")
+    try:
+        data = json.loads(file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{file}: not valid JSON ({e})") from e
+    if not isinstance(data, dict):
+        raise ValueError(f"{file}: expected a JSON object at the top level")
+    version = data.get("format_version")
+    if version != FORMAT_VERSION:
+        raise ValueError(
+            f"{file}: format_version {version!r}, this code reads version {FORMAT_VERSION} "
+            f"(rebuild it: python -m apex_jax.sim.tasks build DIR)"
+        )
+    return data
+
+
+_TASK_KEYS = ("scene", "start", "yaw", "target", "instance", "colour", "goal", "description",
+              "geodesic", "euclidean", "distractors", "route", "split", "seen")
+
+
+def _parse_task(file: Path, i: int, rec, n_scenes: int, route_budget: int) -> Task:
+    def bad(msg):
+        return ValueError(f"{file}: task {i}: {msg}")
+
+    if not isinstance(rec, dict):
+        raise bad("not a JSON object")
+    missing = [k for k in _TASK_KEYS if k not in rec]
+    if missing:
+        raise bad(f"missing fields {missing}")
+    try:
+        start = np.asarray(rec["start"], np.float32)
+        goal = np.asarray(rec["goal"], np.float32)
+        scene, target, instance = int(rec["scene"]), int(rec["target"]), int(rec["instance"])
+        colour, distractors = int(rec["colour"]), int(rec["distractors"])
+        yaw, geo, euc = float(rec["yaw"]), float(rec["geodesic"]), float(rec["euclidean"])
+        route = tuple(int(a) for a in rec["route"])
+    except (TypeError, ValueError) as e:
+        raise bad(f"malformed field ({e})") from e
+    if start.shape != (3,) or goal.shape != (3,):
+        raise bad(f"start and goal must have 3 numbers, got shapes {start.shape}, {goal.shape}")
+    if not 0 <= scene < n_scenes:
+        raise bad(f"scene {scene} outside [0, {n_scenes})")
+    if target not in _TARGET_IDS:
+        raise bad(f"target {target} is not a target class id")
+    if not 1 <= instance <= 255 or not 0 <= colour < len(COLOURS) or distractors < 0:
+        raise bad(f"instance {instance}, colour {colour} or distractors {distractors} invalid")
+    if len(route) > route_budget or any(not 0 <= a < len(motion.APEX_ACTIONS) for a in route):
+        raise bad(f"route must be at most {route_budget} APEX action ids")
+    if not (np.all(np.isfinite(start)) and np.all(np.isfinite(goal)) and math.isfinite(geo)
+            and math.isfinite(euc) and math.isfinite(yaw)):
+        raise bad("non-finite number")
+    if rec["split"] not in ("train", "eval"):
+        raise bad(f"split {rec['split']!r} is not 'train' or 'eval'")
+    return Task(scene=scene, start=start, yaw=yaw, target=target, instance=instance,
+                colour=colour, goal=goal, description=str(rec["description"]), geodesic=geo,
+                euclidean=euc, distractors=distractors, route=route, split=rec["split"],
+                seen=bool(rec["seen"]))
+
+
+def _load_grids(npz_file: Path, expected: tuple) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        with np.load(npz_file, allow_pickle=False) as z:
+            missing = [k for k in ("labels", "instances") if k not in z.files]
+            if missing:
+                raise ValueError(f"{npz_file}: no {missing} array (has {z.files})")
+            labels, instances = z["labels"], z["instances"]
+    except ValueError as e:
+        if str(npz_file) in str(e):
+            raise
+        raise ValueError(f"{npz_file}: corrupted or unreadable npz ({e})") from e
+    except (OSError, EOFError, zipfile.BadZipFile, KeyError) as e:
+        raise ValueError(f"{npz_file}: corrupted or unreadable npz ({e!r})") from e
+    for name, grid in (("labels", labels), ("instances", instances)):
+        if grid.dtype != np.uint8 or grid.shape != expected:
+            raise ValueError(f"{npz_file}: {name} are {grid.dtype}{list(grid.shape)}, meta.json "
+                             f"says uint8{list(expected)}")
+    if labels.max(initial=0) >= len(CLASSES):
+        raise ValueError(f"{npz_file}: label {labels.max()} outside the class table")
+    return labels, instances
+
+
+def load_dataset(path) -> Dataset:
+    """Read a dataset directory written by `save_dataset`.
+
+    Raises FileNotFoundError for a missing directory or file, and ValueError (naming the file
+    and the problem) for a wrong format version, unreadable / truncated npz, invalid JSON, a
+    different class table, or shapes and indices that do not agree with each other.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise FileNotFoundError(f"dataset directory {path} does not exist")
+    meta_file, tasks_file, npz_file = path / "meta.json", path / "tasks.json", path / "scenes.npz"
+    meta = _read_json(meta_file)
+    tasks_data = _read_json(tasks_file)
+    if not npz_file.is_file():
+        raise FileNotFoundError(f"dataset file {npz_file} is missing")
+    try:
+        spec = SceneSpec.from_dict(meta["spec"])
+        config = TaskConfig.from_dict(meta["task_config"])
+        n_scenes = int(meta["num_scenes"])
+        scenes_meta = meta["scenes"]
+        train_scenes = tuple(int(i) for i in meta["train_scenes"])
+        eval_scenes = tuple(int(i) for i in meta["eval_scenes"])
+        classes, colour_names = meta["classes"], meta["colours"]
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{meta_file}: missing or malformed field ({e!r})") from e
+    if list(classes) != list(CLASSES) or list(colour_names) != list(COLOURS):
+        raise ValueError(f"{meta_file}: its class or colour table differs from "
+                         f"apex_jax.sim.scenes.CLASSES / COLOURS")
+    if len(scenes_meta) != n_scenes:
+        raise ValueError(f"{meta_file}: {len(scenes_meta)} scene entries but num_scenes "
+                         f"{n_scenes}")
+    labels, instances = _load_grids(npz_file, (n_scenes, *spec.shape))
+    records = tasks_data.get("tasks")
+    if not isinstance(records, list):
+        raise ValueError(f"{tasks_file}: 'tasks' must be a list")
+    tasks = [_parse_task(tasks_file, i, r, n_scenes, config.route_budget)
+             for i, r in enumerate(records)]
+    train = [t for t in tasks if t.split == "train"]
+    evals = [t for t in tasks if t.split == "eval"]
+    if any(t.scene not in train_scenes for t in train) or any(
+            t.scene not in eval_scenes for t in evals):
+        raise ValueError(f"{tasks_file}: a task's scene is not in its split's scene list "
+                         f"in {meta_file}")
+    try:
+        objects = tuple(
+            {k: np.asarray(v, np.float32).reshape(-1, 3) for k, v in s["objects"].items()}
+            for s in scenes_meta)
+        colours = tuple({k: np.asarray(v, np.uint8) for k, v in s["colours"].items()}
+                        for s in scenes_meta)
+        styles = tuple(str(s["style"]) for s in scenes_meta)
+        seeds = tuple(int(s["seed"]) for s in scenes_meta)
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{meta_file}: malformed scene entry ({e!r})") from e
+    return Dataset(
+        labels=labels, instances=instances, spec=spec,
+        train_tasks=stack_tasks(train, config.route_budget),
+        eval_tasks=stack_tasks(evals, config.route_budget),
+        train_descriptions=tuple(t.description for t in train),
+        eval_descriptions=tuple(t.description for t in evals),
+        scene_styles=styles, scene_seeds=seeds, train_scenes=train_scenes,
+        eval_scenes=eval_scenes, objects=objects, colours=colours, config=config,
+        seed=int(meta.get("seed", 0)),
+    )
+
+
