@@ -3,6 +3,7 @@ starts, certified routes, distinct splits, and the files on disk."""
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import shutil
@@ -17,11 +18,16 @@ from apex_jax.sim import render, scenes, tasks, visibility
 from apex_jax.sim.scenes import CLASSES, COLOURS, TARGETS, build_scene, class_id
 from apex_jax.sim.tasks import load_dataset, save_dataset
 
+# APEX's splits are 9 x 4 train and 12 x 10 eval tasks (`make_dataset`'s defaults, checked in
+# test_splits); the tests build the same structure smaller: 5 x 2 train, 7 x 3 eval.
+TRAIN_SCENES, TRAIN_TASKS, UNSEEN_SCENES, EVAL_TASKS = 5, 2, 2, 3
+SCENES = TRAIN_SCENES + UNSEEN_SCENES
+
 
 @pytest.fixture(scope="module")
 def dataset():
-    """APEX's split sizes (9 x 4 train, 12 x 10 eval) on small scenes."""
-    return small_dataset(seed=0, train_scenes=9, train_tasks=4, unseen_scenes=3, eval_tasks=10)
+    return small_dataset(seed=0, train_scenes=TRAIN_SCENES, train_tasks=TRAIN_TASKS,
+                         unseen_scenes=UNSEEN_SCENES, eval_tasks=EVAL_TASKS)
 
 
 @pytest.fixture(scope="module")
@@ -162,13 +168,18 @@ def test_describable_goals_are_unique_instances():
 
 def test_splits(dataset):
     tr, ev = dataset.train_tasks, dataset.eval_tasks
-    assert dataset.num_scenes == 12 and dataset.labels.shape == (12, *SPEC.shape)
+    defaults = inspect.signature(tasks.make_dataset).parameters
+    assert [defaults[name].default for name in ("num_train_scenes", "tasks_per_train_scene",
+            "num_unseen_scenes", "tasks_per_eval_scene")] == [9, 4, 3, 10]  # APEX's splits
+    assert dataset.num_scenes == SCENES and dataset.labels.shape == (SCENES, *SPEC.shape)
     assert dataset.instances.shape == dataset.labels.shape
-    assert tr.num_tasks == 36 and ev.num_tasks == 120
-    assert np.bincount(tr.scene, minlength=12).tolist() == [4] * 9 + [0] * 3
-    assert np.bincount(ev.scene, minlength=12).tolist() == [10] * 12
-    assert dataset.eval_scenes == tuple(range(12)) and dataset.unseen_scenes == (9, 10, 11)
-    np.testing.assert_array_equal(ev.seen, ev.scene < 9)
+    assert tr.num_tasks == TRAIN_SCENES * TRAIN_TASKS and ev.num_tasks == SCENES * EVAL_TASKS
+    assert np.bincount(tr.scene, minlength=SCENES).tolist() == (
+        [TRAIN_TASKS] * TRAIN_SCENES + [0] * UNSEEN_SCENES)
+    assert np.bincount(ev.scene, minlength=SCENES).tolist() == [EVAL_TASKS] * SCENES
+    assert dataset.eval_scenes == tuple(range(SCENES))
+    assert dataset.unseen_scenes == tuple(range(TRAIN_SCENES, SCENES))
+    np.testing.assert_array_equal(ev.seen, ev.scene < TRAIN_SCENES)
     assert dataset.scene_styles[:4] == ("downtown", "residential", "park", "waterfront")
     sep = dataset.config.min_task_separation
     # a seen eval task differs from every training task of its scene: another goal, or a start
@@ -256,7 +267,8 @@ def test_save_load_round_trip(dataset, saved):
         for k in a:
             np.testing.assert_allclose(a[k], b[k], atol=1e-3)
     records = json.loads((saved / "tasks.json").read_text())["tasks"]
-    assert len(records) == 156 and records[0]["split"] == "train" and records[-1]["split"] == "eval"
+    assert len(records) == TRAIN_SCENES * TRAIN_TASKS + SCENES * EVAL_TASKS
+    assert records[0]["split"] == "train" and records[-1]["split"] == "eval"
     meta = json.loads((saved / "meta.json").read_text())
     assert meta["classes"] == list(CLASSES) and meta["spec"]["shape"] == list(SPEC.shape)
 
