@@ -5,6 +5,8 @@ that every env below shares the same four compiled functions."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import warnings
 
 import gymnasium
@@ -181,3 +183,12 @@ def test_registration_and_factories(dataset, tmp_path):
         make_env(dataset=dataset, max_step=3)
     with pytest.raises(ValueError, match="render_mode"):
         make_env(dataset=dataset, render_mode="human", allow_empty_attraction=True)
+
+
+def test_importing_the_package_registers_the_id():
+    """`import apex_jax` is enough for `gymnasium.make("ApexAerialNav-v0", ...)`; the adapters
+    load on the first make, not on the import."""
+    code = ("import sys, apex_jax, gymnasium; spec = gymnasium.spec('ApexAerialNav-v0'); "
+            "assert spec.entry_point == 'apex_jax.sim.gym:make_env'; "
+            "assert 'apex_jax.sim.gym' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 
 from apex_jax.core.geometry import GridSpec, grid_box_interval, ravel_voxel, segment_in_grid
 
-BACKENDS = ("jax", "warp")
+BACKENDS = ("jax", "warp")  # kernel backends of every ray-casting function (maps, render)
 
 
 class Walk(NamedTuple):

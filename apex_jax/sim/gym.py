@@ -29,11 +29,11 @@ Seeding: `reset(seed=s)` uses `jax.random.PRNGKey(s)` (`s < 2**32`; larger seeds
 `ApexVectorEnv`, i.e. the same states as `env.reset` / `jax.vmap(env.reset)` on those keys;
 `reset()` without a seed draws the key from `self.np_random`.
 
-Registration (on import of this module): `ApexAerialNav-v0`, with entry point `make_env` and
-vector entry point `make_vector_env`::
+Registration (on `import apex_jax`, `apex_jax.register_envs`): `ApexAerialNav-v0`, with entry
+point `make_env` and vector entry point `make_vector_env`::
 
+    import apex_jax  # noqa: F401  (registers the id)
     import gymnasium
-    import apex_jax.sim.gym  # noqa: F401  (registers the id)
     env = gymnasium.make("ApexAerialNav-v0", dataset_dir="data/apex", max_steps=200)
     envs = gymnasium.make_vec("ApexAerialNav-v0", num_envs=64, dataset=dataset)
 """
@@ -52,14 +52,14 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
+from apex_jax import ENV_ID
 from apex_jax.sim import offline
 from apex_jax.sim.env import SELF_STATE_SIZE, AerialObjectNav, EnvConfig
 from apex_jax.sim.tasks import Dataset, load_dataset
 
 __all__ = ["ENV_ID", "ApexEnv", "ApexVectorEnv", "make_env", "make_vector_env",
-           "observation_space", "register"]
+           "observation_space"]
 
-ENV_ID = "ApexAerialNav-v0"
 _FLAGS = ("success", "collision", "out_of_bounds")
 
 # Jitted with the env as an argument (it is a pytree): scenes are not baked in as constants, and
@@ -397,13 +397,3 @@ def make_vector_env(num_envs: int = 1, dataset: Dataset | None = None, dataset_d
     """
     env = _build(dataset, dataset_dir, split, config, offline_attr, allow_empty_attraction, kwargs)
     return ApexVectorEnv(env, num_envs, render_mode=render_mode)
-
-
-def register() -> None:
-    """Register `ApexAerialNav-v0` with gymnasium (idempotent; done on import)."""
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point=f"{__name__}:make_env",
-                           vector_entry_point=f"{__name__}:make_vector_env")
-
-
-register()

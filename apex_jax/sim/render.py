@@ -63,8 +63,7 @@ from apex_jax.core.geometry import (
     pose_is_finite,
     world_to_grid,
 )
-
-BACKENDS = ("jax", "warp")
+from apex_jax.core.raycast import BACKENDS
 
 # Chosen by measurement (RenderParams' docstring): no ray of the measured scenes needed more.
 DEFAULT_MAX_ITERATIONS = 48
