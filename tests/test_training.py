@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 
 import jax
 import numpy as np
@@ -74,13 +75,35 @@ def test_resume_errors(dataset_dir, straight, tmp_path):
     with pytest.raises(FileNotFoundError, match="nothing to resume"):
         run(dataset_dir, tmp_path / "none", resume=True)
     other = dataclasses.replace(CONFIG, alpha=0.5)
-    with pytest.raises(ValueError, match="another config"):
+    with pytest.raises(ValueError, match=r"changed: alpha \(saved 0.2, now 0.5\)"):
         train(other, straight[0], dataset_dir, resume=True, progress=False,
+              log=lambda *_: None, env_config=ENV)
+    shorter = dataclasses.replace(CONFIG, total_steps=CONFIG.total_steps // 2)
+    with pytest.raises(ValueError, match="can only extend"):
+        train(shorter, straight[0], dataset_dir, resume=True, progress=False,
               log=lambda *_: None, env_config=ENV)
     (tmp_path / "bad").mkdir()
     (tmp_path / "bad" / "checkpoint.npz").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="corrupt"):
         run(dataset_dir, tmp_path / "bad", resume=True)
+
+
+def test_resume_to_more_steps_extends_the_run(dataset_dir, straight, tmp_path):
+    out, state, rows = straight
+    shutil.copytree(out, tmp_path / "run")
+    longer = dataclasses.replace(CONFIG, total_steps=CONFIG.total_steps + 2 * 16)
+    extended, new_rows = train(longer, tmp_path / "run", dataset_dir, resume=True,
+                               progress=False, log=lambda *_: None, env_config=ENV)
+    assert [row["update"] for row in new_rows] == [1, 2, 3, 4, 5, 6]
+    assert [row["stage"] for row in new_rows] == [1, 1, 2, 2, 2, 2]  # the stage switch stays
+    assert new_rows[:4] == rows and new_rows[-1]["env_steps"] == 96 and int(extended.update) == 6
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert saved["total_steps"] == 96 and saved["stage1_updates"] == 2
+    # resumed again with the same flags: nothing left to do, the state is the extended one
+    again, _ = train(longer, tmp_path / "run", dataset_dir, resume=True, progress=False,
+                     log=lambda *_: None, env_config=ENV)
+    for a, b in zip(jax.tree.leaves(extended.params), jax.tree.leaves(again.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_exported_policy_acts(straight, tmp_path):

@@ -227,13 +227,42 @@ def _row(metrics: dict, update: int, stage: int, config: TrainConfig, wall: floa
             "wall_s": wall, "sps": config.steps_per_update / seconds, **values}
 
 
+_SCHEDULE_KEYS = ("total_steps", "stage1_steps", "stage1_updates", "total_updates")
+
+
+def resumed_config(saved: dict, config: TrainConfig, where="checkpoint") -> TrainConfig:
+    """The config a resumed run continues under. `config` itself when it is the saved one; with
+    a larger total_steps and nothing else changed, the saved run extended (SB3's
+    `reset_num_timesteps=False`): its stage-1 length is kept, stage 2 runs on to the new total.
+    Any other difference is a ValueError naming the changed fields."""
+    new = config.to_json()
+    if saved == new:
+        return config
+    changed = sorted(k for k in set(saved) | set(new) if saved.get(k) != new.get(k))
+    others = [k for k in changed if k not in _SCHEDULE_KEYS]
+    if others or "stage1_updates" not in saved:
+        fields = ", ".join(f"{k} (saved {saved.get(k)!r}, now {new.get(k)!r})" for k in others)
+        raise ValueError(f"{where}: saved with another config; resume needs the same flags "
+                         f"except a larger total_steps; changed: {fields or 'the saved config'}")
+    if config.total_steps < saved["total_steps"]:
+        raise ValueError(f"{where}: total_steps {config.total_steps} is below the saved run's "
+                         f"{saved['total_steps']}; resume can only extend a run")
+    stage1_steps = saved["stage1_updates"] * config.steps_per_update
+    if config.stage1_steps is not None and math.ceil(
+            config.stage1_steps / config.steps_per_update) != saved["stage1_updates"]:
+        raise ValueError(f"{where}: stage1_steps {config.stage1_steps} moves the saved run's "
+                         f"stage switch ({stage1_steps} steps)")
+    return dataclasses.replace(config, stage1_steps=min(stage1_steps, config.total_steps))
+
+
 def train(config: TrainConfig, out_dir, dataset_dir=DEFAULT_DATASET, resume: bool = False,
           progress: bool = True, log: Callable = print, env_config: EnvConfig = EnvConfig(),
           until_update: int | None = None) -> tuple[TrainState, list[dict]]:
     """Run (or with `resume`, continue) the two-stage schedule; returns (final state, rows).
 
-    A resumed run must have the same config as the checkpoint's (else ValueError) and continues
-    bit-exactly (same update sequence, RNG and stage switch) where the checkpoint left off.
+    A resumed run continues bit-exactly (same update sequence, RNG and stage switch) where the
+    checkpoint left off; with a larger `total_steps` it extends the run (`resumed_config`). Any
+    other change is refused (ValueError) before anything compiles.
     env_config: the simulator beyond the reward (camera, steps; the default is APEX's training
     setting). until_update: stop after this update with a checkpoint (a time-sliced job), to be
     continued with resume=True.
@@ -243,9 +272,9 @@ def train(config: TrainConfig, out_dir, dataset_dir=DEFAULT_DATASET, resume: boo
     ckpt_path = out_dir / "checkpoint.npz"
     if resume and not ckpt_path.is_file():
         raise FileNotFoundError(f"{ckpt_path}: nothing to resume")
-    if resume and (saved := checkpoint.read_meta(ckpt_path).get("config")) != config.to_json():
-        raise ValueError(f"{ckpt_path}: saved with another config; resume needs the same flags "
-                         f"(saved: {saved})")
+    if resume:
+        config = resumed_config(checkpoint.read_meta(ckpt_path).get("config") or {}, config,
+                                ckpt_path)
     dataset, offline_attr = prepare_dataset(dataset_dir, config.backend, log)
     full_env = make_env(dataset, offline_attr, config, env_config)
     full_reward = full_env.config.reward_params
