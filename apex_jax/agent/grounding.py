@@ -47,7 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apex_jax.core.checks import as_array, check_array
+from apex_jax.core.checks import as_array, check_array, check_key, check_pose
 from apex_jax.core.geometry import (
     Camera,
     Pose,
@@ -65,7 +65,6 @@ from apex_jax.sim.relevance import (
     NUM_INSTANCE_VALUES,
     OTHER,
     box_muller,
-    check_key,
     colour_compatible,
     instance_colours,
     uniform_blocks,
@@ -495,22 +494,17 @@ def _prepare(labels, instances, depth, colour_table, goal_class, goal_colour, po
         raise ValueError(f"camera must be a geometry.Camera, got {type(camera).__name__}")
     if not isinstance(params, DetectorParams):
         raise ValueError(f"params must be a DetectorParams, got {type(params).__name__}")
-    if not isinstance(pose, Pose):
-        raise ValueError(f"pose must be a geometry.Pose (see make_pose), got {type(pose).__name__}")
+    check_pose("pose", pose)
     image = (camera.height, camera.width)
     labels, instances, depth = as_array(labels), as_array(instances), as_array(depth)
     colour_table = as_array(colour_table)
     goal_class, goal_colour = as_array(goal_class), as_array(goal_colour)
-    pose = Pose(*map(as_array, pose))
     check_array("labels", labels, image, "i")
     check_array("instances", instances, image, "i")
     check_array("depth", depth, image, "f")
     check_array("colour_table", colour_table, (NUM_CLASSES, NUM_INSTANCE_VALUES), "i")
     check_array("goal_class", goal_class, (), "i")
     check_array("goal_colour", goal_colour, (), "i")
-    check_array("pose.position", pose.position, (3,), "f")
-    check_array("pose.yaw", pose.yaw, (), "f")
-    check_array("pose.pitch", pose.pitch, (), "f")
     check_key("key", key)
     check_key("identity_key", identity_key)
     return (

@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apex_jax.core.checks import as_array, check_array
+from apex_jax.core.checks import as_array, check_array, check_key
 from apex_jax.sim.scenes import CLASSES, COLOURS, TARGETS, class_id
 
 DEFAULT_RELEVANCE = 0.1
@@ -220,23 +220,6 @@ class PerceptionParams:
 
 # Named default: a call in the signature would trip ruff's B008 (pyproject lists immutable calls).
 DEFAULT_PERCEPTION = PerceptionParams()
-
-
-def check_key(name: str, key) -> None:
-    """Raise ValueError unless `key` is None or one PRNG key (a typed key array of shape () or a
-    raw uint32[2] key; under vmap, one per example)."""
-    if key is None:
-        return
-    if not hasattr(key, "shape") or not hasattr(key, "dtype"):
-        raise ValueError(f"{name} must be a PRNG key (jax.random.key / PRNGKey) or None, "
-                         f"got {type(key).__name__}")
-    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
-        if tuple(key.shape) != ():
-            raise ValueError(f"{name} must be a single PRNG key (vmap for batches), "
-                             f"got shape {tuple(key.shape)}")
-    elif key.dtype != jnp.uint32 or tuple(key.shape) != (2,):
-        raise ValueError(f"{name} must be a PRNG key: a typed key or uint32[2], got "
-                         f"dtype {key.dtype} shape {tuple(key.shape)}")
 
 
 def uniform_blocks(key: jax.Array, tag: int, shapes: list[tuple[int, ...]]) -> list[jax.Array]:
@@ -542,7 +525,7 @@ def perceive(
 __all__ = [
     "DEFAULT_PERCEPTION", "DEFAULT_RELEVANCE", "DISTRACTOR", "GOAL", "NUM_CLASSES", "NUM_COLOURS",
     "NUM_GROUPS", "NUM_INSTANCE_VALUES", "OTHER", "PerceptionParams", "RELEVANCE", "TARGETS",
-    "boundary_pixels", "box_muller", "check_key", "colour_compatible", "hashed_uniform",
+    "boundary_pixels", "box_muller", "colour_compatible", "hashed_uniform",
     "instance_colours", "mask_drop_probability", "perceive", "relevance", "relevance_matrix",
     "uniform_blocks",
 ]

@@ -53,6 +53,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from apex_jax.core.checks import as_array, check_array, check_pose
 from apex_jax.core.geometry import (
     Camera,
     GridSpec,
@@ -412,26 +413,6 @@ def _check_static(camera, grid, params):
         raise ValueError(f"camera.max_depth must be finite and > 0, got {camera.max_depth}")
 
 
-def _check_grid_array(name, x, shape):
-    if not hasattr(x, "shape") or not hasattr(x, "dtype"):
-        raise ValueError(f"{name} must be an array of shape {shape} and dtype uint8, got {x!r}")
-    if tuple(x.shape) != tuple(shape):
-        raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(x.shape)}")
-    if np.dtype(x.dtype) != np.uint8:
-        raise ValueError(f"{name} must have dtype uint8, got {x.dtype}")
-
-
-def _check_pose(name, pose, batch=()):
-    if not isinstance(pose, Pose):
-        raise ValueError(f"{name} must be a geometry.Pose (see geometry.make_pose)")
-    for field, shape in (("position", (*batch, 3)), ("yaw", batch), ("pitch", batch)):
-        x = getattr(pose, field)
-        if tuple(jnp.shape(x)) != shape:
-            raise ValueError(f"{name}.{field} must have shape {shape}, got {tuple(jnp.shape(x))}")
-        if not jnp.issubdtype(jnp.result_type(x), jnp.floating):
-            raise ValueError(f"{name}.{field} must be floating point, got {jnp.result_type(x)}")
-
-
 def _as_pose(pose):
     return Pose(*(jnp.asarray(x, jnp.float32) for x in pose))
 
@@ -446,7 +427,7 @@ def _check_scenes(scene_labels, scene_accel, grid, scene_instances=None):
             raise ValueError(
                 f"{name} must have shape [S, *{tail}], S >= 1, got {getattr(x, 'shape', x)}"
             )
-        _check_grid_array(name, x, (x.shape[0], *tail))
+        check_array(name, x, (x.shape[0], *tail), "u8")
     for name, x, _ in arrays[1:]:
         if x.shape[0] != scene_labels.shape[0]:
             raise ValueError(
@@ -457,13 +438,6 @@ def _check_scenes(scene_labels, scene_accel, grid, scene_instances=None):
             f"scene_accel has {int(np.prod(scene_accel.shape))} bytes; int32 indexing needs "
             f"< 2^31 (at most 127 scenes of 256 x 256 x 64)"
         )
-
-
-def _check_index(name, index, shape):
-    if tuple(jnp.shape(index)) != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {tuple(jnp.shape(index))}")
-    if not jnp.issubdtype(jnp.result_type(index), jnp.integer):
-        raise ValueError(f"{name} must be an integer array, got {jnp.result_type(index)}")
 
 
 def _launch(jitted, scene_labels, scene_accel, scene_instances, scene_index, pose, camera, grid,
@@ -491,10 +465,10 @@ def render(
     labels, accel: u8[*grid.shape] (accel = build_accel(labels)); pose: geometry.Pose with
     position [3], yaw [], pitch [] (pitch -pi/2 looks straight down).
     """
-    _check_grid_array("labels", labels, grid.shape)
-    _check_grid_array("accel", accel, (*grid.shape, ACCEL_CHANNELS))
+    check_array("labels", labels, grid.shape, "u8")
+    check_array("accel", accel, (*grid.shape, ACCEL_CHANNELS), "u8")
     if instances is not None:
-        _check_grid_array("instances", instances, grid.shape)
+        check_array("instances", instances, grid.shape, "u8")
         instances = jnp.asarray(instances)[None]
     return render_indexed(jnp.asarray(labels)[None], jnp.asarray(accel)[None], jnp.int32(0),
                           pose, camera, grid, params, instances)
@@ -518,8 +492,8 @@ def render_indexed(
     no return)."""
     _check_static(camera, grid, params)
     _check_scenes(scene_labels, scene_accel, grid, scene_instances)
-    _check_index("scene_index", scene_index, ())
-    _check_pose("pose", pose)
+    check_array("scene_index", as_array(scene_index), (), "i")
+    check_pose("pose", pose)
     return _launch(_render_indexed_jit, scene_labels, scene_accel, scene_instances, scene_index,
                    pose, camera, grid, params, count=False)
 
@@ -542,8 +516,8 @@ def render_batch(
     _check_scenes(scene_labels, scene_accel, grid, scene_instances)
     if jnp.ndim(scene_index) != 1:
         raise ValueError(f"scene_index must have shape [B], got {tuple(jnp.shape(scene_index))}")
-    _check_index("scene_index", scene_index, tuple(jnp.shape(scene_index)))
-    _check_pose("poses", poses, tuple(jnp.shape(scene_index)))
+    check_array("scene_index", as_array(scene_index), tuple(jnp.shape(scene_index)), "i")
+    check_pose("poses", poses, tuple(jnp.shape(scene_index)))
     return _launch(_render_batch_jit, scene_labels, scene_accel, scene_instances, scene_index,
                    poses, camera, grid, params, count=False)
 
@@ -560,8 +534,8 @@ def render_counted(
     params.max_iterations, reported as no return). For choosing max_iterations: with a large
     max_iterations, the fraction of rays needing more than N is the fraction N would get wrong."""
     _check_static(camera, grid, params)
-    _check_grid_array("labels", labels, grid.shape)
-    _check_grid_array("accel", accel, (*grid.shape, ACCEL_CHANNELS))
-    _check_pose("pose", pose)
+    check_array("labels", labels, grid.shape, "u8")
+    check_array("accel", accel, (*grid.shape, ACCEL_CHANNELS), "u8")
+    check_pose("pose", pose)
     return _launch(_render_indexed_jit, jnp.asarray(labels)[None], jnp.asarray(accel)[None],
                    None, jnp.int32(0), pose, camera, grid, params, count=True)
