@@ -5,7 +5,8 @@ compile once for all seeds), and draw their learning curves together.
         --num-envs 4096 --num-steps 16 --minibatches 16 --total-steps 1000000
 
 Other flags are train.py's. Seed s trains into OUT/s{s}; a seed whose run is already complete
-is not trained again, an interrupted one resumes from its checkpoint. Writes --results (default
+is not trained again, an interrupted one resumes from its checkpoint (a larger --total-steps
+extends it; other changed flags are refused). Writes --results (default
 benchmarks/results/curves-<device>.json) with the command, device, config and every seed's
 per-update rows, and a PNG beside it: success rate and episode return against env steps.
 """
@@ -27,7 +28,6 @@ sys.path.insert(0, str(ROOT))
 import train as train_cli  # noqa: E402
 from apex_jax.experiments import training  # noqa: E402
 from apex_jax.experiments.viz import plot_learning_curve  # noqa: E402
-from apex_jax.ppo import checkpoint  # noqa: E402
 from benchmarks.common import result_path  # noqa: E402
 
 
@@ -42,7 +42,7 @@ def main() -> None:
         run = dataclasses.replace(config, seed=seed)
         out = train_args.out / f"s{seed}"
         ckpt = out / "checkpoint.npz"
-        resume = ckpt.is_file() and checkpoint.read_meta(ckpt).get("config") == run.to_json()
+        resume = ckpt.is_file()  # continues (or extends) it; another config is refused
         started = time.perf_counter()
         _, rows = training.train(run, out, train_args.dataset, resume=resume,
                                  progress=not train_args.no_progress)

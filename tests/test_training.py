@@ -134,5 +134,7 @@ def test_config_validation_and_cli_flags():
     config, _ = train_cli.parse_args(["--map-strides", "1", "2", "2"])
     assert config.map_strides == (1, 2, 2)
     assert json.loads(json.dumps(config.to_json())) == config.to_json()
+    # the learner's horizon is the run's length (LR annealing reaches 0 at the end, not earlier)
+    assert config.ppo.num_updates == config.total_updates == config.to_json()["ppo"]["num_updates"]
     with pytest.raises(ValueError, match="map_strides"):
         train_cli.parse_args(["--map-strides", "2", "2"])

@@ -77,6 +77,9 @@ class TrainConfig:
         if self.checkpoint_every < 1:
             raise ValueError("checkpoint_every must be >= 1")
         PolicyConfig(map_strides=tuple(self.map_strides))  # one stride per conv, or an error
+        # The learner's horizon (LR annealing) is this run's length, whatever ppo says.
+        object.__setattr__(self, "ppo", dataclasses.replace(self.ppo,
+                                                            num_updates=self.total_updates))
 
     @property
     def steps_per_update(self) -> int:
@@ -230,6 +233,10 @@ def _row(metrics: dict, update: int, stage: int, config: TrainConfig, wall: floa
 _SCHEDULE_KEYS = ("total_steps", "stage1_steps", "stage1_updates", "total_updates")
 
 
+def _without_horizon(ppo: dict | None) -> dict | None:
+    return ppo and {k: v for k, v in ppo.items() if k != "num_updates"}
+
+
 def resumed_config(saved: dict, config: TrainConfig, where="checkpoint") -> TrainConfig:
     """The config a resumed run continues under. `config` itself when it is the saved one; with
     a larger total_steps and nothing else changed, the saved run extended (SB3's
@@ -239,6 +246,8 @@ def resumed_config(saved: dict, config: TrainConfig, where="checkpoint") -> Trai
     if saved == new:
         return config
     changed = sorted(k for k in set(saved) | set(new) if saved.get(k) != new.get(k))
+    if "ppo" in changed and _without_horizon(saved.get("ppo")) == _without_horizon(new["ppo"]):
+        changed.remove("ppo")  # only the learner's horizon, which follows total_steps
     others = [k for k in changed if k not in _SCHEDULE_KEYS]
     if others or "stage1_updates" not in saved:
         fields = ", ".join(f"{k} (saved {saved.get(k)!r}, now {new.get(k)!r})" for k in others)

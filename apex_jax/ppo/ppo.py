@@ -32,7 +32,9 @@ class PPOConfig:
     num_envs x num_steps transitions per update (SB3: 4 x 2048; many envs want short rollouts).
     num_epochs 10, num_minibatches (minibatch = num_envs * num_steps / num_minibatches), lr 3e-4
     (linearly annealed to 0 over the run if anneal_lr), gamma 0.99, gae_lambda 0.95, clip 0.2,
-    value_coef 0.5, entropy_coef 0.0, max_grad_norm 0.5. num_updates: rollouts per train(key).
+    value_coef 0.5, entropy_coef 0.0, max_grad_norm 0.5. num_updates: rollouts per train(key)
+    and the LR-annealing horizon (`experiments.training.TrainConfig` sets it to the run's total
+    updates).
     normalize_obs / normalize_reward: SB3 VecNormalize-style running normalisation (clip 10), as
     APEX trained; observation statistics are merged after each rollout.
     """
