@@ -15,7 +15,7 @@ from tiny import SPEC, TASKS
 import train as train_cli
 from apex_jax.agent.policy import load_policy
 from apex_jax.core.geometry import Camera, GridSpec
-from apex_jax.experiments.training import TrainConfig, train
+from apex_jax.experiments.training import TrainConfig, prepare_dataset, train
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import offline
 from apex_jax.sim.env import EnvConfig
@@ -104,6 +104,17 @@ def test_resume_to_more_steps_extends_the_run(dataset_dir, straight, tmp_path):
                      log=lambda *_: None, env_config=ENV)
     for a, b in zip(jax.tree.leaves(extended.params), jax.tree.leaves(again.params), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_offline_maps_are_built_on_the_env_grid(dataset_dir, tmp_path):
+    shutil.copytree(dataset_dir, tmp_path / "data")
+    offline.offline_path(tmp_path / "data", "train").unlink()
+    grid = GridSpec(shape=(24, 24, 6))
+    _, attr = prepare_dataset(tmp_path / "data", "jax", lambda *_: None,
+                              dataclasses.replace(ENV, grid=grid))
+    assert attr.shape == (2, 24, 24, 6) and np.all(np.isfinite(attr))
+    with pytest.raises(ValueError, match="expected"):  # the saved maps are on that grid
+        prepare_dataset(tmp_path / "data", "jax", lambda *_: None, ENV)
 
 
 def test_exported_policy_acts(straight, tmp_path):

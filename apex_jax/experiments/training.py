@@ -105,9 +105,11 @@ class TrainConfig:
                                       "total_updates": self.total_updates}))
 
 
-def prepare_dataset(path: Path, backend: str = "warp", log: Callable = print):
+def prepare_dataset(path: Path, backend: str = "warp", log: Callable = print,
+                    env_config: EnvConfig = EnvConfig()):
     """Load the dataset at `path` with its offline training maps, building what is missing
-    (APEX's splits: `sim.tasks.build_dataset`; coverage flights: `sim.offline`)."""
+    (APEX's splits: `sim.tasks.build_dataset`; coverage flights: `sim.offline`). The maps are
+    flown and checked on `env_config`'s grid with its camera (the env they feed)."""
     path = Path(path)
     if not (path / "meta.json").is_file():
         log(f"building the dataset at {path} (APEX splits, seed 0) ...")
@@ -116,12 +118,12 @@ def prepare_dataset(path: Path, backend: str = "warp", log: Callable = print):
     num_tasks = dataset.train_tasks.num_tasks
     if not offline.offline_path(path, "train").is_file():
         log(f"flying the coverage path for {num_tasks} offline attraction maps ...")
-        config = offline.CoverageConfig()
+        config = offline.CoverageConfig(camera=env_config.camera, grid=env_config.grid)
         attr = offline.build_offline_maps(dataset, "train", config,
                                           render.RenderParams(backend=backend),
                                           maps.MapParams(backend=backend))
         offline.save_offline_maps(path, "train", attr, config)
-    return dataset, offline.load_offline_maps(path, "train", num_tasks)
+    return dataset, offline.load_offline_maps(path, "train", num_tasks, env_config.grid)
 
 
 def make_env(dataset, offline_attr, config: TrainConfig, env_config: EnvConfig = EnvConfig()):
@@ -284,7 +286,7 @@ def train(config: TrainConfig, out_dir, dataset_dir=DEFAULT_DATASET, resume: boo
     if resume:
         config = resumed_config(checkpoint.read_meta(ckpt_path).get("config") or {}, config,
                                 ckpt_path)
-    dataset, offline_attr = prepare_dataset(dataset_dir, config.backend, log)
+    dataset, offline_attr = prepare_dataset(dataset_dir, config.backend, log, env_config)
     full_env = make_env(dataset, offline_attr, config, env_config)
     full_reward = full_env.config.reward_params
     envs = {stage: curriculum.stage_env(full_env, stage, full_reward) for stage in (1, 2)}
