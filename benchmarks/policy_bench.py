@@ -1,5 +1,5 @@
 """Policy network throughput: one minibatch gradient step and one forward pass of the APEX
-actor-critic (`ppo.policy`) per encoder architecture, on random observations.
+actor-critic (`agent.policy`) per encoder architecture, on random observations.
 
     python benchmarks/policy_bench.py                       # CPU-sized batch (256)
     python benchmarks/policy_bench.py --batch 4096          # the PPO minibatch on a GPU
