@@ -151,16 +151,22 @@ def make_dataset(seed: int = 0, num_train_scenes: int = 9, tasks_per_train_scene
                                   split="eval", seen=i < num_train_scenes, avoid=mine, **caches)
         if verbose:
             print(f"scene {i:3d} {style:12s} {time.perf_counter() - t0:6.2f} s", flush=True)
-    return Dataset(
-        labels=labels, instances=instances, spec=spec,
-        train_tasks=stack_tasks(train, config.route_budget),
-        eval_tasks=stack_tasks(evals, config.route_budget),
-        train_descriptions=tuple(t.description for t in train),
-        eval_descriptions=tuple(t.description for t in evals),
+    return _dataset(
+        train, evals, labels=labels, instances=instances, spec=spec,
         scene_styles=tuple(scene_styles), scene_seeds=tuple(seeds),
         train_scenes=tuple(range(num_train_scenes)), eval_scenes=eval_scenes,
         objects=tuple(objects), colours=tuple(colours), config=config, seed=int(seed),
     )
+
+
+def _dataset(train: Sequence[Task], evals: Sequence[Task], config: TaskConfig,
+             **fields) -> Dataset:
+    """A `Dataset` of the train and eval `Task`s (stacked, with their descriptions) and `fields`."""
+    return Dataset(train_tasks=stack_tasks(train, config.route_budget),
+                   eval_tasks=stack_tasks(evals, config.route_budget),
+                   train_descriptions=tuple(t.description for t in train),
+                   eval_descriptions=tuple(t.description for t in evals),
+                   config=config, **fields)
 
 
 def _write_atomic(path: Path, write) -> None:
@@ -369,12 +375,8 @@ def load_dataset(path) -> Dataset:
         seeds = tuple(int(s["seed"]) for s in scenes_meta)
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{meta_file}: malformed scene entry ({e!r})") from e
-    return Dataset(
-        labels=labels, instances=instances, spec=spec,
-        train_tasks=stack_tasks(train, config.route_budget),
-        eval_tasks=stack_tasks(evals, config.route_budget),
-        train_descriptions=tuple(t.description for t in train),
-        eval_descriptions=tuple(t.description for t in evals),
+    return _dataset(
+        train, evals, labels=labels, instances=instances, spec=spec,
         scene_styles=styles, scene_seeds=seeds, train_scenes=train_scenes,
         eval_scenes=eval_scenes, objects=objects, colours=colours, config=config,
         seed=int(meta.get("seed", 0)),
