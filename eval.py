@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import sys
 import time
@@ -26,12 +27,13 @@ import jax
 import numpy as np
 
 from apex_jax.agent.policy import load_policy
-from apex_jax.core.geometry import Camera
+from apex_jax.core.config import add_flags
+from apex_jax.core.geometry import EVAL_CAMERA, Camera
+from apex_jax.core.raycast import BACKENDS
 from apex_jax.experiments import evaluation, metrics
 from apex_jax.experiments.training import DEFAULT_DATASET
-from apex_jax.sim import render
-from apex_jax.sim.env import AerialObjectNav, EnvConfig
-from apex_jax.sim.tasks import EVAL_CAMERA, build_dataset, load_dataset
+from apex_jax.sim.env import EnvConfig
+from apex_jax.sim.splits import env_of, load_split
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -46,7 +48,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--dataset", type=Path, default=DEFAULT_DATASET)
     parser.add_argument("--out", type=Path, default=None,
                         help="default: the first checkpoint's eval/, or runs/eval")
-    parser.add_argument("--max-steps", type=int, default=defaults.max_steps)
+    add_flags(parser, defaults, ("max_steps",))
+    add_flags(parser, EnvConfig(), ("backend",), choices={"backend": BACKENDS})
     parser.add_argument("--camera", type=int, default=EVAL_CAMERA.width,
                         help="side of the square mapping frame (APEX: 256)")
     parser.add_argument("--detector-camera", type=int, default=defaults.detector_camera.width,
@@ -54,7 +57,6 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--tasks", type=int, default=None, help="only the first N eval tasks")
     parser.add_argument("--batch", type=int, default=40, help="tasks flown at once")
     parser.add_argument("--greedy", action="store_true", help="argmax actions of the policy")
-    parser.add_argument("--backend", default="warp", choices=render.BACKENDS)
     parser.add_argument("--plots", type=int, default=3, help="trajectory PNGs per method")
     parser.add_argument("--seed", type=int, default=0, help="first evaluation seed")
     parser.add_argument("--resume", action="store_true",
@@ -71,6 +73,11 @@ def eval_config(args: argparse.Namespace) -> evaluation.EvalConfig:
     detector: Camera | None = camera(args.detector_camera) if args.detector_camera else None
     return evaluation.EvalConfig(max_steps=args.max_steps, camera=camera(args.camera),
                                  detector_camera=detector)
+
+
+def env_config(args: argparse.Namespace) -> EnvConfig:
+    """The evaluation env of the command line (`evaluation.eval_env_config`)."""
+    return evaluation.eval_env_config(eval_config(args), EnvConfig(backend=args.backend))
 
 
 def episode_rows(method: str, seed: int, tasks, record: metrics.EpisodeRecord, rollout,
@@ -157,13 +164,10 @@ def main(argv=None) -> None:
     out = args.out or (args.checkpoint[0] / "eval" if args.checkpoint else Path("runs/eval"))
     out.mkdir(parents=True, exist_ok=True)
     policies = [load_policy(path)[0] for path in args.checkpoint]
-    if not (args.dataset / "meta.json").is_file():
-        print(f"building the dataset at {args.dataset} (APEX splits, seed 0) ...", flush=True)
-        build_dataset(args.dataset, params=render.RenderParams(backend=args.backend))
-    dataset = load_dataset(args.dataset)
     config = eval_config(args)
-    env = AerialObjectNav(dataset, "eval", evaluation.eval_env_config(
-        config, EnvConfig().with_backend(args.backend)))
+    data = load_split(args.dataset, "eval", env_config(args), build=True,
+                      log=functools.partial(print, flush=True))
+    env, dataset = env_of(data, env_config(args)), data.dataset
     tasks = np.arange(env.num_tasks if args.tasks is None else min(args.tasks, env.num_tasks))
     seen = np.asarray(env.arrays.tasks.seen)[tasks]
     baseline_seeds = max(args.seeds, len(policies), 1)

@@ -178,9 +178,9 @@ def test_success_without_oracle_or_detection_rejected():
 @pytest.mark.parametrize(
     "fields, match",
     [
-        ({"detected": np.array([True, False, True])}, r"detected must have shape \[4\]"),
-        ({"final_point": np.zeros((3, 3))}, r"final_point must have shape \[4, 3\]"),
-        ({"targets": np.zeros((4, 2, 2))}, r"targets must have shape \[4, M, 3\]"),
+        ({"detected": np.array([True, False, True])}, r"detected must have shape \(4,\)"),
+        ({"final_point": np.zeros((3, 3))}, r"final_point must have shape \(4, 3\)"),
+        ({"targets": np.zeros((4, 2, 2))}, r"targets must have shape \(4, N, 3\)"),
         ({"targets": np.full((4, 2, 3), np.nan)}, "no finite target row"),
         ({"final_point": np.full((4, 3), np.inf)}, "final_point must be finite"),
         ({"path_length": np.array([45.0, -1.0, 25.0, 40.0])}, "path_length must be finite"),
@@ -201,7 +201,7 @@ def test_bad_mask_and_record_type():
         summarize_groups(_record(), np.ones(4, int))
     with pytest.raises(ValueError, match="record must be an EpisodeRecord"):
         summarize({"success": np.ones(4, bool)})
-    with pytest.raises(ValueError, match=r"geodesic must have shape \[2\]"):
+    with pytest.raises(ValueError, match=r"geodesic must have shape \(2,\)"):
         spl(np.ones(2, bool), np.ones(3), np.ones(2))
 
 

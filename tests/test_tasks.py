@@ -3,6 +3,7 @@ starts, certified routes, distinct splits, and the files on disk."""
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import json
 import math
@@ -13,6 +14,8 @@ import numpy as np
 import pytest
 from tiny import SPEC, TASKS, small_dataset
 
+from apex_jax.core.config import from_dict
+from apex_jax.core.geometry import GridSpec
 from apex_jax.sim import render, scenes, tasks, visibility
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.scenes import CLASSES, COLOURS, TARGETS, build_scene, class_id
@@ -235,7 +238,9 @@ def test_sample_tasks_direct_and_errors():
 
 
 def test_config_round_trip():
-    assert tasks.TaskConfig.from_dict(json.loads(json.dumps(TASKS.to_dict()))) == TASKS
+    saved = json.loads(json.dumps(dataclasses.asdict(TASKS)))
+    assert from_dict(tasks.TaskConfig, saved) == TASKS
+    assert TASKS.map_grid == GridSpec() and TASKS.map_extent == (200.0, 200.0, 50.0)
     lo, hi = tasks.start_band(scenes.SceneSpec(), tasks.TaskConfig())
     np.testing.assert_allclose(lo, [100.0, 100.0])
     np.testing.assert_allclose(hi, [220.0, 220.0])

@@ -14,15 +14,18 @@ from tiny import SPEC, TASKS
 
 import train as train_cli
 from apex_jax.agent.policy import load_policy
+from apex_jax.core.config import replace_path
 from apex_jax.core.geometry import Camera, GridSpec
-from apex_jax.experiments.training import TrainConfig, prepare_dataset, train
+from apex_jax.experiments.training import TrainConfig, train
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import offline
 from apex_jax.sim.env import EnvConfig
+from apex_jax.sim.splits import load_split
 from apex_jax.sim.tasks import build_dataset
 
-ENV = EnvConfig(camera=Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0), max_steps=6)
-CONFIG = TrainConfig(total_steps=64, stage1_steps=32, backend="jax", checkpoint_every=1,
+ENV = EnvConfig(camera=Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0), max_steps=6,
+                backend="jax")
+CONFIG = TrainConfig(total_steps=64, stage1_steps=32, checkpoint_every=1, env=ENV,
                      ppo=PPOConfig(num_envs=4, num_steps=4, num_epochs=1, num_minibatches=2))
 
 
@@ -38,8 +41,7 @@ def dataset_dir(tmp_path_factory):
 
 
 def run(dataset_dir, out, **kwargs):
-    return train(CONFIG, out, dataset_dir, progress=False, log=lambda *_: None, env_config=ENV,
-                 **kwargs)
+    return train(CONFIG, out, dataset_dir, progress=False, log=lambda *_: None, **kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +60,9 @@ def test_two_stages_logs_and_bit_exact_resume(dataset_dir, straight, tmp_path):
     assert len((out / "metrics.jsonl").read_text().splitlines()) == 4
     assert len((out / "metrics.csv").read_text().splitlines()) == 5  # header + 4 rows
     assert (out / "learning_curve.png").stat().st_size > 0
-    assert json.loads((out / "config.json").read_text())["stage1_updates"] == 2
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["stage1_updates"] == 2
+    assert TrainConfig.from_json(saved) == CONFIG  # config.json loads back into the same tree
 
     # interrupted inside stage 1, then resumed across the stage switch
     run(dataset_dir, tmp_path / "sliced", until_update=1)
@@ -74,14 +78,14 @@ def test_two_stages_logs_and_bit_exact_resume(dataset_dir, straight, tmp_path):
 def test_resume_errors(dataset_dir, straight, tmp_path):
     with pytest.raises(FileNotFoundError, match="nothing to resume"):
         run(dataset_dir, tmp_path / "none", resume=True)
-    other = dataclasses.replace(CONFIG, alpha=0.5)
-    with pytest.raises(ValueError, match=r"changed: alpha \(saved 0.2, now 0.5\)"):
-        train(other, straight[0], dataset_dir, resume=True, progress=False,
-              log=lambda *_: None, env_config=ENV)
+    other = replace_path(CONFIG, "env.reward_params.alpha", 0.5)
+    with pytest.raises(ValueError,
+                       match=r"changed: env.reward_params.alpha \(saved 0.2, now 0.5\)"):
+        train(other, straight[0], dataset_dir, resume=True, progress=False, log=lambda *_: None)
     shorter = dataclasses.replace(CONFIG, total_steps=CONFIG.total_steps // 2)
     with pytest.raises(ValueError, match="can only extend"):
         train(shorter, straight[0], dataset_dir, resume=True, progress=False,
-              log=lambda *_: None, env_config=ENV)
+              log=lambda *_: None)
     (tmp_path / "bad").mkdir()
     (tmp_path / "bad" / "checkpoint.npz").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="corrupt"):
@@ -93,7 +97,7 @@ def test_resume_to_more_steps_extends_the_run(dataset_dir, straight, tmp_path):
     shutil.copytree(out, tmp_path / "run")
     longer = dataclasses.replace(CONFIG, total_steps=CONFIG.total_steps + 2 * 16)
     extended, new_rows = train(longer, tmp_path / "run", dataset_dir, resume=True,
-                               progress=False, log=lambda *_: None, env_config=ENV)
+                               progress=False, log=lambda *_: None)
     assert [row["update"] for row in new_rows] == [1, 2, 3, 4, 5, 6]
     assert [row["stage"] for row in new_rows] == [1, 1, 2, 2, 2, 2]  # the stage switch stays
     assert new_rows[:4] == rows and new_rows[-1]["env_steps"] == 96 and int(extended.update) == 6
@@ -101,7 +105,7 @@ def test_resume_to_more_steps_extends_the_run(dataset_dir, straight, tmp_path):
     assert saved["total_steps"] == 96 and saved["stage1_updates"] == 2
     # resumed again with the same flags: nothing left to do, the state is the extended one
     again, _ = train(longer, tmp_path / "run", dataset_dir, resume=True, progress=False,
-                     log=lambda *_: None, env_config=ENV)
+                     log=lambda *_: None)
     for a, b in zip(jax.tree.leaves(extended.params), jax.tree.leaves(again.params), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
@@ -110,11 +114,11 @@ def test_offline_maps_are_built_on_the_env_grid(dataset_dir, tmp_path):
     shutil.copytree(dataset_dir, tmp_path / "data")
     offline.offline_path(tmp_path / "data", "train").unlink()
     grid = GridSpec(shape=(24, 24, 6))
-    _, attr = prepare_dataset(tmp_path / "data", "jax", lambda *_: None,
-                              dataclasses.replace(ENV, grid=grid))
+    attr = load_split(tmp_path / "data", "train", dataclasses.replace(ENV, grid=grid),
+                      build=True).offline_attr
     assert attr.shape == (2, 24, 24, 6) and np.all(np.isfinite(attr))
     with pytest.raises(ValueError, match="expected"):  # the saved maps are on that grid
-        prepare_dataset(tmp_path / "data", "jax", lambda *_: None, ENV)
+        load_split(tmp_path / "data", "train", ENV)
 
 
 def test_exported_policy_acts(straight, tmp_path):
@@ -135,11 +139,12 @@ def test_config_validation_and_cli_flags():
     with pytest.raises(ValueError, match="stage1_steps"):
         TrainConfig(total_steps=10, stage1_steps=20)
     with pytest.raises(ValueError, match="backend"):
-        TrainConfig(backend="cuda")
+        EnvConfig(backend="cuda")
     config, args = train_cli.parse_args(["--num-envs", "8", "--total-steps", "1000",
                                          "--stage1-steps", "600", "--alpha", "0.5",
                                          "--out", "runs/x", "--seed", "3"])
-    assert config.ppo.num_envs == 8 and config.alpha == 0.5 and config.seed == 3
+    assert config.ppo.num_envs == 8 and config.env.reward_params.alpha == 0.5
+    assert config.seed == 3
     assert config.stage1_updates == 600 // (8 * config.ppo.num_steps) + 1
     assert str(args.out) == "runs/x"
     config, _ = train_cli.parse_args(["--map-strides", "1", "2", "2"])

@@ -9,20 +9,68 @@ import numpy as np
 
 from apex_jax.core.geometry import Pose
 
-_KINDS = {"f": "a floating-point", "i": "an integer", "b": "a bool", "u8": "a uint8"}
+_KINDS = {"f": "a floating-point", "i": "an integer", "b": "a bool", "u8": "a uint8",
+          "n": "a numeric (integer or floating-point)"}
+
+
+def _shape_text(shape: tuple) -> str:
+    return "(" + ", ".join("N" if size is None else str(size) for size in shape) + \
+        ("," if len(shape) == 1 else "") + ")"
 
 
 def check_array(name: str, x, shape: tuple, kind: str) -> None:
-    """Raise ValueError unless `x` is an array of exactly `shape` whose dtype is of `kind`:
-    "f" floating point, "i" integer, "b" bool, "u8" exactly uint8."""
+    """Raise ValueError unless `x` is an array of `shape` (a None entry matches any size)
+    whose dtype is of `kind`: "f" floating point, "i" integer, "b" bool, "u8" exactly uint8,
+    "n" numeric (integer or floating point, not bool)."""
     if not hasattr(x, "shape") or not hasattr(x, "dtype"):
-        raise ValueError(f"{name} must be an array of shape {shape}, got {type(x).__name__}")
-    if tuple(x.shape) != tuple(shape):
-        raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(x.shape)}")
-    ok = {"f": jnp.issubdtype(x.dtype, jnp.floating), "i": jnp.issubdtype(x.dtype, jnp.integer),
-          "b": x.dtype == jnp.bool_, "u8": x.dtype == jnp.uint8}[kind]
+        raise ValueError(f"{name} must be an array of shape {_shape_text(shape)}, got "
+                         f"{type(x).__name__}")
+    if len(x.shape) != len(shape) or any(want is not None and got != want
+                                         for got, want in zip(x.shape, shape, strict=True)):
+        raise ValueError(f"{name} must have shape {_shape_text(shape)}, got {tuple(x.shape)}")
+    floating, integer = jnp.issubdtype(x.dtype, jnp.floating), jnp.issubdtype(x.dtype,
+                                                                              jnp.integer)
+    ok = {"f": floating, "i": integer, "b": x.dtype == jnp.bool_, "u8": x.dtype == jnp.uint8,
+          "n": floating or integer}[kind]
     if not ok:
         raise ValueError(f"{name} must be {_KINDS[kind]} array, got dtype {x.dtype}")
+
+
+def bad_indices(bad) -> str:
+    """The indices where bool[N] `bad` is true, as text (the first ten, then the count)."""
+    where = np.flatnonzero(np.asarray(bad))
+    shown = ", ".join(str(i) for i in where[:10])
+    return shown + (f", ... ({where.size} in all)" if where.size > 10 else "")
+
+
+def check_finite(name: str, x, low: float | None = None, what: str = "entries") -> None:
+    """Raise ValueError unless every value of the NumPy array `x` is finite (and >= `low`);
+    the message lists the offending indices along the first axis, called `what`."""
+    x = np.asarray(x)
+    bad = ~np.isfinite(x)
+    if low is not None:
+        bad |= x < low
+    if x.ndim > 1:
+        bad = bad.reshape(x.shape[0], -1).any(axis=1)
+    if np.any(bad):
+        bound = "" if low is None else f" and >= {low:g}"
+        raise ValueError(f"{name} must be finite{bound}; {what} {bad_indices(np.atleast_1d(bad))} "
+                         "are not")
+
+
+def check_choice(name: str, value, allowed) -> None:
+    """Raise ValueError unless `value` is one of `allowed`."""
+    if value not in tuple(allowed):
+        raise ValueError(f"{name} must be one of {tuple(allowed)}, got {value!r}")
+
+
+def check_ids(name: str, ids, count: int, shape: tuple) -> np.ndarray:
+    """`ids` as i32 NumPy of `shape`, or a ValueError unless they are integers in [0, count)."""
+    ids = np.asarray(ids)
+    check_array(name, ids, shape, "i")
+    if ids.size and (ids.min() < 0 or ids.max() >= count):
+        raise ValueError(f"{name} must be in [0, {count}), got {ids}")
+    return ids.astype(np.int32)
 
 
 def as_array(x):

@@ -64,6 +64,14 @@ class Camera:
         return self.width / 2.0, self.height / 2.0
 
 
+
+TRAIN_CAMERA = Camera(width=64, height=64, fov_deg=90.0, max_depth=100.0)
+"""APEX's training depth camera: 64 x 64, FOV 90; beyond 100 m no return (UAV-ON's clip)."""
+EVAL_CAMERA = dataclasses.replace(TRAIN_CAMERA, width=256, height=256)
+"""APEX's evaluation depth camera (the training one at 256 x 256)."""
+DETECTOR_CAMERA = dataclasses.replace(TRAIN_CAMERA, width=512, height=512)
+"""APEX's grounding frame: GroundingDINO reads 512 x 512 RGB (the authors' code)."""
+
 @dataclasses.dataclass(frozen=True)
 class GridSpec:
     """Axis-aligned voxel grid (hashable: pass it as a static argument).

@@ -26,7 +26,7 @@ import numpy as np
 from apex_jax.core import geometry
 from apex_jax.core.checks import as_array, check_array
 from apex_jax.core.geometry import Camera, GridSpec, Pose
-from apex_jax.core.raycast import mark_voxels, max_traversal_steps, visible_mask
+from apex_jax.core.raycast import DEFAULT_BACKEND, mark_voxels, max_traversal_steps, visible_mask
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,7 +42,7 @@ class MapParams:
     decay: float = 0.06
     gain: float = 1.0
     max_range: float = 50.0
-    backend: str = "jax"
+    backend: str = DEFAULT_BACKEND
 
 
 class MapState(NamedTuple):

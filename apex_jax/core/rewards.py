@@ -24,7 +24,8 @@ class RewardParams:
     alpha: exploration weight (the paper's best, 0.2). attr_weight: attraction weight (1; 0 in
     curriculum stage 1). success_reward / failure_penalty: sparse terms (+50 / -50; failure =
     collision or leaving the grid, nothing on truncation). key_bonus: the authors' code adds
-    5 * decay for voxels scoring >= key_score (0.9); off (0) by default, as the paper has none.
+    5 * decay for voxels scoring >= key_score; off (0) by default, as the paper has none.
+    key_score: the score of a key object (0.9).
     saturate_expl: use (epsilon - min(M_expl, epsilon)) in eq. 6, so a voxel explored past the
     saturation point earns 0 instead of a penalty that grows with every look (eq. 6 as printed
     is unbounded below: re-seen voxels can outweigh the -50 crash penalty and make crashing

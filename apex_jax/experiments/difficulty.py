@@ -22,6 +22,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from apex_jax.core.raycast import DEFAULT_BACKEND
 from apex_jax.experiments import evaluation, metrics
 from apex_jax.sim import render, visibility
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
@@ -53,7 +54,7 @@ def start_pixels(dataset: Dataset, split: str, camera, params: render.RenderPara
 
 
 def report(dataset: Dataset, config: evaluation.EvalConfig = evaluation.EvalConfig(),
-           backend: str = "jax", seeds: int = 1, batch: int = 40,
+           backend: str = DEFAULT_BACKEND, seeds: int = 1, batch: int = 40,
            splits: tuple[str, ...] = ("train", "eval")) -> dict:
     """The report as a JSON-ready dict: {split: {statistics..., "SR": {method: (mean, lo, hi)}}}
     (module docstring) for each of `splits`; SR over `seeds` evaluation seeds with 95 %
@@ -79,7 +80,7 @@ def report(dataset: Dataset, config: evaluation.EvalConfig = evaluation.EvalConf
             "categories": {str(n): int(c) for n, c in zip(names, counts, strict=True)},
         }
         env = AerialObjectNav(dataset, split, evaluation.eval_env_config(
-            config, EnvConfig().with_backend(backend)))
+            config, EnvConfig(backend=backend)))
         indices = np.arange(env.num_tasks)
         stats["SR"] = {}
         for name in BASELINES:
@@ -117,7 +118,7 @@ def render_text(result: dict) -> str:
     return "\n".join(lines)
 
 
-def main(dataset: Dataset, dataset_dir, out: str | None, backend: str = "jax",
+def main(dataset: Dataset, dataset_dir, out: str | None, backend: str = DEFAULT_BACKEND,
          config: evaluation.EvalConfig = evaluation.EvalConfig(), seeds: int = 1,
          splits: tuple[str, ...] = ("train", "eval")) -> str:
     """Compute the report of `dataset` (read from dataset_dir), write it to `out` as JSON (with

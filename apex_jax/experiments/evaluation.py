@@ -39,11 +39,10 @@ from jax.tree_util import Partial
 
 from apex_jax.agent.baselines import attraction_peak
 from apex_jax.agent.grounding import DEFAULT_DETECTOR, DetectorParams, detect
-from apex_jax.core.geometry import Camera, make_pose
+from apex_jax.core.geometry import DETECTOR_CAMERA, EVAL_CAMERA, Camera, make_pose
 from apex_jax.experiments.metrics import EpisodeRecord, is_success
 from apex_jax.ppo import losses
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
-from apex_jax.sim.tasks import EVAL_CAMERA
 
 GROUNDING = ("detector", "attraction-peak", "none")
 STOP = -1
@@ -51,9 +50,6 @@ STOP = -1
 HOLD = -2
 """Action id a method returns to hover: the UAV keeps its pose (the env is not stepped)."""
 Act = Callable[[jax.Array, State], jax.Array]
-
-DETECTOR_CAMERA = Camera(width=512, height=512, fov_deg=90.0, max_depth=100.0)
-"""APEX's grounding frame: GroundingDINO reads 512 x 512 RGB (the authors' code)."""
 
 
 @dataclasses.dataclass(frozen=True)

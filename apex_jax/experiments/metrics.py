@@ -33,6 +33,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from apex_jax.core.checks import bad_indices, check_array, check_finite
 from apex_jax.sim.geodesic import SUCCESS_RADIUS
 
 GROUPS: tuple[str, ...] = ("seen", "unseen", "overall")
@@ -68,51 +69,31 @@ class EpisodeRecord(NamedTuple):
     latency_s: np.ndarray
 
 
-def _indices(bad: np.ndarray) -> str:
-    where = np.flatnonzero(bad)
-    shown = ", ".join(str(i) for i in where[:10])
-    return shown + (f", ... ({where.size} in all)" if where.size > 10 else "")
-
-
 def _points(name: str, x, n: int | None = None) -> np.ndarray:
-    x = np.asarray(x, np.float64)
-    if x.ndim != 2 or x.shape[1] != 3 or (n is not None and x.shape[0] != n):
-        expected = f"[{n if n is not None else 'N'}, 3]"
-        raise ValueError(f"{name} must have shape {expected}, got {x.shape}")
-    bad = ~np.all(np.isfinite(x), axis=1)
-    if bad.any():
-        raise ValueError(f"{name} must be finite; episodes {_indices(bad)} are not")
-    return x
+    x = np.asarray(x)
+    check_array(name, x, (n, 3), "n")
+    check_finite(name, x, what="episodes")
+    return x.astype(np.float64)
 
 
 def _targets(targets, n: int) -> np.ndarray:
-    targets = np.asarray(targets, np.float64)
-    if targets.ndim != 3 or targets.shape[0] != n or targets.shape[2] != 3:
-        raise ValueError(f"targets must have shape [{n}, M, 3], got {targets.shape}")
+    targets = np.asarray(targets)
+    check_array("targets", targets, (n, None, 3), "n")
+    targets = targets.astype(np.float64)
     missing = ~np.any(np.all(np.isfinite(targets), axis=2), axis=1)
     if missing.any():
-        raise ValueError(f"targets: episodes {_indices(missing)} have no finite target row")
+        raise ValueError(f"targets: episodes {bad_indices(missing)} have no finite target row")
     return targets
 
 
 def _vector(name: str, x, n: int | None, kind: str) -> np.ndarray:
     """A [N] array: kind 'b' bool, 'f' finite non-negative float, 'i' non-negative integer."""
     x = np.asarray(x)
-    if x.ndim != 1 or (n is not None and x.shape[0] != n):
-        raise ValueError(f"{name} must have shape [{n if n is not None else 'N'}], got {x.shape}")
+    check_array(name, x, (n,), {"b": "b", "i": "i", "f": "n"}[kind])
     if kind == "b":
-        if x.dtype != np.bool_:
-            raise ValueError(f"{name} must be a bool array, got dtype {x.dtype}")
         return x
-    if kind == "i" and not np.issubdtype(x.dtype, np.integer):
-        raise ValueError(f"{name} must be an integer array, got dtype {x.dtype}")
-    if kind == "f" and not np.issubdtype(x.dtype, np.number):
-        raise ValueError(f"{name} must be a numeric array, got dtype {x.dtype}")
-    x = x.astype(np.int64 if kind == "i" else np.float64)
-    bad = ~np.isfinite(x) | (x < 0)
-    if bad.any():
-        raise ValueError(f"{name} must be finite and >= 0; episodes {_indices(bad)} are not")
-    return x
+    check_finite(name, x, low=0.0, what="episodes")
+    return x.astype(np.int64 if kind == "i" else np.float64)
 
 
 def navigation_error(final_point, targets) -> np.ndarray:
@@ -179,7 +160,7 @@ def check_record(record: EpisodeRecord) -> EpisodeRecord:
          out.safe_distance > out.path_length * (1 + 1e-9) + 1e-9),
     ):
         if bad.any():
-            raise ValueError(f"inconsistent record, {name}: episodes {_indices(bad)}")
+            raise ValueError(f"inconsistent record, {name}: episodes {bad_indices(bad)}")
     return out
 
 

@@ -13,8 +13,8 @@ curriculum stage, draws the progress bar, writes metrics (JSONL, CSV, TensorBoar
     learning_curve.png  episode return and success rate over env steps, stage boundary marked
 
 The curriculum follows the authors (their code): stage 1 trains exploration + safety
-(no attraction, no success reward) for `stage1_steps`, stage 2 the full reward with `alpha`; the
-observation normaliser carries over and the reward normaliser is reset (`ppo.curriculum`).
+(no attraction, no success reward) for `stage1_steps`, stage 2 the full reward with alpha; the
+observation normaliser carries over and the reward normaliser is reset (`curriculum`).
 """
 
 from __future__ import annotations
@@ -33,47 +33,46 @@ import jax
 import numpy as np
 
 from apex_jax.agent.policy import PolicyConfig, apply_policy, init_policy, save_policy
-from apex_jax.core import maps
+from apex_jax.core.config import diff, from_dict
 from apex_jax.experiments import curriculum
 from apex_jax.ppo import checkpoint
 from apex_jax.ppo.ppo import PPOConfig, TrainState, make_train
-from apex_jax.sim import offline, render
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
-from apex_jax.sim.tasks import build_dataset, load_dataset
+from apex_jax.sim.splits import open_env
 
 DEFAULT_DATASET = Path("data/apex")
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """One training run. Defaults are a small budget that finishes in minutes on a 2-core CPU;
-    the paper's schedule is total_steps=1_000_000, stage1_steps=600_000.
+    """One training run: the root of its configuration tree (written to config.json, read back
+    by `from_json`). Defaults are a small budget that finishes in minutes on a 2-core CPU; the
+    paper's schedule is total_steps=1_000_000, stage1_steps=600_000.
 
     total_steps: env steps over both stages (rounded up to whole updates of num_envs x
-    num_steps). stage1_steps: env steps of stage 1 (None: 60% of total, the paper's 600k of 1M).
-    alpha: exploration weight of stage 2 (0.2, the paper's best). saturate_expl: the bounded
-    exploration reward (`RewardParams.saturate_expl`). backend: kernel backend of rendering and
-    maps ("warp" or "jax"). checkpoint_every: updates between checkpoints (and at the end).
-    ppo: the learner's hyper-parameters (authors' PPO constants; rollout sized for many envs).
+    num_steps). stage1_steps: env steps of curriculum stage 1 (None: 60% of the total, the
+    paper's 600k of 1M). seed: PRNG seed of the policy's initialisation, the environments and
+    the learner. checkpoint_every: updates between checkpoints (and at the end). map_strides:
+    conv strides of the attraction / exploration encoders (`agent.policy.PolicyConfig`). ppo:
+    the learner's hyper-parameters (authors' PPO constants; rollout sized for many envs; its
+    num_updates is set to this run's total_updates). env: the training simulator
+    (`sim.env.EnvConfig`, APEX's training setting); its reward_params are stage 2's full reward
+    (alpha 0.2, the paper's best), stage 1 zeroes attraction and success (`curriculum`).
     """
 
     total_steps: int = 16_384
     stage1_steps: int | None = None
-    alpha: float = 0.2
-    saturate_expl: bool = False
     seed: int = 0
-    backend: str = "warp"
     checkpoint_every: int = 10
-    ppo: PPOConfig = PPOConfig(num_envs=64, num_steps=32, num_minibatches=4)
     map_strides: tuple[int, ...] = PolicyConfig().map_strides
+    ppo: PPOConfig = PPOConfig(num_envs=64, num_steps=32, num_minibatches=4)
+    env: EnvConfig = EnvConfig()
 
     def __post_init__(self):
         if self.total_steps < 1:
             raise ValueError("total_steps must be >= 1")
         if self.stage1_steps is not None and not 0 <= self.stage1_steps <= self.total_steps:
             raise ValueError("stage1_steps must lie in [0, total_steps]")
-        if self.backend not in render.BACKENDS:
-            raise ValueError(f"backend must be one of {render.BACKENDS}")
         if self.checkpoint_every < 1:
             raise ValueError("checkpoint_every must be >= 1")
         PolicyConfig(map_strides=tuple(self.map_strides))  # one stride per conv, or an error
@@ -99,40 +98,18 @@ class TrainConfig:
         return 1 if update < self.stage1_updates else 2
 
     def to_json(self) -> dict:
-        """The config as JSON values (tuples as lists, so it compares equal to a loaded one)."""
+        """The config as JSON values (tuples as lists, so it compares equal to a loaded one),
+        with the derived update counts beside the fields."""
         return json.loads(json.dumps({**dataclasses.asdict(self),
-                                      "stage1_updates": self.stage1_updates,
-                                      "total_updates": self.total_updates}))
+                                      **{key: getattr(self, key) for key in _DERIVED}}))
+
+    @classmethod
+    def from_json(cls, data: dict, where: str = "config") -> TrainConfig:
+        """The config `to_json` wrote (derived counts ignored; unknown fields a ValueError)."""
+        return from_dict(cls, {k: v for k, v in data.items() if k not in _DERIVED}, where)
 
 
-def prepare_dataset(path: Path, backend: str = "warp", log: Callable = print,
-                    env_config: EnvConfig = EnvConfig()):
-    """Load the dataset at `path` with its offline training maps, building what is missing
-    (APEX's splits: `sim.tasks.build_dataset`; coverage flights: `sim.offline`). The maps are
-    flown and checked on `env_config`'s grid with its camera (the env they feed)."""
-    path = Path(path)
-    if not (path / "meta.json").is_file():
-        log(f"building the dataset at {path} (APEX splits, seed 0) ...")
-        build_dataset(path)
-    dataset = load_dataset(path)
-    num_tasks = dataset.train_tasks.num_tasks
-    if not offline.offline_path(path, "train").is_file():
-        log(f"flying the coverage path for {num_tasks} offline attraction maps ...")
-        config = offline.CoverageConfig(camera=env_config.camera, grid=env_config.grid)
-        attr = offline.build_offline_maps(dataset, "train", config,
-                                          render.RenderParams(backend=backend),
-                                          maps.MapParams(backend=backend))
-        offline.save_offline_maps(path, "train", attr, config)
-    return dataset, offline.load_offline_maps(path, "train", num_tasks, env_config.grid)
-
-
-def make_env(dataset, offline_attr, config: TrainConfig, env_config: EnvConfig = EnvConfig()):
-    """The training env (offline attraction, full reward with config.alpha, chosen backend)."""
-    env_config = dataclasses.replace(
-        env_config.with_backend(config.backend),
-        reward_params=dataclasses.replace(env_config.reward_params, alpha=config.alpha,
-                                          saturate_expl=config.saturate_expl))
-    return AerialObjectNav(dataset, "train", env_config, offline_attr=offline_attr)
+_DERIVED = ("stage1_updates", "total_updates")
 
 
 def policy_config(env: AerialObjectNav,
@@ -232,27 +209,21 @@ def _row(metrics: dict, update: int, stage: int, config: TrainConfig, wall: floa
             "wall_s": wall, "sps": config.steps_per_update / seconds, **values}
 
 
-_SCHEDULE_KEYS = ("total_steps", "stage1_steps", "stage1_updates", "total_updates")
-
-
-def _without_horizon(ppo: dict | None) -> dict | None:
-    return ppo and {k: v for k, v in ppo.items() if k != "num_updates"}
+_SCHEDULE_KEYS = ("total_steps", "stage1_steps", "stage1_updates", "total_updates",
+                  "ppo.num_updates")  # the run's length, and what follows from it
 
 
 def resumed_config(saved: dict, config: TrainConfig, where="checkpoint") -> TrainConfig:
     """The config a resumed run continues under. `config` itself when it is the saved one; with
     a larger total_steps and nothing else changed, the saved run extended (SB3's
     `reset_num_timesteps=False`): its stage-1 length is kept, stage 2 runs on to the new total.
-    Any other difference is a ValueError naming the changed fields."""
+    Any other difference is a ValueError naming the changed fields by their dotted paths."""
     new = config.to_json()
     if saved == new:
         return config
-    changed = sorted(k for k in set(saved) | set(new) if saved.get(k) != new.get(k))
-    if "ppo" in changed and _without_horizon(saved.get("ppo")) == _without_horizon(new["ppo"]):
-        changed.remove("ppo")  # only the learner's horizon, which follows total_steps
-    others = [k for k in changed if k not in _SCHEDULE_KEYS]
+    others = [change for change in diff(saved, new) if change[0] not in _SCHEDULE_KEYS]
     if others or "stage1_updates" not in saved:
-        fields = ", ".join(f"{k} (saved {saved.get(k)!r}, now {new.get(k)!r})" for k in others)
+        fields = ", ".join(f"{path} (saved {a!r}, now {b!r})" for path, a, b in others)
         raise ValueError(f"{where}: saved with another config; resume needs the same flags "
                          f"except a larger total_steps; changed: {fields or 'the saved config'}")
     if config.total_steps < saved["total_steps"]:
@@ -267,15 +238,15 @@ def resumed_config(saved: dict, config: TrainConfig, where="checkpoint") -> Trai
 
 
 def train(config: TrainConfig, out_dir, dataset_dir=DEFAULT_DATASET, resume: bool = False,
-          progress: bool = True, log: Callable = print, env_config: EnvConfig = EnvConfig(),
+          progress: bool = True, log: Callable = print,
           until_update: int | None = None) -> tuple[TrainState, list[dict]]:
     """Run (or with `resume`, continue) the two-stage schedule; returns (final state, rows).
 
-    A resumed run continues bit-exactly (same update sequence, RNG and stage switch) where the
-    checkpoint left off; with a larger `total_steps` it extends the run (`resumed_config`). Any
-    other change is refused (ValueError) before anything compiles.
-    env_config: the simulator beyond the reward (camera, steps; the default is APEX's training
-    setting). until_update: stop after this update with a checkpoint (a time-sliced job), to be
+    The env is `config.env` on the train split of `dataset_dir` (built there first when
+    missing: `sim.splits.open_env`). A resumed run continues bit-exactly (same update sequence,
+    RNG and stage switch) where the checkpoint left off; with a larger `total_steps` it extends
+    the run (`resumed_config`). Any other change is refused (ValueError) before anything
+    compiles. until_update: stop after this update with a checkpoint (a time-sliced job), to be
     continued with resume=True.
     """
     out_dir = Path(out_dir)
@@ -286,9 +257,8 @@ def train(config: TrainConfig, out_dir, dataset_dir=DEFAULT_DATASET, resume: boo
     if resume:
         config = resumed_config(checkpoint.read_meta(ckpt_path).get("config") or {}, config,
                                 ckpt_path)
-    dataset, offline_attr = prepare_dataset(dataset_dir, config.backend, log, env_config)
-    full_env = make_env(dataset, offline_attr, config, env_config)
-    full_reward = full_env.config.reward_params
+    full_env = open_env(dataset_dir, "train", config.env, build=True, log=log)
+    full_reward = config.env.reward_params
     envs = {stage: curriculum.stage_env(full_env, stage, full_reward) for stage in (1, 2)}
     policy = policy_config(full_env, config.map_strides)
     update_fn, init = compile_stage(config.ppo, policy)

@@ -132,9 +132,8 @@ def main(argv=None) -> None:
     import jax
 
     from apex_jax.core.geometry import world_to_grid
-    from apex_jax.sim import offline
-    from apex_jax.sim.env import AerialObjectNav, EnvConfig
-    from apex_jax.sim.tasks import load_dataset
+    from apex_jax.sim.env import EnvConfig
+    from apex_jax.sim.splits import env_of, load_split
 
     parser = argparse.ArgumentParser(description="Draw a task, a random-policy flight and maps")
     parser.add_argument("dataset", type=Path)
@@ -145,14 +144,10 @@ def main(argv=None) -> None:
     parser.add_argument("--out", type=Path, default=Path("task.png"))
     args = parser.parse_args(argv)
 
-    dataset = load_dataset(args.dataset)
-    num_tasks = dataset.tasks(args.split).num_tasks
-    try:
-        attr = offline.load_offline_maps(args.dataset, args.split, num_tasks)
-    except FileNotFoundError:
-        attr = None  # no offline maps built: the attraction panel stays empty
-    env = AerialObjectNav(dataset, args.split, EnvConfig(max_steps=args.steps + 1),
-                          offline_attr=attr, allow_empty_attraction=True)
+    config = EnvConfig(max_steps=args.steps + 1)
+    # No offline maps built: the attraction panel stays empty.
+    data = load_split(args.dataset, args.split, config, allow_empty_attraction=True)
+    env, dataset = env_of(data, config, allow_empty_attraction=True), data.dataset
     state = env.reset_to(args.task, jax.random.PRNGKey(args.seed))
     step = jax.jit(lambda e, s, a: e.step(s, a))
     rng = np.random.default_rng(args.seed)

@@ -29,14 +29,16 @@ from apex_jax.ppo.adam import AdamState, adam_init, adam_update, clip_by_global_
 class PPOConfig:
     """PPO hyper-parameters; defaults are the authors' (SB3's) where they apply.
 
-    num_envs x num_steps transitions per update (SB3: 4 x 2048; many envs want short rollouts).
-    num_epochs 10, num_minibatches (minibatch = num_envs * num_steps / num_minibatches), lr 3e-4
-    (linearly annealed to 0 over the run if anneal_lr), gamma 0.99, gae_lambda 0.95, clip 0.2,
-    value_coef 0.5, entropy_coef 0.0, max_grad_norm 0.5. num_updates: rollouts per train(key)
-    and the LR-annealing horizon (`experiments.training.TrainConfig` sets it to the run's total
-    updates).
-    normalize_obs / normalize_reward: SB3 VecNormalize-style running normalisation (clip 10), as
-    APEX trained; observation statistics are merged after each rollout.
+    num_envs: environments stepped in parallel (SB3 ran 4). num_steps: rollout length per env
+    per update (SB3: 2048; many envs want short rollouts). num_updates: rollouts per
+    train(key), and the LR-annealing horizon (`experiments.training.TrainConfig` sets it to the
+    run's total updates). num_epochs: passes over each rollout (10). num_minibatches: minibatches
+    per epoch (minibatch = num_envs * num_steps / num_minibatches). lr: Adam learning rate
+    (3e-4). anneal_lr: anneal the learning rate linearly to 0 over num_updates. gamma: discount
+    (0.99). gae_lambda: GAE lambda (0.95). clip: PPO ratio clip (0.2). value_coef: value-loss
+    weight (0.5). entropy_coef: entropy bonus weight (0.0). max_grad_norm: global gradient-norm
+    clip (0.5). normalize_obs / normalize_reward: SB3 VecNormalize-style running normalisation
+    (clip 10), as APEX trained; observation statistics are merged after each rollout.
     """
 
     num_envs: int = 64

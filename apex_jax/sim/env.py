@@ -34,7 +34,9 @@ import numpy as np
 from brax.envs.base import Env, State
 
 from apex_jax.core import maps, rewards
-from apex_jax.core.geometry import Camera, GridSpec, make_pose, world_to_grid
+from apex_jax.core.checks import check_choice
+from apex_jax.core.geometry import TRAIN_CAMERA, Camera, GridSpec, make_pose, world_to_grid
+from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 from apex_jax.sim import motion, relevance, render, scenes
 from apex_jax.sim.geodesic import SUCCESS_RADIUS
 from apex_jax.sim.motion import ACTION_SETS
@@ -57,20 +59,24 @@ class EnvConfig:
     training episode: 1.0 at its end). map_period: attraction and exploration maps (and the
     dense rewards, which read them) refresh every k steps, the obstacle map every step — the
     paper's asynchrony. success_radius: 10 m to the goal instance. drone_radius: metres; the
-    UAV is a cube of this half-size, swept along its move in steps of `sweep_step` metres.
+    UAV is a cube of this half-size. sweep_step: metres between the checks along a move.
     attraction: "offline" (training: observed voxels copy the task's precomputed map) or
-    "online" (the simulated CAP + SEG of `sim.relevance.perceive`, num_masks captions, with the
-    error model `perception`). expose_frame: also return the frame rendered this step as
+    "online" (the simulated CAP + SEG of `sim.relevance.perceive` with the error model
+    `perception`). num_masks: objects the simulated CAP reports per frame (online attraction). expose_frame: also return the frame rendered this step as
     info["depth"] (f32[H, W], planar metres, max_depth = no return), info["labels"] and
     info["instances"] (u8[H, W]) for evaluation-time target grounding; off in training, where
     nothing reads it. detector_camera: with expose_frame, the exposed frame is rendered with
     this camera instead (APEX grounds on 512 x 512 RGB while mapping from 256 x 256 depth); None
     exposes the mapping frame. success_ends_episode: coming within success_radius is a success
     that ends the episode (APEX training); evaluation turns it off, since there the grounding
-    module ends episodes and proximity only counts for OSR.
+    module ends episodes and proximity only counts for OSR. backend: kernel backend of
+    rendering and the map update, "warp" or "jax" (`core.raycast.DEFAULT_BACKEND`: Warp where
+    installed); it sets render_params.backend and map_params.backend. map_params,
+    reward_params, render_params, crop_spec, perception: the kernels' constants (their
+    classes' defaults, the paper's).
     """
 
-    camera: Camera = Camera(width=64, height=64, fov_deg=90.0, max_depth=100.0)
+    camera: Camera = TRAIN_CAMERA
     grid: GridSpec = GridSpec()
     map_params: maps.MapParams = maps.MapParams()
     reward_params: rewards.RewardParams = rewards.RewardParams()
@@ -89,18 +95,17 @@ class EnvConfig:
     expose_frame: bool = False
     detector_camera: Camera | None = None
     success_ends_episode: bool = True
-
-    def with_backend(self, backend: str) -> EnvConfig:
-        """This config with rendering and the map update on kernel backend "jax" or "warp"."""
-        return dataclasses.replace(
-            self, render_params=dataclasses.replace(self.render_params, backend=backend),
-            map_params=dataclasses.replace(self.map_params, backend=backend))
+    backend: str = DEFAULT_BACKEND
 
     def __post_init__(self):
-        if self.action_set not in ACTION_SETS:
-            raise ValueError(f"action_set must be one of {tuple(ACTION_SETS)}")
-        if self.attraction not in ("offline", "online"):
-            raise ValueError("attraction must be 'offline' or 'online'")
+        check_choice("backend", self.backend, BACKENDS)
+        check_choice("action_set", self.action_set, ACTION_SETS)
+        check_choice("attraction", self.attraction, ("offline", "online"))
+        # One backend for both kernels: the nested params follow this field.
+        object.__setattr__(self, "render_params",
+                           dataclasses.replace(self.render_params, backend=self.backend))
+        object.__setattr__(self, "map_params",
+                           dataclasses.replace(self.map_params, backend=self.backend))
         if self.map_period < 1 or self.max_steps < 1 or self.step_scale < 1:
             raise ValueError("map_period, max_steps and step_scale must be >= 1")
 

@@ -53,8 +53,10 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from apex_jax import ENV_ID
-from apex_jax.sim import offline
+from apex_jax.core.checks import check_choice, check_ids
+from apex_jax.core.config import from_dict
 from apex_jax.sim.env import SELF_STATE_SIZE, AerialObjectNav, EnvConfig
+from apex_jax.sim.splits import open_env
 from apex_jax.sim.tasks import Dataset, load_dataset
 
 __all__ = ["ENV_ID", "ApexEnv", "ApexVectorEnv", "make_env", "make_vector_env",
@@ -116,25 +118,13 @@ def _to_numpy(tree):
 
 def _check_options(options: Mapping[str, Any] | None, allowed: tuple[str, ...]) -> dict:
     options = dict(options or {})
-    unknown = set(options) - set(allowed)
-    if unknown:
-        raise ValueError(f"unknown reset options {sorted(unknown)}; supported: {list(allowed)}")
+    for name in options:
+        check_choice("reset option", name, allowed)
     return options
 
 
-def _check_tasks(tasks, num_tasks: int, shape: tuple[int, ...]) -> np.ndarray:
-    tasks = np.asarray(tasks)
-    if tasks.shape != shape or not np.issubdtype(tasks.dtype, np.integer):
-        raise ValueError(f"task ids must be integers of shape {shape}, got {tasks!r}")
-    if tasks.size and (tasks.min() < 0 or tasks.max() >= num_tasks):
-        raise ValueError(f"task ids must be in [0, {num_tasks}), got {tasks}")
-    return tasks.astype(np.int32)
-
-
 def _check_render_mode(render_mode: str | None) -> None:
-    if render_mode is not None:
-        raise ValueError(f"AerialObjectNav adapters support render_mode=None only, "
-                         f"got {render_mode!r}")
+    check_choice("render_mode", render_mode, (None,))
 
 
 def _info_arrays(state) -> dict:
@@ -222,7 +212,7 @@ class ApexVectorEnv(gymnasium.vector.VectorEnv):
                 raise gymnasium.error.ResetNeeded("reset_mask needs a full reset() first")
         keys = self._keys(seed)
         if "tasks" in options:
-            tasks = _check_tasks(options["tasks"], self.env.num_tasks, (self.num_envs,))
+            tasks = check_ids("task ids", options["tasks"], self.env.num_tasks, (self.num_envs,))
             fresh = _reset_batch_to(self.env, jnp.asarray(tasks), keys)
         else:
             fresh = _reset_batch(self.env, keys)
@@ -304,7 +294,7 @@ class ApexEnv(gymnasium.Env):
         options = _check_options(options, ("task",))
         key = _draw_key(self.np_random) if seed is None else _key_from_seed(seed)
         if "task" in options:
-            task = _check_tasks(options["task"], self.env.num_tasks, ())
+            task = check_ids("task id", options["task"], self.env.num_tasks, ())
             self.state = _reset_one_to(self.env, jnp.asarray(task), key)
         else:
             self.state = _reset_one(self.env, key)
@@ -352,20 +342,18 @@ def _build(dataset: Dataset | None, dataset_dir, split: str, config, offline_att
     if config is None:
         config = EnvConfig()
     elif isinstance(config, Mapping):
-        config = EnvConfig(**config)
+        config = from_dict(EnvConfig, config, "config")
     fields = {f.name for f in dataclasses.fields(EnvConfig)}
     unknown = set(config_kwargs) - fields
     if unknown:
         raise TypeError(f"unknown keyword arguments {sorted(unknown)}; EnvConfig fields are "
                         f"{sorted(fields)}")
     config = dataclasses.replace(config, **config_kwargs)
+    if dataset is None and offline_attr is None:
+        return open_env(dataset_dir, split, config,
+                        allow_empty_attraction=allow_empty_attraction)
     if dataset is None:
         dataset = load_dataset(dataset_dir)
-        if offline_attr is None and config.attraction == "offline":
-            path = offline.offline_path(dataset_dir, split)
-            if path.is_file() or not allow_empty_attraction:  # missing: a clear FileNotFoundError
-                offline_attr = offline.load_offline_maps(
-                    dataset_dir, split, dataset.tasks(split).num_tasks, config.grid)
     return AerialObjectNav(dataset, split, config, offline_attr=offline_attr,
                            allow_empty_attraction=allow_empty_attraction)
 

@@ -26,7 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from apex_jax.core import maps
-from apex_jax.core.geometry import Camera, GridSpec, Pose
+from apex_jax.core.geometry import TRAIN_CAMERA, Camera, GridSpec, Pose
+from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 from apex_jax.sim import relevance, render, scenes
 from apex_jax.sim.tasks import Dataset, load_dataset
 
@@ -38,7 +39,8 @@ class CoverageConfig:
     """Scripted coverage flight. spacing: metres between lattice lines (25). altitudes: metres
     relative to the task's start (0 and +15). headings: turns per waypoint (4 = a full turn).
     pitch_deg: camera pitch (-30: looking down, to see the ground objects). num_masks: objects
-    the simulated CAP reports per frame (8). camera: the training camera. perception: the CAP +
+    the simulated CAP reports per frame (8). camera: the training camera. grid: the episode map
+    the maps are built on (the env's grid). perception: the CAP +
     SEG error model (the authors flew the real pipeline, errors included); seed: its noise
     (each task folds in its index, each frame its number; persistent errors per task)."""
 
@@ -47,7 +49,7 @@ class CoverageConfig:
     headings: int = 4
     pitch_deg: float = -30.0
     num_masks: int = 8
-    camera: Camera = Camera(width=64, height=64, fov_deg=90.0, max_depth=100.0)
+    camera: Camera = TRAIN_CAMERA
     grid: GridSpec = GridSpec()
     perception: relevance.PerceptionParams = relevance.PerceptionParams()
     seed: int = 0
@@ -127,7 +129,7 @@ def save_offline_maps(dataset_dir, split: str, attr: np.ndarray, config: Coverag
     return path
 
 
-def load_offline_maps(dataset_dir, split: str, num_tasks: int, grid: GridSpec = GridSpec()):
+def load_offline_maps(dataset_dir, split: str, num_tasks: int, grid: GridSpec):
     """f32[T, X, Y, Z] from offline_{split}.npz; clear errors if missing, corrupt or mismatched."""
     path = offline_path(dataset_dir, split)
     if not path.is_file():
@@ -150,7 +152,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description="Build offline attraction maps for a dataset")
     parser.add_argument("dataset", type=Path)
     parser.add_argument("--splits", nargs="+", default=["train", "eval"])
-    parser.add_argument("--backend", default="jax", choices=render.BACKENDS)
+    parser.add_argument("--backend", default=DEFAULT_BACKEND, choices=BACKENDS)
     args = parser.parse_args(argv)
     dataset = load_dataset(args.dataset)
     config = CoverageConfig()

@@ -64,7 +64,7 @@ from apex_jax.core.geometry import (
     pose_is_finite,
     world_to_grid,
 )
-from apex_jax.core.raycast import BACKENDS
+from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 
 # Chosen by measurement (RenderParams' docstring): no ray of the measured scenes needed more.
 DEFAULT_MAX_ITERATIONS = 48
@@ -91,7 +91,7 @@ class RenderParams:
 
     max_iterations: int = DEFAULT_MAX_ITERATIONS
     skip_empty: bool = True
-    backend: str = "jax"
+    backend: str = DEFAULT_BACKEND
 
     def __post_init__(self):
         if not isinstance(self.max_iterations, int) or self.max_iterations < 0:

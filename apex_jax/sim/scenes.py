@@ -223,16 +223,6 @@ class SceneSpec:
         """Size in metres along x, y, z."""
         return tuple(n * self.voxel_size for n in self.shape)
 
-    def to_dict(self) -> dict:
-        """JSON-ready dict (inverse: `from_dict`)."""
-        return {"shape": list(self.shape), "voxel_size": self.voxel_size,
-                "ground_height": self.ground_height}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> SceneSpec:
-        """The spec of a `to_dict` dict."""
-        return cls(tuple(d["shape"]), float(d["voxel_size"]), float(d["ground_height"]))
-
 
 def grid(spec: SceneSpec = SceneSpec()) -> GridSpec:
     """The scene's `GridSpec`: the spec's shape and voxel size, origin (0, 0, 0)."""

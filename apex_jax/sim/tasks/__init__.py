@@ -62,7 +62,6 @@ from apex_jax.sim.tasks.dataset import (
 )
 from apex_jax.sim.tasks.episodes import (
     DEFAULT_SPEC,
-    EVAL_CAMERA,
     FORMAT_VERSION,
     Task,
     TaskBatch,
@@ -82,7 +81,7 @@ from apex_jax.sim.tasks.sampling import (
 )
 
 __all__ = [
-    "DEFAULT_SPEC", "EVAL_CAMERA", "FORMAT_VERSION", "Dataset", "Goal", "SceneStack", "Task",
+    "DEFAULT_SPEC", "FORMAT_VERSION", "Dataset", "Goal", "SceneStack", "Task",
     "TaskBatch", "TaskConfig", "build_dataset", "certified_route", "describable_goals", "describe",
     "geodesic_ceiling", "is_clear", "load_dataset", "make_dataset", "sample_tasks", "save_dataset",
     "scene_seed", "scene_stack", "stack_tasks", "start_band", "unstack_tasks",

@@ -10,13 +10,14 @@ import sys
 import time
 from collections.abc import Sequence
 
+from apex_jax.core.geometry import EVAL_CAMERA
+from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 from apex_jax.sim import render
 from apex_jax.sim.scenes import (
     CLASSES,
     SceneSpec,
 )
 from apex_jax.sim.tasks.dataset import Dataset, build_dataset, load_dataset
-from apex_jax.sim.tasks.episodes import EVAL_CAMERA
 
 
 def _summary(ds: Dataset) -> str:
@@ -52,7 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     b.add_argument("--shape", type=int, nargs=3, default=list(SceneSpec().shape),
                    metavar=("X", "Y", "Z"), help="scene size in voxels")
     b.add_argument("--voxel-size", type=float, default=SceneSpec().voxel_size)
-    b.add_argument("--backend", default="jax", choices=render.BACKENDS,
+    b.add_argument("--backend", default=DEFAULT_BACKEND, choices=BACKENDS,
                    help="renderer of the visibility checks (same result, warp is faster)")
     b.add_argument("-q", "--quiet", action="store_true")
     i = sub.add_parser("info", help="summarise the dataset in DIR")
@@ -60,7 +61,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     st = sub.add_parser("stats", help="the difficulty report of the dataset in DIR")
     st.add_argument("dir")
     st.add_argument("--out", default=None, help="also write the report (JSON, and .txt) here")
-    st.add_argument("--backend", default="jax", choices=render.BACKENDS)
+    st.add_argument("--backend", default=DEFAULT_BACKEND, choices=BACKENDS)
     st.add_argument("--camera", type=int, default=EVAL_CAMERA.width,
                     help="side of the square mapping frame of the flights (APEX: 256)")
     st.add_argument("--detector-camera", type=int, default=512,

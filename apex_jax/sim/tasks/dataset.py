@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from apex_jax.core.config import from_dict
 from apex_jax.sim import motion, render
 from apex_jax.sim.geodesic import GeodesicOracle
 from apex_jax.sim.scenes import (
@@ -188,11 +189,11 @@ def save_dataset(dataset: Dataset, path) -> Path:
         "format_version": FORMAT_VERSION,
         "kind": "apex_jax.sim dataset",
         "seed": dataset.seed,
-        "spec": dataset.spec.to_dict(),
+        "spec": dataclasses.asdict(dataset.spec),
         "classes": list(CLASSES),
         "colours": list(COLOURS),
         "targets": list(TARGETS),
-        "task_config": dataset.config.to_dict(),
+        "task_config": dataclasses.asdict(dataset.config),
         "num_scenes": dataset.num_scenes,
         "train_scenes": list(dataset.train_scenes),
         "eval_scenes": list(dataset.eval_scenes),
@@ -338,8 +339,8 @@ def load_dataset(path) -> Dataset:
     if not npz_file.is_file():
         raise FileNotFoundError(f"dataset file {npz_file} is missing")
     try:
-        spec = SceneSpec.from_dict(meta["spec"])
-        config = TaskConfig.from_dict(meta["task_config"])
+        spec = from_dict(SceneSpec, meta["spec"], "spec")
+        config = from_dict(TaskConfig, meta["task_config"], "task_config")
         n_scenes = int(meta["num_scenes"])
         scenes_meta = meta["scenes"]
         train_scenes = tuple(int(i) for i in meta["train_scenes"])

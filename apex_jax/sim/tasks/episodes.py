@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from apex_jax.core.geometry import Camera, GridSpec
+from apex_jax.core.geometry import EVAL_CAMERA, Camera, GridSpec
 from apex_jax.sim import motion
 from apex_jax.sim.geodesic import SUCCESS_RADIUS
 from apex_jax.sim.scenes import (
@@ -22,16 +22,13 @@ from apex_jax.sim.scenes import (
     class_id,
 )
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 """Version of the dataset directory format written by `save_dataset`."""
 
 DEFAULT_SPEC = SceneSpec()
 """The default scene size (320 x 320 x 64 voxels of 1 m): the 200 m map region centred on a start
 stays inside it for starts in a 120 m square band, which holds enough describable goals within
 60 m of a start in every style."""
-
-EVAL_CAMERA = Camera(width=256, height=256, fov_deg=90.0, max_depth=100.0)
-"""APEX's evaluation depth camera (256 x 256, FOV 90) with UAV-ON's 100 m depth range."""
 
 _TARGET_IDS = frozenset(class_id(t) for t in TARGETS)
 
@@ -41,24 +38,23 @@ class TaskConfig:
     """Task sampling rules (hashable; module docstring). Distances in metres.
 
     altitude: start height range above the ground surface. distance: Euclidean start-to-goal
-    range. clearance: no occupied voxel centre within this radius of the start. map_extent: the
-    episode's map region (x, y, z), centred on the start; goal_margin: the goal lies this far
-    inside its horizontal sides. min_start_band and edge_margin: the start band fallback for
-    small scenes. success_radius: goal radius of the geodesic and of the route check.
-    cell_size: geodesic search cell. min_task_separation: starts of tasks sharing a goal, and
-    seen eval vs train starts with the same goal. view_camera: the frames of the hidden-start
-    and route checks (the evaluation camera). route_budget: the longest certified route, in
-    actions; min_view_fraction: share of the frame the goal covers at the route's end;
-    min_view_box: the least height and width of its pixel box there (fraction of the width). A
-    test or
-    a quick build may pass a smaller view_camera; drone_radius and sweep_step must be the
-    environment's collision model (`EnvConfig`).
+    range. clearance: no occupied voxel centre within this radius of the start. map_grid: the
+    episode's map in the start-centred map frame (the env's grid: APEX's 200 x 200 x 50 m at
+    5 m); goal_margin: the goal lies this far inside its horizontal sides. min_start_band,
+    edge_margin: the start band fallback for small scenes. success_radius: goal radius of the
+    geodesic and of the route check. cell_size: geodesic search cell. min_task_separation:
+    starts of tasks sharing a goal, and seen eval vs train starts with the same goal.
+    view_camera: the frames of the hidden-start and route checks (the evaluation camera; a test
+    or a quick build may pass a smaller one). route_budget: the longest certified route, in
+    actions. min_view_fraction: share of the frame the goal covers at the route's end.
+    min_view_box: the least height and width of its pixel box there (fraction of the width).
+    drone_radius, sweep_step: the environment's collision model (`EnvConfig`'s).
     """
 
     altitude: tuple[float, float] = (6.0, 10.0)
     distance: tuple[float, float] = (20.0, 60.0)
     clearance: float = 3.0
-    map_extent: tuple[float, float, float] = (200.0, 200.0, 50.0)
+    map_grid: GridSpec = GridSpec()
     goal_margin: float = 10.0
     min_start_band: float = 20.0
     edge_margin: float = 10.0
@@ -72,29 +68,10 @@ class TaskConfig:
     drone_radius: float = motion.DRONE_RADIUS
     sweep_step: float = motion.SWEEP_STEP
 
-    def to_dict(self) -> dict:
-        """JSON-ready dict (inverse: `from_dict`)."""
-        d = {k: list(v) if isinstance(v, tuple) else v
-             for k, v in dataclasses.asdict(self).items()}
-        d["view_camera"] = dataclasses.asdict(self.view_camera)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> TaskConfig:
-        """The config of a `to_dict` dict (unknown keys are ignored)."""
-        fields = {f.name for f in dataclasses.fields(cls)}
-        values = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in fields}
-        if isinstance(values.get("view_camera"), dict):
-            values["view_camera"] = Camera(**values["view_camera"])
-        return cls(**values)
-
     @property
-    def map_grid(self) -> GridSpec:
-        """The episode map's frame as the lattice search sees it: map_extent centred on the
-        start at 5 m voxels (APEX's 40 x 40 x 10 grid by default)."""
-        shape = tuple(int(round(e / 5.0)) for e in self.map_extent)
-        return GridSpec(shape=shape, voxel_size=5.0,
-                        origin=tuple(-e / 2 for e in self.map_extent))
+    def map_extent(self) -> tuple[float, float, float]:
+        """Metres (x, y, z) of the episode's map region, centred on the start."""
+        return self.map_grid.extent
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

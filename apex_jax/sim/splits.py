@@ -1,0 +1,85 @@
+"""The one door from disk to an environment: a dataset directory's split, and the env built
+from it.
+
+    env = open_env("data/apex", "train", EnvConfig(), build=True)
+
+`load_split` reads what a split needs (scenes, its tasks and descriptions, and, for offline
+attraction, the split's offline maps checked against the configured grid); with `build=True`
+it first builds what is missing: the dataset (`sim.tasks.build_dataset`, APEX's splits) and
+the offline maps (`sim.offline`, flown with the config's camera on its grid). `env_of` turns
+it into an `AerialObjectNav`; `open_env` does both. Every CLI and the gymnasium entry point
+come through here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from apex_jax.sim import offline
+from apex_jax.sim.env import AerialObjectNav, EnvConfig
+from apex_jax.sim.tasks import Dataset, build_dataset, load_dataset
+
+__all__ = ["Split", "env_of", "load_split", "open_env"]
+
+
+class Split(NamedTuple):
+    """One split of a dataset directory. name: "train" or "eval". offline_attr: f32[T, X, Y, Z]
+    (the config's grid) for offline attraction, None when the env does not read it."""
+
+    dataset: Dataset
+    name: str
+    offline_attr: np.ndarray | None
+
+
+def _quiet(*_) -> None:
+    return None
+
+
+def load_split(dataset_dir, split: str, config: EnvConfig = EnvConfig(), build: bool = False,
+               allow_empty_attraction: bool = False, log: Callable = _quiet) -> Split:
+    """The `Split` named `split` of the dataset at `dataset_dir`, as `config` reads it.
+
+    build: build a missing dataset (APEX's splits, seed 0) and missing offline maps (coverage
+    flights with `config.camera` on `config.grid`, on `config.backend`), announcing each on
+    `log`; otherwise a missing piece is a FileNotFoundError naming the command that builds it.
+    allow_empty_attraction: with offline attraction and no offline maps on disk, run without
+    them (an all-zero channel) instead of failing. Maps of another grid are a ValueError.
+    """
+    path = Path(dataset_dir)
+    if build and not (path / "meta.json").is_file():
+        log(f"building the dataset at {path} (APEX splits, seed 0; about 5 minutes on a 2-core "
+            "CPU) ...")
+        build_dataset(path, params=config.render_params)
+    dataset = load_dataset(path)
+    if config.attraction != "offline":
+        return Split(dataset, split, None)
+    num_tasks = dataset.tasks(split).num_tasks
+    if not offline.offline_path(path, split).is_file():
+        if build:
+            log(f"flying the coverage path for {num_tasks} offline attraction maps of the "
+                f"{split} split ...")
+            coverage = offline.CoverageConfig(camera=config.camera, grid=config.grid)
+            attr = offline.build_offline_maps(dataset, split, coverage, config.render_params,
+                                              config.map_params)
+            offline.save_offline_maps(path, split, attr, coverage)
+        elif allow_empty_attraction:
+            return Split(dataset, split, None)
+    return Split(dataset, split, offline.load_offline_maps(path, split, num_tasks, config.grid))
+
+
+def env_of(data: Split, config: EnvConfig = EnvConfig(),
+           allow_empty_attraction: bool = False) -> AerialObjectNav:
+    """The `AerialObjectNav` of a loaded split under `config` (the config it was loaded for)."""
+    return AerialObjectNav(data.dataset, data.name, config, offline_attr=data.offline_attr,
+                           allow_empty_attraction=allow_empty_attraction)
+
+
+def open_env(dataset_dir, split: str, config: EnvConfig = EnvConfig(), build: bool = False,
+             allow_empty_attraction: bool = False, log: Callable = _quiet) -> AerialObjectNav:
+    """`env_of(load_split(dataset_dir, split, config, ...), config)`: the env in one call."""
+    data = load_split(dataset_dir, split, config, build, allow_empty_attraction, log)
+    return env_of(data, config, allow_empty_attraction)
