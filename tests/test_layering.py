@@ -132,3 +132,30 @@ def test_old_import_path_of_the_mapping_kernels():
     from apex_jax.core import maps as core_maps
 
     assert maps is core_maps and callable(maps.update)
+
+
+def test_public_modules_declare_all():
+    """Every module (packages, `__main__` and the alias aside) lists its public API in __all__:
+    each entry is defined there, and each public top-level function or class is listed."""
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if path.name in ("__init__.py", "__main__.py") or path == PACKAGE / "maps.py":
+            continue
+        tree = ast.parse(path.read_text())
+        declared, defined = None, set()
+        for node in tree.body:
+            targets = node.targets if isinstance(node, ast.Assign) else (
+                [node.target] if isinstance(node, ast.AnnAssign) else [])
+            names = {n.id for t in targets for n in ast.walk(t) if isinstance(n, ast.Name)}
+            if "__all__" in names:
+                declared = set(ast.literal_eval(node.value))
+            defined |= names
+            if isinstance(node, ast.FunctionDef | ast.ClassDef):
+                defined.add(node.name)
+            if isinstance(node, ast.Import | ast.ImportFrom):  # re-exports
+                defined |= {(alias.asname or alias.name).split(".")[0] for alias in node.names}
+        assert declared is not None, f"{path} has no __all__"
+        assert declared <= defined, f"{path}: __all__ names {sorted(declared - defined)} undefined"
+        public = {node.name for node in tree.body if isinstance(node, ast.FunctionDef |
+                                                                 ast.ClassDef)
+                  and not node.name.startswith("_")}
+        assert public <= declared, f"{path}: {sorted(public - declared)} missing from __all__"

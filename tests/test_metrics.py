@@ -195,7 +195,7 @@ def test_malformed_records_raise(fields, match):
 
 
 def test_bad_mask_and_record_type():
-    with pytest.raises(ValueError, match=r"mask must have shape \[4\]"):
+    with pytest.raises(ValueError, match=r"mask must have shape \(4,\)"):
         summarize(_record(), np.ones(5, bool))
     with pytest.raises(ValueError, match="seen_mask must be a bool"):
         summarize_groups(_record(), np.ones(4, int))

@@ -35,6 +35,10 @@ from apex_jax.core.raycast import max_traversal_steps, walk_voxels
 from apex_jax.sim.env import AerialObjectNav, NavState
 from apex_jax.sim.motion import ACTION_SETS
 
+__all__ = ["BASELINES", "Action", "attraction_peak", "frontier_action", "frontier_target",
+           "FrontierParams", "frontiers", "heuristic_action", "HeuristicParams", "make",
+           "predicted_rewards", "predicted_view", "random_action", "safe_moves"]
+
 Action = Callable[[AerialObjectNav, jax.Array, State], jax.Array]
 
 

@@ -38,6 +38,9 @@ from jax.tree_util import Partial
 
 from apex_jax.ppo import checkpoint, nn, normalize
 
+__all__ = ["MAPS", "apply_policy", "check_obs", "encode", "init_policy", "load_policy",
+           "num_params", "PolicyConfig", "save_policy"]
+
 MAPS = ("attr", "expl", "obst")
 
 

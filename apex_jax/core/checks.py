@@ -9,6 +9,9 @@ import numpy as np
 
 from apex_jax.core.geometry import Pose
 
+__all__ = ["as_array", "bad_indices", "check_array", "check_choice", "check_finite", "check_ids",
+           "check_key", "check_pose"]
+
 _KINDS = {"f": "a floating-point", "i": "an integer", "b": "a bool", "u8": "a uint8",
           "n": "a numeric (integer or floating-point)"}
 

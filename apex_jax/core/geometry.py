@@ -17,6 +17,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+__all__ = ["DETECTOR_CAMERA", "EVAL_CAMERA", "TRAIN_CAMERA", "backproject",
+           "body_to_world_rotation", "Camera", "grid_box_interval", "GridSpec", "intrinsics",
+           "make_pose", "pixel_rays", "Pose", "pose_is_finite", "project", "ravel_voxel",
+           "segment_in_grid", "valid_depth", "voxel_center", "voxel_centers", "world_to_grid",
+           "world_to_voxel"]
+
 
 class Pose(NamedTuple):
     """Camera pose in the world (or map) frame.

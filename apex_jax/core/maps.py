@@ -28,6 +28,9 @@ from apex_jax.core.checks import as_array, check_array
 from apex_jax.core.geometry import Camera, GridSpec, Pose
 from apex_jax.core.raycast import DEFAULT_BACKEND, mark_voxels, max_traversal_steps, visible_mask
 
+__all__ = ["crop", "Crops", "CropSpec", "init", "MapParams", "MapState", "update", "update_batch",
+           "UpdateInfo"]
+
 
 @dataclasses.dataclass(frozen=True)
 class MapParams:

@@ -27,6 +27,9 @@ import jax.numpy as jnp
 
 from apex_jax.core.geometry import GridSpec, grid_box_interval, ravel_voxel, segment_in_grid
 
+__all__ = ["BACKENDS", "DEFAULT_BACKEND", "advance_walk", "mark_voxels", "max_traversal_steps",
+           "start_walk", "traverse", "visible_mask", "Walk", "walk_voxels"]
+
 BACKENDS = ("jax", "warp")
 """Kernel backends of every ray-casting function (maps, render): pure XLA, or NVIDIA Warp."""
 DEFAULT_BACKEND = "warp" if importlib.util.find_spec("warp") else "jax"

@@ -13,6 +13,8 @@ from apex_jax.ppo import normalize
 from apex_jax.ppo.ppo import TrainState
 from apex_jax.sim.env import AerialObjectNav
 
+__all__ = ["begin_stage_two", "stage_env", "stage_reward"]
+
 
 def stage_reward(stage: int, full: RewardParams) -> RewardParams:
     """Reward constants of curriculum stage 1 (exploration + safety) or 2 (the full reward)."""

@@ -29,6 +29,8 @@ from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.scenes import CLASSES, grid
 from apex_jax.sim.tasks import Dataset
 
+__all__ = ["BASELINES", "main", "render_text", "report", "start_pixels"]
+
 BASELINES = ("random", "hover", "oracle")
 
 

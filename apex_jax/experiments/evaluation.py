@@ -44,6 +44,11 @@ from apex_jax.experiments.metrics import EpisodeRecord, is_success
 from apex_jax.ppo import losses
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 
+__all__ = ["GROUNDING", "HOLD", "METHODS", "POLICY_METHODS", "STOP", "Act", "baseline_actor",
+           "decision_latency", "eval_env_config", "EvalConfig", "evaluate", "hover_actor",
+           "method_actor", "oracle_actor", "policy_actor", "random_stop_actor", "Rollout",
+           "run_episodes", "to_record"]
+
 GROUNDING = ("detector", "attraction-peak", "none")
 STOP = -1
 """Action id a method returns to end its episode with an estimate at the UAV's position."""

@@ -36,6 +36,10 @@ import numpy as np
 from apex_jax.core.checks import bad_indices, check_array, check_finite
 from apex_jax.sim.geodesic import SUCCESS_RADIUS
 
+__all__ = ["GROUPS", "TABLE1_METRICS", "check_record", "episode_values", "EpisodeRecord",
+           "interval", "is_success", "markdown_safety_table", "markdown_table", "navigation_error",
+           "spl", "summarize", "summarize_groups", "summarize_seeds"]
+
 GROUPS: tuple[str, ...] = ("seen", "unseen", "overall")
 TABLE1_METRICS: tuple[str, ...] = ("SR", "NE", "OSR", "SPL")
 

@@ -40,6 +40,9 @@ from apex_jax.ppo.ppo import PPOConfig, TrainState, make_train
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.splits import open_env
 
+__all__ = ["DEFAULT_DATASET", "compile_stage", "MetricsLog", "policy_config", "ProgressBar",
+           "resumed_config", "train", "TrainConfig"]
+
 DEFAULT_DATASET = Path("data/apex")
 
 

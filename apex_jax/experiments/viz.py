@@ -19,6 +19,9 @@ import numpy as np  # noqa: E402
 
 from apex_jax.sim import scenes  # noqa: E402
 
+__all__ = ["class_colors", "main", "plot_learning_curve", "plot_map_slices", "plot_task",
+           "top_down"]
+
 _PALETTE = {
     "air": (1, 1, 1), "grass": (0.55, 0.78, 0.45), "road": (0.35, 0.35, 0.38),
     "sidewalk": (0.7, 0.7, 0.7), "sand": (0.93, 0.85, 0.6), "water": (0.35, 0.6, 0.9),
@@ -55,7 +58,7 @@ def top_down(labels: np.ndarray) -> np.ndarray:
 
 
 def plot_task(dataset, scene: int, start, goal, target: int, trajectory=None, title: str = "",
-              map_extent=(200.0, 200.0), ax=None):
+              ax=None):
     """Draw scene `scene` of a `sim.tasks.Dataset` from above with the start (triangle), the goal
     instance (star), the other instances of its category `target` (distractors, small
     crosses), the episode's map region (dashed) and an optional trajectory f32[T, 3] (metres,
@@ -66,6 +69,7 @@ def plot_task(dataset, scene: int, start, goal, target: int, trajectory=None, ti
     size_x, size_y = labels.shape[0] * voxel_size, labels.shape[1] * voxel_size
     ax.imshow(top_down(labels), extent=(0, size_x, 0, size_y))
     start = np.asarray(start)
+    map_extent = dataset.config.map_extent[:2]
     ax.add_patch(plt.Rectangle((start[0] - map_extent[0] / 2, start[1] - map_extent[1] / 2),
                                *map_extent, fill=False, ls="--", color="k", lw=1))
     goal = np.asarray(goal).reshape(3)

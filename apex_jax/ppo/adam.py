@@ -12,6 +12,9 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+__all__ = ["adam_init", "adam_update", "AdamState", "clip_by_global_norm", "global_norm",
+           "linear_schedule", "PyTree"]
+
 PyTree = Any
 
 

@@ -17,6 +17,8 @@ from typing import Any
 import jax
 import numpy as np
 
+__all__ = ["FORMAT_VERSION", "load", "read_meta", "save"]
+
 FORMAT_VERSION = 1
 
 

@@ -22,6 +22,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+__all__ = ["entropy", "gae", "log_prob", "normalize", "ppo_loss", "sample"]
+
 # --------------------------------------------------------------------------------------------
 # Categorical distribution over the last axis of logits.
 

@@ -15,6 +15,9 @@ from collections.abc import Sequence
 import jax
 import jax.numpy as jnp
 
+__all__ = ["CONV_IMPLS", "SQRT2", "conv", "conv_init", "conv_out_size", "dense", "dense_init",
+           "orthogonal", "relu", "tanh"]
+
 SQRT2 = math.sqrt(2.0)
 
 

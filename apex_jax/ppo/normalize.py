@@ -13,6 +13,9 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+__all__ = ["normalize", "RewardScaler", "RunningStats", "scale_rewards", "scaler_init",
+           "stats_init", "stats_update"]
+
 
 class RunningStats(NamedTuple):
     """Per-element mean and (population) variance of everything seen, for a pytree of arrays."""

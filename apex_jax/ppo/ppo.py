@@ -24,6 +24,9 @@ import jax.numpy as jnp
 from apex_jax.ppo import losses, normalize
 from apex_jax.ppo.adam import AdamState, adam_init, adam_update, clip_by_global_norm
 
+__all__ = ["EPISODE_OUTCOMES", "Learner", "make_train", "PPOConfig", "TrainState", "Transition",
+           "truncated_values"]
+
 
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:

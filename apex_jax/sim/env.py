@@ -42,6 +42,9 @@ from apex_jax.sim.geodesic import SUCCESS_RADIUS
 from apex_jax.sim.motion import ACTION_SETS
 from apex_jax.sim.tasks import Dataset, TaskBatch
 
+__all__ = ["SELF_STATE_SIZE", "TRAIN_STEPS", "AerialObjectNav", "EnvConfig", "NavState",
+           "SceneArrays"]
+
 SELF_STATE_SIZE = 6
 TRAIN_STEPS = 100
 """APEX's training episode length (steps); also the scale of the self-state's step count."""
@@ -51,29 +54,29 @@ TRAIN_STEPS = 100
 class EnvConfig:
     """Static environment configuration; defaults are APEX's training setting.
 
-    camera: 64 x 64 planar depth, FOV 90, 100 m range (beyond: no return). grid: the episode
-    map (40 x 40 x 10 voxels of 5 m centred on the start). action_set: "apex" (6 actions, no
-    stop) or "uav-on" (8 actions with stop; success then also needs stop). max_steps: 100
-    (training; APEX evaluates with 200). step_scale: the self-state's step input is
-    steps / step_scale, the same in training and evaluation whatever max_steps is (100, the
-    training episode: 1.0 at its end). map_period: attraction and exploration maps (and the
-    dense rewards, which read them) refresh every k steps, the obstacle map every step — the
-    paper's asynchrony. success_radius: 10 m to the goal instance. drone_radius: metres; the
-    UAV is a cube of this half-size. sweep_step: metres between the checks along a move.
-    attraction: "offline" (training: observed voxels copy the task's precomputed map) or
-    "online" (the simulated CAP + SEG of `sim.relevance.perceive` with the error model
-    `perception`). num_masks: objects the simulated CAP reports per frame (online attraction). expose_frame: also return the frame rendered this step as
-    info["depth"] (f32[H, W], planar metres, max_depth = no return), info["labels"] and
-    info["instances"] (u8[H, W]) for evaluation-time target grounding; off in training, where
-    nothing reads it. detector_camera: with expose_frame, the exposed frame is rendered with
-    this camera instead (APEX grounds on 512 x 512 RGB while mapping from 256 x 256 depth); None
-    exposes the mapping frame. success_ends_episode: coming within success_radius is a success
-    that ends the episode (APEX training); evaluation turns it off, since there the grounding
-    module ends episodes and proximity only counts for OSR. backend: kernel backend of
-    rendering and the map update, "warp" or "jax" (`core.raycast.DEFAULT_BACKEND`: Warp where
-    installed); it sets render_params.backend and map_params.backend. map_params,
-    reward_params, render_params, crop_spec, perception: the kernels' constants (their
-    classes' defaults, the paper's).
+    camera: 64 x 64 planar depth, FOV 90, 100 m range (beyond: no return). grid: the episode map
+    (40 x 40 x 10 voxels of 5 m centred on the start). action_set: "apex" (6 actions, no stop)
+    or "uav-on" (8 actions with stop; success then also needs stop). max_steps: 100 (training;
+    APEX evaluates with 200). step_scale: the self-state's step input is steps / step_scale, the
+    same in training and evaluation whatever max_steps is (100, the training episode: 1.0 at its
+    end). map_period: attraction and exploration maps (and the dense rewards, which read them)
+    refresh every k steps, the obstacle map every step — the paper's asynchrony. success_radius:
+    10 m to the goal instance. drone_radius: metres; the UAV is a cube of this half-size.
+    sweep_step: metres between the checks along a move. attraction: "offline" (training:
+    observed voxels copy the task's precomputed map) or "online" (the simulated CAP + SEG of
+    `sim.relevance.perceive` with the error model `perception`). num_masks: objects the
+    simulated CAP reports per frame (online attraction). expose_frame: also return the frame
+    rendered this step as info["depth"] (f32[H, W], planar metres, max_depth = no return),
+    info["labels"] and info["instances"] (u8[H, W]) for evaluation-time target grounding; off in
+    training, where nothing reads it. detector_camera: with expose_frame, the exposed frame is
+    rendered with this camera instead (APEX grounds on 512 x 512 RGB while mapping from 256 x
+    256 depth); None exposes the mapping frame. success_ends_episode: coming within
+    success_radius is a success that ends the episode (APEX training); evaluation turns it off,
+    since there the grounding module ends episodes and proximity only counts for OSR. backend:
+    kernel backend of rendering and the map update, "warp" or "jax"
+    (`core.raycast.DEFAULT_BACKEND`: Warp where installed); it sets render_params.backend and
+    map_params.backend. map_params, reward_params, render_params, crop_spec, perception: the
+    kernels' constants (their classes' defaults, the paper's).
     """
 
     camera: Camera = TRAIN_CAMERA

@@ -19,6 +19,9 @@ import math
 
 import numpy as np
 
+__all__ = ["SUCCESS_RADIUS", "coarse_free_space", "distance_field", "geodesic_distance",
+           "GeodesicOracle", "goal_cells"]
+
 SUCCESS_RADIUS = 10.0
 """APEX's success radius (m): within this distance of the goal instance."""
 

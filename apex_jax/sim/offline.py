@@ -31,6 +31,9 @@ from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 from apex_jax.sim import relevance, render, scenes
 from apex_jax.sim.tasks import Dataset, load_dataset
 
+__all__ = ["FORMAT_VERSION", "build_offline_maps", "coverage_poses", "CoverageConfig",
+           "load_offline_maps", "main", "offline_path", "save_offline_maps"]
+
 FORMAT_VERSION = 2
 
 

@@ -235,14 +235,14 @@ def uniform_blocks(key: jax.Array, tag: int, shapes: list[tuple[int, ...]]) -> l
     return out
 
 
-def runtime_one(counts: jax.Array) -> jax.Array:
+def _runtime_one(counts: jax.Array) -> jax.Array:
     """i32[] equal to 1 that XLA cannot constant-fold: 2 - (counts[0] >= 0) for non-negative
     pixel counts (the output of a scatter)."""
     return 2 - (counts[0] >= 0).astype(jnp.int32)
 
 
-def materialise(x: jax.Array, one: jax.Array) -> jax.Array:
-    """Integer x divided by `runtime_one` (= x). XLA's fusion treats division as expensive and
+def _materialise(x: jax.Array, one: jax.Array) -> jax.Array:
+    """Integer x divided by `_runtime_one` (= x). XLA's fusion treats division as expensive and
     does not duplicate it into consumers, so x is computed once instead of being re-derived
     inside every element of a K-fold consumer: on this project's CPU the noisy masks of a
     256 x 256 frame took ~40 ms without it, ~3 ms with it (K = 8)."""
@@ -447,10 +447,10 @@ def _perceive_impl(labels, instances, depth, colour_table, goal_class, goal_colo
     edge = boundary_pixels(lab, inst) & (hashed_uniform(seeds[1], 2 * pixel)
                                          < params.boundary_drop)
     bleed = known & (hashed_uniform(seeds[1], 2 * pixel + 1) < params.boundary_bleed)
-    # The [H, W] inputs of the [K, H, W] masks, computed once (see `materialise`).
-    one = runtime_one(counts)
-    core, slot = materialise(core, one), materialise(slot, one)
-    flags = materialise(2 * edge.astype(jnp.int32) + bleed.astype(jnp.int32), one)
+    # The [H, W] inputs of the [K, H, W] masks, computed once (see `_materialise`).
+    one = _runtime_one(counts)
+    core, slot = _materialise(core, one), _materialise(slot, one)
+    flags = _materialise(2 * edge.astype(jnp.int32) + bleed.astype(jnp.int32), one)
     edge, bleed = flags >= 2, (flags & 1) > 0
     inside = core[None] == slots
     near = functools.reduce(jnp.logical_or, [_shift(core, dr, dc, -1)[None] == slots

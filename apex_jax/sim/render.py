@@ -66,6 +66,10 @@ from apex_jax.core.geometry import (
 )
 from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 
+__all__ = ["ACCEL_CHANNELS", "DEFAULT_MAX_ITERATIONS", "build_accel", "march_jax", "RayStart",
+           "render", "render_batch", "render_counted", "render_indexed", "RenderParams",
+           "start_rays"]
+
 # Chosen by measurement (RenderParams' docstring): no ray of the measured scenes needed more.
 DEFAULT_MAX_ITERATIONS = 48
 

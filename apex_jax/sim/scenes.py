@@ -46,6 +46,11 @@ import numpy as np
 
 from apex_jax.core.geometry import GridSpec
 
+__all__ = ["AIR", "CLASSES", "COLOUR_PALETTES", "COLOURS", "GROUND_CLASSES", "MAX_INSTANCES",
+           "MIN_EXTENT", "STYLE_CLASSES", "STYLES", "TARGETS", "build_scene", "class_id",
+           "class_name", "colour_table", "generate_scene", "grid", "instances", "paint_colours",
+           "Scene", "scene_summary", "SceneSpec"]
+
 # --------------------------------------------------------------------------------------------
 # Class table
 # --------------------------------------------------------------------------------------------

@@ -18,6 +18,8 @@ import warp as wp
 
 from apex_jax.core.geometry import GridSpec, segment_in_grid
 
+__all__ = ["visible_mask"]
+
 wp.config.quiet = True
 
 

@@ -27,6 +27,8 @@ import jax
 import jax.numpy as jnp
 import warp as wp
 
+__all__ = ["march"]
+
 wp.config.quiet = True
 
 

@@ -39,6 +39,9 @@ from apex_jax.sim.tasks.episodes import (
 )
 from apex_jax.sim.tasks.sampling import geodesic_ceiling, sample_tasks, scene_stack
 
+__all__ = ["build_dataset", "Dataset", "load_dataset", "make_dataset", "save_dataset",
+           "scene_seed"]
+
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Dataset:

@@ -22,6 +22,9 @@ from apex_jax.sim.scenes import (
     class_id,
 )
 
+__all__ = ["DEFAULT_SPEC", "FORMAT_VERSION", "stack_tasks", "Task", "TaskBatch", "TaskConfig",
+           "unstack_tasks"]
+
 FORMAT_VERSION = 3
 """Version of the dataset directory format written by `save_dataset`."""
 

@@ -16,6 +16,8 @@ from apex_jax.sim.scenes import (
     class_id,
 )
 
+__all__ = ["describable_goals", "describe", "Goal"]
+
 
 class Goal(NamedTuple):
     """A describable goal instance of a scene: class id, instance value, colour id, centre."""

@@ -21,6 +21,9 @@ from apex_jax.sim.scenes import (
 from apex_jax.sim.tasks.episodes import Task, TaskConfig
 from apex_jax.sim.tasks.goals import Goal, describable_goals, describe
 
+__all__ = ["certified_route", "geodesic_ceiling", "is_clear", "sample_tasks", "scene_stack",
+           "SceneStack", "start_band"]
+
 
 def start_band(spec: SceneSpec, config: TaskConfig = TaskConfig()) -> tuple[np.ndarray, np.ndarray]:
     """(lo f64[2], hi f64[2]) metres: the x, y range starts are drawn from (module docstring)."""
