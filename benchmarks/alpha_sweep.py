@@ -1,6 +1,6 @@
 """The paper's Table 2: train one policy per exploration weight alpha, evaluate each as APEX.
 
-    python benchmarks/alpha_sweep.py --alphas 0.05 0.1 0.2 0.5 0.8 1.0 -- --num-envs 4096 \
+    python -m benchmarks.alpha_sweep --alphas 0.05 0.1 0.2 0.5 0.8 1.0 -- --num-envs 4096 \
         --total-steps 1000000 --out runs/alpha
 
 Everything after `--` is passed to train.py's parser (alpha and --out are set per run: OUT/
@@ -13,19 +13,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
-from pathlib import Path
 
 import jax
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import train as train_cli  # noqa: E402
-from apex_jax.agent.policy import load_policy  # noqa: E402
-from apex_jax.experiments import evaluation, metrics, training  # noqa: E402
-from apex_jax.sim.env import AerialObjectNav, EnvConfig  # noqa: E402
+from apex_jax.agent.policy import load_policy
+from apex_jax.experiments import evaluation, metrics, training
+from apex_jax.experiments.benchmarking import provenance, repo_script
+from apex_jax.sim.env import AerialObjectNav, EnvConfig
 
 
 def main() -> None:
@@ -36,7 +31,7 @@ def main() -> None:
     parser.add_argument("--tasks", type=int, default=None, help="only the first N eval tasks")
     args, rest = parser.parse_known_args()
     rest = [arg for arg in rest if arg != "--"]
-    base, train_args = train_cli.parse_args(rest)
+    base, train_args = repo_script("train").parse_args(rest)
     config = evaluation.EvalConfig(max_steps=args.max_steps)
 
     dataset, _ = training.prepare_dataset(train_args.dataset, base.backend)
@@ -61,9 +56,8 @@ def main() -> None:
     out = train_args.out
     out.mkdir(parents=True, exist_ok=True)
     (out / "alpha_sweep.md").write_text(table + "\n")
-    (out / "alpha_sweep.json").write_text(json.dumps({
-        "command": " ".join(["python", *sys.argv]), "device": jax.devices()[0].device_kind,
-        "jax_version": jax.__version__, "train_config": base.to_json(), "results": results},
+    (out / "alpha_sweep.json").write_text(json.dumps(provenance(
+        base, eval_config=config, train_config=base.to_json(), results=results),
         indent=2) + "\n")
     print(table)
 

@@ -5,8 +5,8 @@ Steps run inside one jitted `lax.scan` of `--steps` steps with random actions (n
 trips), median of repeats, compile time apart. The dataset is built in the run (APEX's splits,
 12 scenes); offline attraction maps are random (the step costs the same).
 
-    python benchmarks/env_bench.py                          # CPU-sized defaults
-    python benchmarks/env_bench.py --batches 64 1024 4096   # on a GPU
+    python -m benchmarks.env_bench                          # CPU-sized defaults
+    python -m benchmarks.env_bench --batches 64 1024 4096   # on a GPU
 
 Writes benchmarks/results/env-<device>.json (or --out) and prints a table last.
 """
@@ -15,26 +15,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import sys
 import tempfile
-import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from apex_jax.sim.env import AerialObjectNav, EnvConfig  # noqa: E402
-from apex_jax.sim.tasks import build_dataset, load_dataset  # noqa: E402
-from benchmarks.common import result_path  # noqa: E402
+from apex_jax.experiments.benchmarking import provenance, result_path, time_steps
+from apex_jax.sim.env import AerialObjectNav, EnvConfig
+from apex_jax.sim.tasks import build_dataset, load_dataset
 
 
 def rollout_fn(num_steps: int):
-    """jit(env, state, key) -> (state, reward sum): num_steps random-action steps of all envs."""
+    """jit(env, state, key) -> (state, next key, reward sum): num_steps random-action steps of
+    all envs; the next key feeds the next call, so calls in a row draw fresh actions."""
 
     def rollout(env, state, key):
         def body(carry, step_key):
@@ -43,13 +38,15 @@ def rollout_fn(num_steps: int):
             state = jax.vmap(env.step)(state, actions)
             return (state, total + jnp.sum(state.reward)), None
 
-        keys = jax.random.split(key, num_steps)
-        return jax.lax.scan(body, (state, jnp.zeros(())), keys)[0]
+        keys = jax.random.split(key, num_steps + 1)
+        state, total = jax.lax.scan(body, (state, jnp.zeros(())), keys[1:])[0]
+        return state, keys[0], total
 
     return jax.jit(rollout)
 
 
 def bench(dataset, batch, backend, num_steps, repeats):
+    """One row: `repeats` rollouts of `batch` envs after a compiling one, env state threaded."""
     config = EnvConfig().with_backend(backend)
     tasks = dataset.train_tasks.num_tasks
     offline = np.random.default_rng(0).uniform(0, 1, (tasks, *config.grid.shape))
@@ -57,18 +54,11 @@ def bench(dataset, batch, backend, num_steps, repeats):
     state = jax.jit(lambda e, k: jax.vmap(e.reset)(k))(env, jax.random.split(
         jax.random.PRNGKey(0), batch))
     run = rollout_fn(num_steps)
-    start = time.perf_counter()
-    state, _ = jax.block_until_ready(run(env, state, jax.random.PRNGKey(1)))
-    compile_s = time.perf_counter() - start
-    times = []
-    for i in range(repeats):
-        start = time.perf_counter()
-        state, total = jax.block_until_ready(run(env, state, jax.random.PRNGKey(2 + i)))
-        times.append(time.perf_counter() - start)
-    median = float(np.median(times))
+    timing, (_, _, total) = time_steps(lambda out: run(env, *out[:2]),
+                                       (state, jax.random.PRNGKey(1), None), repeats)
     return {"backend": backend, "batch": batch, "steps_per_call": num_steps,
-            "compile_plus_first_s": compile_s, "median_s": median, "repeats": repeats,
-            "env_steps_per_s": batch * num_steps / median,
+            "compile_plus_first_s": timing.compile_s, "median_s": timing.median_s,
+            "repeats": repeats, "env_steps_per_s": batch * num_steps / timing.median_s,
             "mean_reward": float(total) / (batch * num_steps),
             "rays_per_step": batch * config.camera.width * config.camera.height}
 
@@ -98,15 +88,14 @@ def main() -> None:
                 rows.append({"backend": backend, "batch": batch,
                              "error": f"{type(error).__name__}: {str(error)[:200]}"})
             print(json.dumps(rows[-1]), flush=True)
-    device = jax.devices()[0].device_kind
-    result = {"device": device, "platform": jax.devices()[0].platform,
-              "jax_version": jax.__version__, "python": platform.python_version(),
-              "command": " ".join(["python", *sys.argv]), "camera": [64, 64],
-              "map": [40, 40, 10], "scene": list(dataset.labels.shape[1:]), "rows": rows}
+    config = EnvConfig()
+    result = provenance(config, camera=[config.camera.width, config.camera.height],
+                        map=list(config.grid.shape), scene=list(dataset.labels.shape[1:]),
+                        rows=rows)
     out = args.out or result_path("env")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"\n{device}  jax {jax.__version__}  -> {out}")
+    print(f"\n{result['device']}  jax {result['jax_version']}  -> {out}")
     print(f"{'backend':8} {'batch':>6} {'compile s':>9} {'ms/step':>9} {'env-steps/s':>12}")
     for r in rows:
         if "error" in r:

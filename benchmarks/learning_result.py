@@ -1,7 +1,7 @@
 """Learning result: train with `train.py`'s pipeline, then compare the trained policy with a
 random policy on the 36 training tasks (success rate and mean return of full episodes).
 
-    python benchmarks/learning_result.py --num-envs 4096 --total-steps 1000000 --out runs/learn
+    python -m benchmarks.learning_result --num-envs 4096 --total-steps 1000000 --out runs/learn
 
 Each policy flies every training task `--episodes` times in the training env (offline
 attraction, the full stage-2 reward, 100 steps, success within 10 m ends an episode), each
@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import sys
 import time
 from pathlib import Path
 
@@ -24,15 +22,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import train as train_cli  # noqa: E402
-from apex_jax.agent.policy import load_policy  # noqa: E402
-from apex_jax.experiments import curriculum, training  # noqa: E402
-from apex_jax.experiments.viz import plot_learning_curve  # noqa: E402
-from apex_jax.ppo import losses  # noqa: E402
-from benchmarks.common import result_path  # noqa: E402
+from apex_jax.agent.policy import load_policy
+from apex_jax.experiments import curriculum, training
+from apex_jax.experiments.benchmarking import provenance, repo_script, result_path
+from apex_jax.experiments.viz import plot_learning_curve
+from apex_jax.ppo import losses
 
 
 def score_episodes(env, act, tasks, key, num_steps: int) -> dict:
@@ -72,7 +66,7 @@ def main() -> None:
     parser.add_argument("--skip-training", action="store_true",
                         help="score the run already in --out instead of training it")
     args, rest = parser.parse_known_args()
-    config, train_args = train_cli.parse_args(rest)
+    config, train_args = repo_script("train").parse_args(rest)
     started = time.perf_counter()
     if not args.skip_training:
         training.train(config, train_args.out, train_args.dataset,
@@ -96,23 +90,23 @@ def main() -> None:
         "trained (greedy)": score_episodes(env, lambda k, obs: jnp.argmax(
             policy(obs)[0], axis=-1), tasks, key, steps),
     }
-    device = jax.devices()[0].device_kind
+    result = provenance(config)
+    device = result["device"]
     out = args.results or result_path("learning")
     out.parent.mkdir(parents=True, exist_ok=True)
     plot_learning_curve(rows, out.with_suffix(".png"), baseline=scores["random"],
                         title=f"{config.total_steps} env steps, {config.ppo.num_envs} envs, "
                               f"{device}")
     tail = rows[-max(len(rows) // 5, 1):]
-    result = {"device": device, "jax_version": jax.__version__,
-              "python": platform.python_version(), "command": " ".join(["python", *sys.argv]),
-              "train_config": config.to_json(), "policy_update": meta["update"],
-              "train_wall_s_including_compile": train_wall if not args.skip_training else None,
-              "scores": scores, "curve": rows,
-              "last_fifth_return_slope_per_update": float(np.polyfit(
-                  [r["update"] for r in tail], [r["episode_return"] for r in tail], 1)[0])
-              if len(tail) > 1 else None}
+    result.update({
+        "train_config": config.to_json(), "policy_update": meta["update"],
+        "train_wall_s_including_compile": train_wall if not args.skip_training else None,
+        "scores": scores, "curve": rows,
+        "last_fifth_return_slope_per_update": float(np.polyfit(
+            [r["update"] for r in tail], [r["episode_return"] for r in tail], 1)[0])
+        if len(tail) > 1 else None})
     out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"\n{device}  jax {jax.__version__}  training {train_wall:.0f} s -> {out}")
+    print(f"\n{device}  jax {result['jax_version']}  training {train_wall:.0f} s -> {out}")
     print(f"{'policy':20} {'return':>9} {'success':>8} {'collision':>9} {'out':>6}")
     for name, s in scores.items():
         print(f"{name:20} {s['episode_return']:9.2f} {s['success_rate']:8.3f} "

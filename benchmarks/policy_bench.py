@@ -1,12 +1,13 @@
 """Policy network throughput: one minibatch gradient step and one forward pass of the APEX
 actor-critic (`agent.policy`) per encoder architecture, on random observations.
 
-    python benchmarks/policy_bench.py                       # CPU-sized batch (256)
-    python benchmarks/policy_bench.py --batch 4096          # the PPO minibatch on a GPU
+    python -m benchmarks.policy_bench                       # CPU-sized batch (256)
+    python -m benchmarks.policy_bench --batch 4096          # the PPO minibatch on a GPU
 
 A gradient step is `jax.grad` of sum(logits^2) + sum(value^2) followed by an SGD update, eight
 of them in one `lax.scan` (so nothing is hoisted out of the loop); the forward pass is the
-jitted `apply_policy`. Median of --repeats calls after a compiling one. Writes
+jitted `apply_policy`. Median of --repeats calls after a compiling one, the gradient steps fed
+the parameters of the previous call. Writes
 benchmarks/results/policy-grad-<device>.json (or --out) and prints a table last.
 """
 
@@ -14,17 +15,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from apex_jax.agent.policy import PolicyConfig, apply_policy, init_policy  # noqa: E402
-from benchmarks.common import result_path, time_call  # noqa: E402
+from apex_jax.agent.policy import PolicyConfig, apply_policy, init_policy
+from apex_jax.experiments.benchmarking import provenance, result_path, time_steps
 
 ARCHITECTURES = {
     "strides (2,2,1) [default]": PolicyConfig(),
@@ -38,6 +35,7 @@ SCAN_STEPS = 8
 
 
 def bench(name: str, config: PolicyConfig, batch: int, repeats: int) -> dict:
+    """One row: gradient-step and forward-pass times of architecture `config` at `batch`."""
     key_params, key_obs = jax.random.split(jax.random.PRNGKey(0))
     params = init_policy(key_params, config)
     shapes = {"attr": config.attr_shape, "expl": config.expl_shape,
@@ -55,15 +53,15 @@ def bench(name: str, config: PolicyConfig, batch: int, repeats: int) -> dict:
 
     grad_steps = jax.jit(lambda p, o: jax.lax.scan(sgd_step, p, o)[0])
     forward = jax.jit(lambda p, o: apply_policy(p, o, config))
-    grad_compile, grad_s = time_call(grad_steps, (params, obs), repeats)
+    grad, _ = time_steps(lambda p: grad_steps(p, obs), params, repeats)
     first = jax.tree.map(lambda x: x[0], obs)
-    forward_compile, forward_s = time_call(forward, (params, first), repeats)
+    fwd, _ = time_steps(lambda _: forward(params, first), None, repeats)
     flops = forward.lower(params, first).compile().cost_analysis()
     flops = (flops[0] if isinstance(flops, list) else flops or {}).get("flops")
     return {"architecture": name, "map_channels": list(config.map_channels),
             "map_strides": list(config.map_strides), "batch": batch,
-            "grad_step_ms": grad_s * 1e3 / SCAN_STEPS, "forward_ms": forward_s * 1e3,
-            "grad_compile_s": grad_compile, "forward_compile_s": forward_compile,
+            "grad_step_ms": grad.median_s * 1e3 / SCAN_STEPS, "forward_ms": fwd.median_s * 1e3,
+            "grad_compile_s": grad.compile_s, "forward_compile_s": fwd.compile_s,
             "forward_mflop_per_sample": flops / batch / 1e6 if flops else None,
             "repeats": repeats}
 
@@ -79,14 +77,11 @@ def main() -> None:
     for name, config in ARCHITECTURES.items():
         rows.append(bench(name, config, args.batch, args.repeats))
         print(json.dumps(rows[-1]), flush=True)
-    device = jax.devices()[0].device_kind
+    result = provenance(ARCHITECTURES, rows=rows)
     out = args.out or result_path("policy-grad")
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"device": device, "platform": jax.devices()[0].platform,
-                               "jax_version": jax.__version__,
-                               "command": " ".join(["python", *sys.argv]), "rows": rows},
-                              indent=2) + "\n")
-    print(f"\n{device}  jax {jax.__version__}  batch {args.batch}  -> {out}")
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"\n{result['device']}  jax {result['jax_version']}  batch {args.batch}  -> {out}")
     print(f"{'architecture':40} {'grad step ms':>12} {'forward ms':>10} {'MFLOP/sample':>12}")
     for r in rows:
         mflop = r["forward_mflop_per_sample"]

@@ -1,8 +1,8 @@
 """End-to-end training throughput: env steps/s of whole PPO updates (rollout with the policy,
 GAE, 10 epochs of minibatch Adam steps) at several numbers of environments.
 
-    python benchmarks/train_bench.py                           # CPU-sized default (64 envs)
-    python benchmarks/train_bench.py --batches 64 1024 4096    # on a GPU
+    python -m benchmarks.train_bench                           # CPU-sized default (64 envs)
+    python -m benchmarks.train_bench --batches 64 1024 4096    # on a GPU
 
 Each update is the jitted `training.compile_stage` step that `train.py` runs (stage-2 reward),
 timed with `block_until_ready`: compile (first call) apart, median of `--repeats` calls after
@@ -12,26 +12,21 @@ it. Writes benchmarks/results/train-<device>.json (or --out) and prints a table 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
-import platform
-import sys
-import time
 from pathlib import Path
 
 import jax
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from apex_jax.experiments import curriculum, training  # noqa: E402
-from apex_jax.ppo.ppo import PPOConfig  # noqa: E402
-from benchmarks.common import result_path  # noqa: E402
+from apex_jax.experiments import curriculum, training
+from apex_jax.experiments.benchmarking import provenance, result_path, time_steps
+from apex_jax.ppo.ppo import PPOConfig
 
 
 def bench(dataset, offline_attr, num_envs: int, num_steps: int, minibatch: int, epochs: int,
           map_strides: tuple[int, ...], backend: str, repeats: int) -> dict:
+    """One row: `repeats` PPO updates of `num_envs` envs after a compiling one, the training
+    state threaded from update to update."""
     ppo = PPOConfig(num_envs=num_envs, num_steps=num_steps, num_epochs=epochs,
                     num_minibatches=max(num_envs * num_steps // minibatch, 1))
     config = training.TrainConfig(backend=backend, ppo=ppo, map_strides=map_strides)
@@ -39,20 +34,13 @@ def bench(dataset, offline_attr, num_envs: int, num_steps: int, minibatch: int, 
     env = curriculum.stage_env(full, 2, full.config.reward_params)
     update, init = training.compile_stage(ppo, training.policy_config(env, map_strides))
     state = jax.block_until_ready(init(env, jax.random.PRNGKey(0)))
-    start = time.perf_counter()
-    state, _ = jax.block_until_ready(update(env, state))
-    compile_s = time.perf_counter() - start
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        state, metrics = jax.block_until_ready(update(env, state))
-        times.append(time.perf_counter() - start)
-    median = float(np.median(times))
+    timing, (_, metrics) = time_steps(lambda out: update(env, out[0]), (state, None), repeats)
+    median = timing.median_s
     steps = num_envs * num_steps
     return {"num_envs": num_envs, "num_steps": num_steps, "backend": backend,
             "minibatch": steps // ppo.num_minibatches, "epochs": ppo.num_epochs,
             "map_strides": list(map_strides),
-            "compile_plus_first_s": compile_s, "median_update_s": median, "repeats": repeats,
+            "compile_plus_first_s": timing.compile_s, "median_update_s": median, "repeats": repeats,
             "env_steps_per_s": steps / median,
             "seconds_per_million_steps": 1e6 / (steps / median),
             "finite_loss": bool(np.isfinite(float(np.asarray(metrics["value_loss"])[-1])))}
@@ -87,18 +75,14 @@ def main() -> None:
             rows.append({"num_envs": num_envs, "error": f"{type(error).__name__}: "
                                                         f"{str(error)[:200]}"})
         print(json.dumps(rows[-1]), flush=True)
-    device = jax.devices()[0].device_kind
-    result = {"device": device, "platform": jax.devices()[0].platform,
-              "jax_version": jax.__version__, "python": platform.python_version(),
-              "command": " ".join(["python", *sys.argv]),
-              "policy": dataclasses.asdict(training.policy_config(training.make_env(
-                  dataset, offline_attr, training.TrainConfig(backend=args.backend)),
-                  tuple(args.map_strides))),
-              "rows": rows}
+    policy = training.policy_config(training.make_env(
+        dataset, offline_attr, training.TrainConfig(backend=args.backend)),
+        tuple(args.map_strides))
+    result = provenance(policy, policy=policy, rows=rows)
     out = args.out or result_path("train")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"\n{device}  jax {jax.__version__}  -> {out}")
+    print(f"\n{result['device']}  jax {result['jax_version']}  -> {out}")
     print(f"{'envs':>6} {'steps/update':>12} {'epochs':>6} {'strides':>9} {'compile s':>9} "
           f"{'update s':>9} {'SPS':>9} {'s per 1M':>9}")
     for r in rows:

@@ -1,7 +1,7 @@
 """Train one policy per seed with train.py's pipeline, in one process (the two curriculum stages
 compile once for all seeds), and draw their learning curves together.
 
-    python benchmarks/train_seeds.py --seeds 0 1 2 --out runs/paper \\
+    python -m benchmarks.train_seeds --seeds 0 1 2 --out runs/paper \\
         --num-envs 4096 --num-steps 16 --minibatches 16 --total-steps 1000000
 
 Other flags are train.py's. Seed s trains into OUT/s{s}; a seed whose run is already complete
@@ -16,19 +16,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 import time
 from pathlib import Path
 
-import jax
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import train as train_cli  # noqa: E402
-from apex_jax.experiments import training  # noqa: E402
-from apex_jax.experiments.viz import plot_learning_curve  # noqa: E402
-from benchmarks.common import result_path  # noqa: E402
+from apex_jax.experiments import training
+from apex_jax.experiments.benchmarking import provenance, repo_script, result_path
+from apex_jax.experiments.viz import plot_learning_curve
 
 
 def main() -> None:
@@ -36,7 +29,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--results", type=Path, default=None)
     args, rest = parser.parse_known_args()
-    config, train_args = train_cli.parse_args(rest)
+    config, train_args = repo_script("train").parse_args(rest)
     runs, wall = {}, {}
     for seed in args.seeds:
         run = dataclasses.replace(config, seed=seed)
@@ -51,17 +44,16 @@ def main() -> None:
         last = rows[-1]
         print(f"seed {seed}: {last['env_steps']} env steps, return {last['episode_return']:.2f},"
               f" success {last['success_rate']:.3f}, {wall[seed]:.0f} s -> {out}", flush=True)
-    device = jax.devices()[0].device_kind
+    result = provenance(config, train_config=config.to_json(), wall_s_including_compile=wall,
+                        runs=runs)
+    device = result["device"]
     results = args.results or result_path("curves")
     results.parent.mkdir(parents=True, exist_ok=True)
     plot_learning_curve(runs, results.with_suffix(".png"),
                         title=f"{config.total_steps} env steps, {config.ppo.num_envs} envs, "
                               f"seeds {args.seeds}, {device}")
-    results.write_text(json.dumps({
-        "device": device, "jax_version": jax.__version__,
-        "command": " ".join(["python", *sys.argv]), "train_config": config.to_json(),
-        "wall_s_including_compile": wall, "runs": runs}, indent=2) + "\n")
-    print(f"\n{device}  jax {jax.__version__} -> {results}")
+    results.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"\n{device}  jax {result['jax_version']} -> {results}")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,1 @@
+"""Benchmarks of apex_jax (run as `python -m benchmarks.X` from the checkout root)."""
