@@ -1,6 +1,6 @@
 """The paper's Table 2: train one policy per exploration weight alpha, evaluate each as APEX.
 
-    python benchmarks/alpha_sweep.py --alphas 0.05 0.1 0.2 0.5 0.8 1.0 -- --num-envs 4096 \
+    python -m benchmarks.alpha_sweep --alphas 0.05 0.1 0.2 0.5 0.8 1.0 -- --num-envs 4096 \
         --total-steps 1000000 --out runs/alpha
 
 Everything after `--` is passed to train.py's parser (alpha and --out are set per run: OUT/
@@ -13,19 +13,17 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
-from pathlib import Path
 
 import jax
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import train as train_cli  # noqa: E402
-from apex_jax.agent.policy import load_policy  # noqa: E402
-from apex_jax.experiments import evaluation, metrics, training  # noqa: E402
-from apex_jax.sim.env import AerialObjectNav, EnvConfig  # noqa: E402
+from apex_jax.agent.policy import load_policy
+from apex_jax.core.config import replace_path
+from apex_jax.experiments import evaluation, metrics, training
+from apex_jax.experiments.benchmarking import provenance
+from apex_jax.experiments.cli import parse_train_args
+from apex_jax.sim.env import EnvConfig
+from apex_jax.sim.splits import open_env
 
 
 def main() -> None:
@@ -36,17 +34,17 @@ def main() -> None:
     parser.add_argument("--tasks", type=int, default=None, help="only the first N eval tasks")
     args, rest = parser.parse_known_args()
     rest = [arg for arg in rest if arg != "--"]
-    base, train_args = train_cli.parse_args(rest)
+    base, train_args = parse_train_args(rest)
     config = evaluation.EvalConfig(max_steps=args.max_steps)
 
-    dataset, _ = training.prepare_dataset(train_args.dataset, base.backend)
-    env_config = EnvConfig().with_backend(base.backend)
-    env = AerialObjectNav(dataset, "eval", evaluation.eval_env_config(config, env_config))
+    env = open_env(train_args.dataset, "eval", evaluation.eval_env_config(
+        config, EnvConfig(backend=base.env.backend)), build=True, log=print)
     tasks = np.arange(env.num_tasks if args.tasks is None else min(args.tasks, env.num_tasks))
     results = {}
     for alpha in args.alphas:
         run_dir = train_args.out / f"alpha_{alpha:g}"
-        training.train(dataclasses.replace(base, alpha=alpha), run_dir, train_args.dataset,
+        training.train(replace_path(base, "env.reward_params.alpha", alpha), run_dir,
+                       train_args.dataset,
                        progress=not train_args.no_progress)
         policy, _ = load_policy(run_dir)
         act, grounding = evaluation.method_actor("apex", env, policy)
@@ -61,9 +59,8 @@ def main() -> None:
     out = train_args.out
     out.mkdir(parents=True, exist_ok=True)
     (out / "alpha_sweep.md").write_text(table + "\n")
-    (out / "alpha_sweep.json").write_text(json.dumps({
-        "command": " ".join(["python", *sys.argv]), "device": jax.devices()[0].device_kind,
-        "jax_version": jax.__version__, "train_config": base.to_json(), "results": results},
+    (out / "alpha_sweep.json").write_text(json.dumps(provenance(
+        base, eval_config=config, train_config=base.to_json(), results=results),
         indent=2) + "\n")
     print(table)
 

@@ -5,8 +5,8 @@ Steps run inside one jitted `lax.scan` of `--steps` steps with random actions (n
 trips), median of repeats, compile time apart. The dataset is built in the run (APEX's splits,
 12 scenes); offline attraction maps are random (the step costs the same).
 
-    python benchmarks/env_bench.py                          # CPU-sized defaults
-    python benchmarks/env_bench.py --batches 64 1024 4096   # on a GPU
+    python -m benchmarks.env_bench                          # CPU-sized defaults
+    python -m benchmarks.env_bench --batches 64 1024 4096   # on a GPU
 
 Writes benchmarks/results/env-<device>.json (or --out) and prints a table last.
 """
@@ -15,26 +15,22 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import sys
 import tempfile
-import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from apex_jax.sim.env import AerialObjectNav, EnvConfig  # noqa: E402
-from apex_jax.sim.tasks import build_dataset, load_dataset  # noqa: E402
-from benchmarks.common import result_path  # noqa: E402
+from apex_jax.core.raycast import BACKENDS
+from apex_jax.experiments.benchmarking import provenance, result_path, time_steps
+from apex_jax.sim.env import AerialObjectNav, EnvConfig
+from apex_jax.sim.splits import load_split
 
 
 def rollout_fn(num_steps: int):
-    """jit(env, state, key) -> (state, reward sum): num_steps random-action steps of all envs."""
+    """jit(env, state, key) -> (state, next key, reward sum): num_steps random-action steps of
+    all envs; the next key feeds the next call, so calls in a row draw fresh actions."""
 
     def rollout(env, state, key):
         def body(carry, step_key):
@@ -43,32 +39,27 @@ def rollout_fn(num_steps: int):
             state = jax.vmap(env.step)(state, actions)
             return (state, total + jnp.sum(state.reward)), None
 
-        keys = jax.random.split(key, num_steps)
-        return jax.lax.scan(body, (state, jnp.zeros(())), keys)[0]
+        keys = jax.random.split(key, num_steps + 1)
+        state, total = jax.lax.scan(body, (state, jnp.zeros(())), keys[1:])[0]
+        return state, keys[0], total
 
     return jax.jit(rollout)
 
 
 def bench(dataset, batch, backend, num_steps, repeats):
-    config = EnvConfig().with_backend(backend)
+    """One row: `repeats` rollouts of `batch` envs after a compiling one, env state threaded."""
+    config = EnvConfig(backend=backend)
     tasks = dataset.train_tasks.num_tasks
     offline = np.random.default_rng(0).uniform(0, 1, (tasks, *config.grid.shape))
     env = AerialObjectNav(dataset, "train", config, offline_attr=offline.astype(np.float32))
     state = jax.jit(lambda e, k: jax.vmap(e.reset)(k))(env, jax.random.split(
         jax.random.PRNGKey(0), batch))
     run = rollout_fn(num_steps)
-    start = time.perf_counter()
-    state, _ = jax.block_until_ready(run(env, state, jax.random.PRNGKey(1)))
-    compile_s = time.perf_counter() - start
-    times = []
-    for i in range(repeats):
-        start = time.perf_counter()
-        state, total = jax.block_until_ready(run(env, state, jax.random.PRNGKey(2 + i)))
-        times.append(time.perf_counter() - start)
-    median = float(np.median(times))
+    timing, (_, _, total) = time_steps(lambda out: run(env, *out[:2]),
+                                       (state, jax.random.PRNGKey(1), None), repeats)
     return {"backend": backend, "batch": batch, "steps_per_call": num_steps,
-            "compile_plus_first_s": compile_s, "median_s": median, "repeats": repeats,
-            "env_steps_per_s": batch * num_steps / median,
+            "compile_plus_first_s": timing.compile_s, "median_s": timing.median_s,
+            "repeats": repeats, "env_steps_per_s": batch * num_steps / timing.median_s,
             "mean_reward": float(total) / (batch * num_steps),
             "rays_per_step": batch * config.camera.width * config.camera.height}
 
@@ -78,7 +69,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batches", type=int, nargs="+", default=[64] if on_cpu
                         else [64, 1024, 4096])
-    parser.add_argument("--backends", nargs="+", default=["jax", "warp"])
+    parser.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=BACKENDS)
     parser.add_argument("--steps", type=int, default=10 if on_cpu else 50)
     parser.add_argument("--repeats", type=int, default=3 if on_cpu else 5)
     parser.add_argument("--dataset", type=Path, default=None, help="default: build one")
@@ -87,8 +78,9 @@ def main() -> None:
 
     if args.dataset is None:
         args.dataset = Path(tempfile.mkdtemp()) / "dataset"
-        build_dataset(args.dataset)
-    dataset = load_dataset(args.dataset)
+    # Scenes and tasks only: the benchmark feeds random offline maps of its own.
+    dataset = load_split(args.dataset, "train", EnvConfig(attraction="online"), build=True,
+                         log=print).dataset
     rows = []
     for batch in args.batches:
         for backend in args.backends:
@@ -98,15 +90,14 @@ def main() -> None:
                 rows.append({"backend": backend, "batch": batch,
                              "error": f"{type(error).__name__}: {str(error)[:200]}"})
             print(json.dumps(rows[-1]), flush=True)
-    device = jax.devices()[0].device_kind
-    result = {"device": device, "platform": jax.devices()[0].platform,
-              "jax_version": jax.__version__, "python": platform.python_version(),
-              "command": " ".join(["python", *sys.argv]), "camera": [64, 64],
-              "map": [40, 40, 10], "scene": list(dataset.labels.shape[1:]), "rows": rows}
+    config = EnvConfig()
+    result = provenance(config, camera=[config.camera.width, config.camera.height],
+                        map=list(config.grid.shape), scene=list(dataset.labels.shape[1:]),
+                        rows=rows)
     out = args.out or result_path("env")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"\n{device}  jax {jax.__version__}  -> {out}")
+    print(f"\n{result['device']}  jax {result['jax_version']}  -> {out}")
     print(f"{'backend':8} {'batch':>6} {'compile s':>9} {'ms/step':>9} {'env-steps/s':>12}")
     for r in rows:
         if "error" in r:

@@ -1,8 +1,8 @@
 """End-to-end training throughput: env steps/s of whole PPO updates (rollout with the policy,
 GAE, 10 epochs of minibatch Adam steps) at several numbers of environments.
 
-    python benchmarks/train_bench.py                           # CPU-sized default (64 envs)
-    python benchmarks/train_bench.py --batches 64 1024 4096    # on a GPU
+    python -m benchmarks.train_bench                           # CPU-sized default (64 envs)
+    python -m benchmarks.train_bench --batches 64 1024 4096    # on a GPU
 
 Each update is the jitted `training.compile_stage` step that `train.py` runs (stage-2 reward),
 timed with `block_until_ready`: compile (first call) apart, median of `--repeats` calls after
@@ -12,47 +12,36 @@ it. Writes benchmarks/results/train-<device>.json (or --out) and prints a table 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
-import platform
-import sys
-import time
 from pathlib import Path
 
 import jax
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
+from apex_jax.experiments import curriculum, training
+from apex_jax.experiments.benchmarking import provenance, result_path, time_steps
+from apex_jax.ppo.ppo import PPOConfig
+from apex_jax.sim.env import AerialObjectNav, EnvConfig
+from apex_jax.sim.splits import open_env
 
-from apex_jax.experiments import curriculum, training  # noqa: E402
-from apex_jax.ppo.ppo import PPOConfig  # noqa: E402
-from benchmarks.common import result_path  # noqa: E402
 
-
-def bench(dataset, offline_attr, num_envs: int, num_steps: int, minibatch: int, epochs: int,
-          map_strides: tuple[int, ...], backend: str, repeats: int) -> dict:
+def bench(full: AerialObjectNav, num_envs: int, num_steps: int, minibatch: int, epochs: int,
+          map_strides: tuple[int, ...], repeats: int) -> dict:
+    """One row: `repeats` PPO updates of `num_envs` envs after a compiling one, the training
+    state threaded from update to update."""
     ppo = PPOConfig(num_envs=num_envs, num_steps=num_steps, num_epochs=epochs,
                     num_minibatches=max(num_envs * num_steps // minibatch, 1))
-    config = training.TrainConfig(backend=backend, ppo=ppo, map_strides=map_strides)
-    full = training.make_env(dataset, offline_attr, config)
     env = curriculum.stage_env(full, 2, full.config.reward_params)
     update, init = training.compile_stage(ppo, training.policy_config(env, map_strides))
     state = jax.block_until_ready(init(env, jax.random.PRNGKey(0)))
-    start = time.perf_counter()
-    state, _ = jax.block_until_ready(update(env, state))
-    compile_s = time.perf_counter() - start
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        state, metrics = jax.block_until_ready(update(env, state))
-        times.append(time.perf_counter() - start)
-    median = float(np.median(times))
+    timing, (_, metrics) = time_steps(lambda out: update(env, out[0]), (state, None), repeats)
+    median = timing.median_s
     steps = num_envs * num_steps
-    return {"num_envs": num_envs, "num_steps": num_steps, "backend": backend,
+    return {"num_envs": num_envs, "num_steps": num_steps, "backend": full.config.backend,
             "minibatch": steps // ppo.num_minibatches, "epochs": ppo.num_epochs,
             "map_strides": list(map_strides),
-            "compile_plus_first_s": compile_s, "median_update_s": median, "repeats": repeats,
+            "compile_plus_first_s": timing.compile_s, "median_update_s": median, "repeats": repeats,
             "env_steps_per_s": steps / median,
             "seconds_per_million_steps": 1e6 / (steps / median),
             "finite_loss": bool(np.isfinite(float(np.asarray(metrics["value_loss"])[-1])))}
@@ -66,39 +55,32 @@ def main() -> None:
     parser.add_argument("--num-steps", type=int, default=16)
     parser.add_argument("--minibatch", type=int, default=4096,
                         help="samples per minibatch (num_minibatches follows)")
-    parser.add_argument("--epochs", type=int, default=PPOConfig().num_epochs)
+    parser.add_argument("--num-epochs", type=int, default=PPOConfig().num_epochs)
     parser.add_argument("--map-strides", type=int, nargs="+",
                         default=training.TrainConfig().map_strides,
                         help="conv strides of the attraction / exploration encoders")
-    parser.add_argument("--backend", default="warp", choices=("warp", "jax"))
+    parser.add_argument("--backend", default=DEFAULT_BACKEND, choices=BACKENDS)
     parser.add_argument("--repeats", type=int, default=2 if on_cpu else 5)
     parser.add_argument("--dataset", type=Path, default=training.DEFAULT_DATASET)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
 
-    dataset, offline_attr = training.prepare_dataset(args.dataset, args.backend)
+    full = open_env(args.dataset, "train", EnvConfig(backend=args.backend), build=True, log=print)
     rows = []
     for num_envs in args.batches:
         try:
-            rows.append(bench(dataset, offline_attr, num_envs, args.num_steps, args.minibatch,
-                              args.epochs, tuple(args.map_strides), args.backend,
-                              args.repeats))
+            rows.append(bench(full, num_envs, args.num_steps, args.minibatch, args.num_epochs,
+                              tuple(args.map_strides), args.repeats))
         except Exception as error:  # noqa: BLE001 - an OOM is a result too
             rows.append({"num_envs": num_envs, "error": f"{type(error).__name__}: "
                                                         f"{str(error)[:200]}"})
         print(json.dumps(rows[-1]), flush=True)
-    device = jax.devices()[0].device_kind
-    result = {"device": device, "platform": jax.devices()[0].platform,
-              "jax_version": jax.__version__, "python": platform.python_version(),
-              "command": " ".join(["python", *sys.argv]),
-              "policy": dataclasses.asdict(training.policy_config(training.make_env(
-                  dataset, offline_attr, training.TrainConfig(backend=args.backend)),
-                  tuple(args.map_strides))),
-              "rows": rows}
+    policy = training.policy_config(full, tuple(args.map_strides))
+    result = provenance(policy, policy=policy, rows=rows)
     out = args.out or result_path("train")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"\n{device}  jax {jax.__version__}  -> {out}")
+    print(f"\n{result['device']}  jax {result['jax_version']}  -> {out}")
     print(f"{'envs':>6} {'steps/update':>12} {'epochs':>6} {'strides':>9} {'compile s':>9} "
           f"{'update s':>9} {'SPS':>9} {'s per 1M':>9}")
     for r in rows:

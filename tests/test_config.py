@@ -13,12 +13,12 @@ from pathlib import Path
 import pytest
 
 import eval as eval_cli
-import train as train_cli
 from apex_jax.core import maps, raycast
 from apex_jax.core.config import add_flags, diff, field_docs, from_dict, from_flags, replace_path
 from apex_jax.core.geometry import DETECTOR_CAMERA, EVAL_CAMERA, TRAIN_CAMERA, Camera, GridSpec
 from apex_jax.core.rewards import RewardParams
 from apex_jax.experiments import evaluation, metrics
+from apex_jax.experiments.cli import parse_train_args
 from apex_jax.experiments.training import TrainConfig
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import motion, offline, render
@@ -99,12 +99,12 @@ def test_flags_come_from_the_fields():
 
 
 def test_cli_defaults_are_the_trees_defaults():
-    config, _ = train_cli.parse_args([])
+    config, _ = parse_train_args([])
     assert config == TrainConfig()
     args = eval_cli.parse_args([])
     assert eval_cli.eval_config(args) == evaluation.EvalConfig()
     assert eval_cli.env_config(args) == evaluation.eval_env_config(evaluation.EvalConfig())
-    config, _ = train_cli.parse_args(["--num-epochs", "2", "--alpha", "0.5", "--backend", "jax"])
+    config, _ = parse_train_args(["--num-epochs", "2", "--alpha", "0.5", "--backend", "jax"])
     assert config.ppo.num_epochs == 2 and config.env.reward_params.alpha == 0.5
     assert config.env.map_params.backend == config.env.render_params.backend == "jax"
 

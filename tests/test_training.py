@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from tiny import SPEC, TASKS
 
-import train as train_cli
 from apex_jax.agent.policy import load_policy
 from apex_jax.core.config import replace_path
 from apex_jax.core.geometry import Camera, GridSpec
+from apex_jax.experiments.cli import parse_train_args
 from apex_jax.experiments.training import TrainConfig, train
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import offline
@@ -140,17 +140,17 @@ def test_config_validation_and_cli_flags():
         TrainConfig(total_steps=10, stage1_steps=20)
     with pytest.raises(ValueError, match="backend"):
         EnvConfig(backend="cuda")
-    config, args = train_cli.parse_args(["--num-envs", "8", "--total-steps", "1000",
+    config, args = parse_train_args(["--num-envs", "8", "--total-steps", "1000",
                                          "--stage1-steps", "600", "--alpha", "0.5",
                                          "--out", "runs/x", "--seed", "3"])
     assert config.ppo.num_envs == 8 and config.env.reward_params.alpha == 0.5
     assert config.seed == 3
     assert config.stage1_updates == 600 // (8 * config.ppo.num_steps) + 1
     assert str(args.out) == "runs/x"
-    config, _ = train_cli.parse_args(["--map-strides", "1", "2", "2"])
+    config, _ = parse_train_args(["--map-strides", "1", "2", "2"])
     assert config.map_strides == (1, 2, 2)
     assert json.loads(json.dumps(config.to_json())) == config.to_json()
     # the learner's horizon is the run's length (LR annealing reaches 0 at the end, not earlier)
     assert config.ppo.num_updates == config.total_updates == config.to_json()["ppo"]["num_updates"]
     with pytest.raises(ValueError, match="map_strides"):
-        train_cli.parse_args(["--map-strides", "2", "2"])
+        parse_train_args(["--map-strides", "2", "2"])

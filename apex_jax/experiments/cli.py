@@ -1,0 +1,43 @@
+"""The command line of a training run (`train.py`, and the benchmarks that train): flags made
+from the `TrainConfig` tree's fields (`core.config.add_flags`), so no default is copied here."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from apex_jax.core.config import add_flags, from_flags
+from apex_jax.core.raycast import BACKENDS
+from apex_jax.experiments.training import DEFAULT_DATASET, TrainConfig
+
+__all__ = ["TRAIN_FLAGS", "parse_train_args", "train_parser"]
+
+TRAIN_FLAGS = ("ppo.num_envs", "ppo.num_steps", "total_steps", "stage1_steps",
+               "env.reward_params.alpha", "env.reward_params.saturate_expl", "ppo.num_epochs",
+               "ppo.num_minibatches", "ppo.lr", "ppo.anneal_lr", "ppo.entropy_coef",
+               "map_strides", "seed", "env.backend", "checkpoint_every")
+"""The `TrainConfig` fields the command line sets (dotted paths; the flag is the last name)."""
+
+
+def train_parser(description: str = "Train APEX's action policy with PPO") -> (
+        argparse.ArgumentParser):
+    """The parser of `train.py`: TRAIN_FLAGS, then --out, --dataset, --resume, --no-progress."""
+    parser = argparse.ArgumentParser(description=description)
+    add_flags(parser, TrainConfig(), TRAIN_FLAGS, choices={"env.backend": BACKENDS})
+    parser.add_argument("--out", type=Path, default=Path("runs/default"),
+                        help="run directory (default: runs/default)")
+    parser.add_argument("--dataset", type=Path, default=DEFAULT_DATASET,
+                        help=f"dataset directory, built there if missing (default: "
+                             f"{DEFAULT_DATASET})")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in --out from its checkpoint")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def parse_train_args(argv=None, description: str | None = None) -> tuple[TrainConfig,
+                                                                          argparse.Namespace]:
+    """(the `TrainConfig` the flags describe, the parsed namespace) of `argv` (None: sys.argv)."""
+    parser = train_parser(description) if description else train_parser()
+    args = parser.parse_args(argv)
+    return from_flags(TrainConfig(), args, TRAIN_FLAGS), args
