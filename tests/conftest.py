@@ -1,4 +1,5 @@
-"""Shared test setup: import paths, float32 JAX, and the hypothesis profile."""
+"""Shared test setup: import paths, float32 JAX, the hypothesis profile, the `slow` marker and
+the tiny on-disk dataset fixture."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import sys
 from pathlib import Path
 
 import jax
+import pytest
 from hypothesis import HealthCheck, settings
 
 _TESTS = Path(__file__).resolve().parent
@@ -22,3 +24,16 @@ settings.register_profile(
     "apex", deadline=None, suppress_health_check=[HealthCheck.too_slow], print_blob=True
 )
 settings.load_profile("apex")
+
+
+@pytest.fixture(scope="session")
+def tiny_dir(tmp_path_factory) -> Path:
+    """A dataset directory of `tiny.TINY` (no offline maps), built once per test session (per
+    xdist worker). Read-only: a test that adds files copies it first."""
+    from tiny import TINY, small_dataset
+
+    from apex_jax.sim.tasks import save_dataset
+
+    path = tmp_path_factory.mktemp("tiny") / "data"
+    save_dataset(small_dataset(**TINY), path)
+    return path

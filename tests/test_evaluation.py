@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from tiny import SPEC, TASKS, TENT, ground_scene, hand_dataset, task_batch
+from tiny import SPEC, TENT, ground_scene, hand_dataset, task_batch
 
 import eval as eval_cli
 from apex_jax.agent.grounding import DetectorParams
@@ -17,10 +17,9 @@ from apex_jax.agent.policy import save_policy
 from apex_jax.core.geometry import Camera
 from apex_jax.experiments import evaluation, metrics
 from apex_jax.experiments.training import policy_config
-from apex_jax.sim import offline
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.scenes import COLOURS
-from apex_jax.sim.tasks import build_dataset
+from apex_jax.sim.tasks import load_dataset
 
 FORWARD, LEFT = 0, 1
 CAMERA = Camera(width=32, height=32, fov_deg=90.0, max_depth=100.0)
@@ -121,6 +120,7 @@ def test_attraction_peak_grounds_near_the_goal():
     assert np.linalg.norm(rollout.point[0] - np.array([43.0, 50.0, 5.0])) < 5.0 * np.sqrt(3) + 3
 
 
+@pytest.mark.slow
 def test_hover_random_and_oracle_methods():
     data = tent_data(goal_at=(60, 46), route=(LEFT, LEFT, FORWARD, FORWARD), yaw=np.pi)
     env = AerialObjectNav(data, "train", evaluation.eval_env_config(evaluation.EvalConfig(
@@ -160,12 +160,10 @@ def test_runner_needs_an_evaluation_env():
         evaluation.method_actor("apex", env)
 
 
-def test_eval_cli_over_seeds_with_intervals(tmp_path):
-    data_dir = tmp_path / "data"
-    data = build_dataset(data_dir, seed=2, num_train_scenes=1, tasks_per_train_scene=1,
-                         num_unseen_scenes=1, tasks_per_eval_scene=1, spec=SPEC, config=TASKS)
-    offline.save_offline_maps(data_dir, "train", np.zeros((1, 40, 40, 10)),
-                              offline.CoverageConfig())
+@pytest.mark.slow
+def test_eval_cli_over_seeds_with_intervals(tiny_dir, tmp_path):
+    data_dir = tiny_dir
+    data = load_dataset(data_dir)
     env = AerialObjectNav(data, "eval", EnvConfig(camera=CAMERA), allow_empty_attraction=True)
     from apex_jax.agent.policy import init_policy
     from apex_jax.ppo import normalize

@@ -5,6 +5,7 @@ that every env below shares the same four compiled functions."""
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import warnings
@@ -21,7 +22,7 @@ from apex_jax.core.geometry import Camera
 from apex_jax.sim import offline
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.gym import ENV_ID, ApexEnv, ApexVectorEnv, make_env, make_vector_env
-from apex_jax.sim.tasks import save_dataset
+from apex_jax.sim.tasks import load_dataset
 
 CAMERA = Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0)
 CONFIG = EnvConfig(camera=CAMERA, max_steps=2)
@@ -161,7 +162,7 @@ def test_seeded_reset_is_reproducible_and_matches_the_raw_env(vec, single):
     np.testing.assert_array_equal(step_1[1], step_2[1])
 
 
-def test_registration_and_factories(dataset, tmp_path):
+def test_registration_and_factories(dataset, tiny_dir, tmp_path):
     assert ENV_ID in gymnasium.registry
     assert gymnasium.spec(ENV_ID).vector_entry_point == "apex_jax.sim.gym:make_vector_env"
     env = gymnasium.make(ENV_ID, dataset=dataset, **KWARGS)
@@ -172,12 +173,12 @@ def test_registration_and_factories(dataset, tmp_path):
     assert envs.metadata["autoreset_mode"] is AutoresetMode.SAME_STEP
     obs, _ = envs.reset(seed=0)
     assert obs in envs.observation_space
-    save_dataset(dataset, tmp_path)
     with pytest.raises(FileNotFoundError, match="offline"):
-        make_env(dataset_dir=tmp_path, camera=CAMERA)
-    attr = np.full((dataset.train_tasks.num_tasks, 40, 40, 10), 0.5, np.float32)
-    offline.save_offline_maps(tmp_path, "train", attr, offline.CoverageConfig())
-    loaded = make_vector_env(N, dataset_dir=tmp_path, config=CONFIG)
+        make_env(dataset_dir=tiny_dir, camera=CAMERA)
+    shutil.copytree(tiny_dir, tmp_path / "data")
+    attr = np.full((load_dataset(tiny_dir).train_tasks.num_tasks, 40, 40, 10), 0.5, np.float32)
+    offline.save_offline_maps(tmp_path / "data", "train", attr, offline.CoverageConfig())
+    loaded = make_vector_env(N, dataset_dir=tmp_path / "data", config=CONFIG)
     np.testing.assert_array_equal(np.asarray(loaded.env.arrays.offline_attr), attr)
     with pytest.raises(TypeError, match="max_step"):
         make_env(dataset=dataset, max_step=3)

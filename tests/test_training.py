@@ -10,7 +10,6 @@ import shutil
 import jax
 import numpy as np
 import pytest
-from tiny import SPEC, TASKS
 
 from apex_jax.agent.policy import load_policy
 from apex_jax.core.config import replace_path
@@ -21,7 +20,7 @@ from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import offline
 from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.splits import load_split
-from apex_jax.sim.tasks import build_dataset
+from apex_jax.sim.tasks import load_dataset
 
 ENV = EnvConfig(camera=Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0), max_steps=6,
                 backend="jax")
@@ -30,12 +29,11 @@ CONFIG = TrainConfig(total_steps=64, stage1_steps=32, checkpoint_every=1, env=EN
 
 
 @pytest.fixture(scope="module")
-def dataset_dir(tmp_path_factory):
-    path = tmp_path_factory.mktemp("dataset")
-    data = build_dataset(path, seed=3, num_train_scenes=1, tasks_per_train_scene=2,
-                         num_unseen_scenes=1, tasks_per_eval_scene=1, spec=SPEC, config=TASKS)
+def dataset_dir(tiny_dir, tmp_path_factory):
+    path = tmp_path_factory.mktemp("dataset") / "data"
+    shutil.copytree(tiny_dir, path)
     rng = np.random.default_rng(0)
-    attr = rng.uniform(0.1, 1.0, (data.train_tasks.num_tasks, *GridSpec().shape))
+    attr = rng.uniform(0.1, 1.0, (load_dataset(path).train_tasks.num_tasks, *GridSpec().shape))
     offline.save_offline_maps(path, "train", attr, offline.CoverageConfig())
     return path
 
@@ -51,6 +49,7 @@ def straight(dataset_dir, tmp_path_factory):
     return out, state, rows
 
 
+@pytest.mark.slow
 def test_two_stages_logs_and_bit_exact_resume(dataset_dir, straight, tmp_path):
     out, straight, rows = straight
     assert [row["stage"] for row in rows] == [1, 1, 2, 2]
@@ -92,6 +91,7 @@ def test_resume_errors(dataset_dir, straight, tmp_path):
         run(dataset_dir, tmp_path / "bad", resume=True)
 
 
+@pytest.mark.slow
 def test_resume_to_more_steps_extends_the_run(dataset_dir, straight, tmp_path):
     out, state, rows = straight
     shutil.copytree(out, tmp_path / "run")

@@ -16,6 +16,9 @@ SPEC = scenes.SceneSpec(shape=(96, 96, 40))
 VIEW = Camera(width=48, height=48, fov_deg=90.0, max_depth=100.0)
 TASKS = TaskConfig(view_camera=VIEW, distance=(15.0, 45.0))
 TENT = scenes.class_id("tent")
+TINY = {"seed": 3, "train_scenes": 1, "train_tasks": 2, "unseen_scenes": 1, "eval_tasks": 1}
+"""The tiny on-disk dataset of the `tiny_dir` fixture: 2 training tasks, 2 evaluation tasks (one
+seen scene, one unseen)."""
 
 
 @functools.cache
