@@ -157,7 +157,7 @@ def frontier_action(env: AerialObjectNav, key: jax.Array, state: State,
     frontier: forward if safe, else the first pure turn (APEX: turn_left). `key` is unused.
     """
     del key
-    nav = state.pipeline_state
+    nav: NavState = state.pipeline_state  # pyright: ignore[reportAssignmentType]  # see NavState
     positions, yaws, _ = env.candidate_moves(nav)
     goal, found = frontier_target(nav.maps, nav.position - nav.origin, env.config.grid, params)
     gap = goal - (positions - nav.origin)
@@ -232,7 +232,8 @@ def heuristic_action(env: AerialObjectNav, key: jax.Array, state: State,
     unsafe (-inf) action while a safe one exists. Deterministic: `key` is unused.
     """
     del key
-    return jnp.argmax(predicted_rewards(env, state.pipeline_state, params)).astype(jnp.int32)
+    nav: NavState = state.pipeline_state  # pyright: ignore[reportAssignmentType]  # see NavState
+    return jnp.argmax(predicted_rewards(env, nav, params)).astype(jnp.int32)
 
 
 def attraction_peak(maps: MapState, grid: GridSpec) -> tuple[jax.Array, jax.Array]:

@@ -42,7 +42,7 @@ from apex_jax.agent.grounding import DEFAULT_DETECTOR, DetectorParams, detect
 from apex_jax.core.geometry import DETECTOR_CAMERA, EVAL_CAMERA, Camera, make_pose
 from apex_jax.experiments.metrics import EpisodeRecord, is_success
 from apex_jax.ppo import losses
-from apex_jax.sim.env import AerialObjectNav, EnvConfig
+from apex_jax.sim.env import AerialObjectNav, EnvConfig, NavState
 
 __all__ = ["GROUNDING", "HOLD", "METHODS", "POLICY_METHODS", "STOP", "Act", "baseline_actor",
            "decision_latency", "eval_env_config", "EvalConfig", "evaluate", "hover_actor",
@@ -174,7 +174,7 @@ def oracle_actor(env: AerialObjectNav) -> Act:
 def _ground(env: AerialObjectNav, state: State, last: jax.Array, key: jax.Array,
             config: EvalConfig):
     """(accept bool[B], estimate f32[B, 3] scene frame) of the grounding module on `state`."""
-    nav = state.pipeline_state
+    nav: NavState = state.pipeline_state  # pyright: ignore[reportAssignmentType]  # see NavState
     if config.grounding == "detector":
         tasks = env.arrays.tasks
         camera = env.config.detector_camera or env.config.camera
@@ -226,9 +226,10 @@ def run_episodes(env: AerialObjectNav, act: Act, tasks: jax.Array, key: jax.Arra
     state = jax.vmap(env.reset_to)(tasks, jax.random.split(key_reset, tasks.shape[0]))
     batch = tasks.shape[0]
     zeros = jnp.zeros(batch)
+    nav: NavState = state.pipeline_state  # pyright: ignore[reportAssignmentType]  # see NavState
     record = Rollout(
-        detected=jnp.zeros(batch, bool), point=state.pipeline_state.position,
-        position=state.pipeline_state.position, closest=state.metrics["closest_to_target"],
+        detected=jnp.zeros(batch, bool), point=nav.position,
+        position=nav.position, closest=state.metrics["closest_to_target"],
         path=zeros, safe=zeros, collided=jnp.zeros(batch, bool),
         out_of_bounds=jnp.zeros(batch, bool), steps=jnp.zeros(batch, jnp.int32),
         episode_return=zeros)

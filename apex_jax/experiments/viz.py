@@ -136,7 +136,7 @@ def main(argv=None) -> None:
     import jax
 
     from apex_jax.core.geometry import world_to_grid
-    from apex_jax.sim.env import EnvConfig
+    from apex_jax.sim.env import EnvConfig, NavState
     from apex_jax.sim.splits import env_of, load_split
 
     parser = argparse.ArgumentParser(description="Draw a task, a random-policy flight and maps")
@@ -155,7 +155,8 @@ def main(argv=None) -> None:
     state = env.reset_to(args.task, jax.random.PRNGKey(args.seed))
     step = jax.jit(lambda e, s, a: e.step(s, a))
     rng = np.random.default_rng(args.seed)
-    path = [np.asarray(state.pipeline_state.position)]
+    nav: NavState = state.pipeline_state  # pyright: ignore[reportAssignmentType]  # see NavState
+    path = [np.asarray(nav.position)]
     for _ in range(args.steps):  # a random policy that avoids turning around, for the picture
         previous = state
         state = step(env, state, np.int32(rng.choice([0, 0, 0, 1, 2, 4, 5])))
@@ -171,9 +172,9 @@ def main(argv=None) -> None:
     plot_task(dataset, scene, tasks.start[args.task], tasks.goal[args.task],
               int(tasks.target[args.task]), np.asarray(path),
               f"{dataset.scene_styles[scene]}: {description}", ax=figure.add_subplot(grid[0]))
-    uav_level = int(np.floor(world_to_grid(state.pipeline_state.position
-                                           - state.pipeline_state.origin, env.config.grid)[2]))
-    plot_map_slices(state.pipeline_state.maps, levels=(None, None, uav_level),
+    nav = state.pipeline_state  # pyright: ignore[reportAssignmentType]  # see NavState
+    uav_level = int(np.floor(world_to_grid(nav.position - nav.origin, env.config.grid)[2]))
+    plot_map_slices(nav.maps, levels=(None, None, uav_level),
                     axes=[figure.add_subplot(grid[i]) for i in (1, 2, 3)])
     figure.tight_layout()
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -116,6 +116,10 @@ class EnvConfig:
 class NavState(NamedTuple):
     """Per-environment simulator state (brax's `pipeline_state`).
 
+    brax annotates `State.pipeline_state` as its own physics state, with no way to say that it
+    holds a NavState here: code that reads it declares `nav: NavState = state.pipeline_state`,
+    and code that builds a `State` passes it, under a `# pyright: ignore` of that one rule.
+
     maps: MapState in the episode's map frame. position f32[3] (scene frame, m), yaw f32[].
     origin f32[3]: scene position of the map frame's origin (the episode start). task i32[]:
     index into the split's tasks. steps i32[]: steps taken this episode. path f32[]: metres flown.
@@ -243,7 +247,8 @@ class AerialObjectNav(Env):
         info = {"truncation": zero, "success": zero, "collision": zero, "out_of_bounds": zero,
                 "task": nav.task, "final_obs": obs, "position": nav.position,
                 **self._frame_info(frame)}
-        return State(pipeline_state=nav, obs=obs, reward=zero, done=zero,
+        return State(pipeline_state=nav,  # pyright: ignore[reportArgumentType]  # see NavState
+                     obs=obs, reward=zero, done=zero,
                      metrics=self._metrics(nav, observed, zero, zero, zero), info=info)
 
     def _fresh(self, task: jax.Array, key: jax.Array) -> NavState:
@@ -261,7 +266,8 @@ class AerialObjectNav(Env):
         """Apply `action` (i32[], in [0, action_size)); a finished episode restarts on a new task.
         Out-of-range actions are clipped inside jit; `check_action` rejects them on the host."""
         cfg = self.config
-        nav = state.pipeline_state
+        # a NavState (see there)
+        nav: NavState = state.pipeline_state  # pyright: ignore[reportAssignmentType]
         action = jnp.clip(jnp.asarray(action, jnp.int32), 0, self.action_size - 1)
         position, yaw, moved = self._move(nav, action)
         collided = self._collides(nav.task, nav.position, position)
@@ -302,7 +308,8 @@ class AerialObjectNav(Env):
         metrics = self._metrics(moved_nav, observed, flag(success), flag(collided), flag(out))
         # this step's frame belongs to the next episode when one just finished
         metrics["visible_voxels"] = jnp.where(done, 0.0, metrics["visible_voxels"])
-        return State(pipeline_state=next_nav, obs=self._obs(next_nav), reward=reward,
+        return State(pipeline_state=next_nav,  # pyright: ignore[reportArgumentType]  # see NavState
+                     obs=self._obs(next_nav), reward=reward,
                      done=flag(done), metrics=metrics, info=info)
 
     # --- pieces -------------------------------------------------------------------------------
