@@ -268,4 +268,5 @@ def make(name: str, params: FrontierParams | HeuristicParams | None = None) -> A
     if name not in _PARAMS or not isinstance(params, _PARAMS[name]):
         wanted = _PARAMS[name].__name__ if name in _PARAMS else "no parameters"
         raise ValueError(f"baseline {name!r} takes {wanted}, got {type(params).__name__}")
-    return functools.partial(BASELINES[name], params=params)
+    rule: Callable[..., jax.Array] = BASELINES[name]  # one that takes params (checked above)
+    return functools.partial(rule, params=params)

@@ -30,6 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -255,7 +256,8 @@ def load_policy(run_dir) -> tuple[Callable, dict]:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no trained policy (run train.py --out {run_dir})")
     meta = checkpoint.read_meta(path)
-    fields = {name: tuple(v) if isinstance(v, list) else v for name, v in meta["policy"].items()}
+    fields: dict[str, Any] = {name: tuple(v) if isinstance(v, list) else v
+                              for name, v in meta["policy"].items()}
     policy = PolicyConfig(**fields)
     example = {"attr": np.zeros(policy.attr_shape, np.float32),
                "expl": np.zeros(policy.expl_shape, np.float32),

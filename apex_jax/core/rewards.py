@@ -79,7 +79,7 @@ def sparse_reward(success: jax.Array, failure: jax.Array, params: RewardParams) 
 
 
 def total_reward(
-    r_attr: jax.Array, r_expl: jax.Array, r_sparse: jax.Array, params: RewardParams
+    r_attr: jax.Array, r_expl: jax.Array, r_sparse: jax.Array | float, params: RewardParams
 ) -> jax.Array:
     """Eq. 7: R = R_attr + alpha R_expl + R_sparse (R_attr already carries attr_weight)."""
     return r_attr + params.alpha * r_expl + r_sparse

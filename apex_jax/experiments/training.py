@@ -216,7 +216,8 @@ _SCHEDULE_KEYS = ("total_steps", "stage1_steps", "stage1_updates", "total_update
                   "ppo.num_updates")  # the run's length, and what follows from it
 
 
-def resumed_config(saved: dict, config: TrainConfig, where="checkpoint") -> TrainConfig:
+def resumed_config(saved: dict, config: TrainConfig,
+                   where: str | Path = "checkpoint") -> TrainConfig:
     """The config a resumed run continues under. `config` itself when it is the saved one; with
     a larger total_steps and nothing else changed, the saved run extended (SB3's
     `reset_num_timesteps=False`): its stage-1 length is kept, stage 2 runs on to the new total.

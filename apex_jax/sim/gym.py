@@ -97,7 +97,7 @@ def observation_space(env: AerialObjectNav) -> spaces.Dict:
                         "state": spaces.Box(-np.inf, np.inf, (SELF_STATE_SIZE,), np.float32)})
 
 
-def _key_from_seed(seed: int) -> jax.Array:
+def _key_from_seed(seed: int | np.integer) -> jax.Array:
     """PRNGKey(seed) for 32-bit seeds; larger seeds are hashed to 32 bits first."""
     seed = int(seed)
     if seed < 0:
@@ -131,7 +131,7 @@ def _info_arrays(state) -> dict:
     """The step info of a (batched) state as host arrays (bool flags, int task, float metrics)."""
     raw = jax.device_get({"flags": {name: state.info[name] for name in _FLAGS},
                           "task": state.info["task"], "metrics": state.metrics})
-    info = {name: np.asarray(value) > 0 for name, value in raw["flags"].items()}
+    info: dict[str, Any] = {name: np.asarray(value) > 0 for name, value in raw["flags"].items()}
     info["task"] = np.asarray(raw["task"]).astype(np.int64)
     info["metrics"] = {k: np.asarray(v).astype(np.float64) for k, v in raw["metrics"].items()}
     return info
@@ -319,7 +319,7 @@ class ApexEnv(gymnasium.Env):
         done, truncated = done > 0, truncated > 0
         obs = _to_numpy(state.info["final_obs"] if done else state.obs)
         arrays = _info_arrays(state)
-        info = {name: bool(arrays[name]) for name in _FLAGS}
+        info: dict[str, Any] = {name: bool(arrays[name]) for name in _FLAGS}
         info["task"] = int(arrays["task"])
         info["metrics"] = {k: float(v) for k, v in arrays["metrics"].items()}
         self._needs_reset = done

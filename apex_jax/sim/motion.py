@@ -64,8 +64,8 @@ def apply_move(move: jax.Array, position: jax.Array, yaw: jax.Array):
     return position + delta, new_yaw, jnp.linalg.norm(delta)
 
 
-def swept_clear(accel: jax.Array, scene: jax.Array, grid: GridSpec, start: jax.Array,
-                end: jax.Array, count: int, drone_radius: float) -> jax.Array:
+def swept_clear(accel: jax.Array, scene: jax.typing.ArrayLike, grid: GridSpec,
+                start: jax.Array, end: jax.Array, count: int, drone_radius: float) -> jax.Array:
     """bool[count]: is the drone cube clear of solid voxels at each of `count` evenly spaced
     samples of the segment start -> end (f32[3], scene frame, m)?
 

@@ -465,10 +465,10 @@ _perceive_jit = jax.jit(_perceive_impl, static_argnames=("num_masks", "params"))
 
 
 def perceive(
-    labels: jax.Array,
-    instances: jax.Array,
-    depth: jax.Array,
-    colour_table: jax.Array,
+    labels: jax.typing.ArrayLike,
+    instances: jax.typing.ArrayLike,
+    depth: jax.typing.ArrayLike,
+    colour_table: jax.typing.ArrayLike,
     goal_class: jax.Array | int,
     goal_colour: jax.Array | int,
     key: jax.Array | None,
