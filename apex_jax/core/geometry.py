@@ -100,7 +100,8 @@ class GridSpec:
     @property
     def extent(self) -> tuple[float, float, float]:
         """Size of the grid in metres along each axis."""
-        return tuple(n * self.voxel_size for n in self.shape)
+        x, y, z = self.shape
+        return (x * self.voxel_size, y * self.voxel_size, z * self.voxel_size)
 
 
 def intrinsics(camera: Camera) -> tuple[float, float, float, float]:

@@ -86,7 +86,7 @@ def lattice_routes(accel, scene: int, scene_grid: GridSpec, start, yaw: float,
                        axis=-1)
     positions = start + offsets * np.array([_STEP_XY, _STEP_XY, _STEP_Z])
     shape = positions.shape[:3]
-    origin = tuple(-r.start for r in ranges)
+    origin = (-ranges[0].start, -ranges[1].start, -ranges[2].start)
     directions = _directions(yaw)
     moves = [np.array([*d * _STEP_XY, 0.0]) for d in directions] + [
         np.array([0.0, 0.0, _STEP_Z]), np.array([0.0, 0.0, -_STEP_Z])]
@@ -148,7 +148,7 @@ def route(routes: Routes, node: tuple[int, int, int], heading: int) -> list[int]
     """The APEX action ids (`motion.APEX_ACTIONS`) of a shortest sequence from the start state to
     state (node, heading); raises ValueError if it is unreached. Among equally short sequences
     the search prefers, walking back from the end, forward, then turns, then vertical moves."""
-    node, h = tuple(int(n) for n in node), int(heading) % 4
+    node, h = (int(node[0]), int(node[1]), int(node[2])), int(heading) % 4
     if routes.actions[(*node, h)] == UNREACHED:
         raise ValueError(f"state {node}, heading {h} is not reachable")
     directions = _directions(float(routes.headings[0]))

@@ -226,7 +226,8 @@ class SceneSpec:
     @property
     def extent(self) -> tuple[float, float, float]:
         """Size in metres along x, y, z."""
-        return tuple(n * self.voxel_size for n in self.shape)
+        x, y, z = self.shape
+        return (x * self.voxel_size, y * self.voxel_size, z * self.voxel_size)
 
 
 def grid(spec: SceneSpec = SceneSpec()) -> GridSpec:
