@@ -38,7 +38,7 @@ from apex_jax.sim.splits import env_of, load_split
 
 def parse_args(argv=None) -> argparse.Namespace:
     defaults = evaluation.EvalConfig()
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--checkpoint", type=Path, nargs="*", default=[],
                         help="train.py run folders (their policy.npz), one per training seed; "
                              "needed by apex and no-tg")
@@ -52,6 +52,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     add_flags(parser, EnvConfig(), ("backend",), choices={"backend": BACKENDS})
     parser.add_argument("--camera", type=int, default=EVAL_CAMERA.width,
                         help="side of the square mapping frame (APEX: 256)")
+    assert defaults.detector_camera is not None  # EvalConfig's default: APEX's detector frame
     parser.add_argument("--detector-camera", type=int, default=defaults.detector_camera.width,
                         help="side of the frame grounding reads (APEX: 512; 0: the mapping frame)")
     parser.add_argument("--tasks", type=int, default=None, help="only the first N eval tasks")

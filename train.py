@@ -27,7 +27,7 @@ FLAGS = ("ppo.num_envs", "ppo.num_steps", "total_steps", "stage1_steps",
 
 
 def parse_args(argv=None) -> tuple[TrainConfig, argparse.Namespace]:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     add_flags(parser, TrainConfig(), FLAGS, choices={"env.backend": BACKENDS})
     parser.add_argument("--out", type=Path, default=Path("runs/default"),
                         help="run directory (default: runs/default)")

@@ -188,6 +188,7 @@ def check_obs(obs: dict, config: PolicyConfig = PolicyConfig()) -> int:
             batch = got[0]
         elif got[0] != batch:
             raise ValueError(f"obs[{name!r}] has batch size {got[0]}, expected {batch}")
+    assert batch is not None  # expected has four entries
     return batch
 
 

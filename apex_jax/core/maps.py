@@ -193,6 +193,7 @@ def _update_core(
     # Attraction (eq. 8): a candidate (score, depth) per voxel, kept only if closer.
     attr, attr_depth = state.attr.ravel(), state.attr_depth.ravel()
     if masks is not None and masks.shape[0] > 0:  # zero detections: nothing to attribute
+        assert scores is not None  # given with masks (`_validate`)
         s_new, d_new = _owned_observation(point_voxel, hit, depth, masks, scores, grid)
     elif offline_attr is not None:
         s_new = jnp.nan_to_num(offline_attr.ravel(), nan=0.0, posinf=0.0, neginf=0.0)
