@@ -116,6 +116,8 @@ def record_from_rows(rows: list, env, tasks) -> metrics.EpisodeRecord:
 def plot_episodes(env, dataset, method, tasks, record, trajectories, out_dir, count):
     """Top-down pictures of the first `count` episodes: path, start, goal, distractors,
     estimate."""
+    from matplotlib.figure import Figure
+
     from apex_jax.experiments.viz import plot_task, plt
 
     split = env.arrays.tasks
@@ -131,8 +133,10 @@ def plot_episodes(env, dataset, method, tasks, record, trajectories, out_dir, co
             ax.scatter([record.final_point[i, 0]], [record.final_point[i, 1]], marker="X", s=140,
                        c="cyan", edgecolors="k", label="estimate", zorder=5)
             ax.legend(loc="lower right", fontsize=8)
-        ax.figure.savefig(out_dir / f"{method}_task{task:03d}.png", dpi=70)
-        plt.close(ax.figure)
+        figure = ax.figure
+        assert isinstance(figure, Figure)  # plot_task's own figure, not a subfigure
+        figure.savefig(out_dir / f"{method}_task{task:03d}.png", dpi=70)
+        plt.close(figure)
 
 
 def write_results(out: Path, args, config, rows, results, timing, tasks, seen) -> str:

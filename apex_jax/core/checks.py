@@ -89,7 +89,7 @@ def check_key(name: str, key) -> None:
     if not hasattr(key, "shape") or not hasattr(key, "dtype"):
         raise ValueError(f"{name} must be a PRNG key (jax.random.key / PRNGKey) or None, "
                          f"got {type(key).__name__}")
-    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):  # jax.dtypes.issubdtype is not exported
         if tuple(key.shape) != ():
             raise ValueError(f"{name} must be a single PRNG key (vmap for batches), "
                              f"got shape {tuple(key.shape)}")

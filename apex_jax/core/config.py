@@ -63,19 +63,23 @@ def _optional(kind) -> tuple[Any, bool]:
     return kind, False
 
 
-def _value(kind, data, where: str):
+def _value(kind, data: Any, where: str):
     kind, optional = _optional(kind)
     if data is None and optional:
         return None
     if dataclasses.is_dataclass(kind):
+        assert isinstance(kind, type)  # an annotation: the class, not an instance
         if not isinstance(data, Mapping):
             raise ValueError(f"{where}: expected a mapping of {kind.__name__} fields, got "
                              f"{type(data).__name__}")
         return from_dict(kind, data, where)
     if isinstance(kind, type) and issubclass(kind, tuple) and hasattr(kind, "_fields"):
         hints = typing.get_type_hints(kind)  # a NamedTuple: JSON wrote its values as a list
-        values = dict(data) if isinstance(data, Mapping) else dict(zip(kind._fields, data,
-                                                                       strict=True))
+        # pyright narrows neither on hasattr (_fields) nor away the None data of a required
+        # NamedTuple field (a JSON null, which zip refuses with a TypeError)
+        fields: tuple[str, ...] = kind._fields  # pyright: ignore[reportAttributeAccessIssue]
+        values: dict[str, Any] = dict(data) if isinstance(data, Mapping) else dict(
+            zip(fields, data, strict=True))  # pyright: ignore[reportArgumentType]
         return kind(**{name: _value(hints[name], value, f"{where}.{name}")
                        for name, value in values.items()})
     if typing.get_origin(kind) is tuple:

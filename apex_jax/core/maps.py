@@ -234,8 +234,9 @@ def _validate(state, depth, pose, masks, scores, offline_attr, camera, grid, bat
     if not isinstance(pose, Pose):
         raise ValueError(f"pose must be a geometry.Pose, got {type(pose).__name__}")
     lead = batch
-    state = MapState(*map(as_array, state))
-    pose = Pose(*map(as_array, pose))
+    # NumPy or jax arrays (checked below, then traced): not yet the jax.Arrays of the fields
+    state = MapState(*map(as_array, state))  # pyright: ignore[reportArgumentType]
+    pose = Pose(*map(as_array, pose))  # pyright: ignore[reportArgumentType]
     depth = as_array(depth)
     for field, kind in zip(MapState._fields, "fffb", strict=True):
         check_array(f"state.{field}", getattr(state, field), lead + grid.shape, kind)

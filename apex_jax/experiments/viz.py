@@ -16,6 +16,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
 
 from apex_jax.sim import scenes  # noqa: E402
 
@@ -70,8 +71,8 @@ def plot_task(dataset, scene: int, start, goal, target: int, trajectory=None, ti
     ax.imshow(top_down(labels), extent=(0, size_x, 0, size_y))
     start = np.asarray(start)
     map_extent = dataset.config.map_extent[:2]
-    ax.add_patch(plt.Rectangle((start[0] - map_extent[0] / 2, start[1] - map_extent[1] / 2),
-                               *map_extent, fill=False, ls="--", color="k", lw=1))
+    ax.add_patch(Rectangle((start[0] - map_extent[0] / 2, start[1] - map_extent[1] / 2),
+                           *map_extent, fill=False, ls="--", color="k", lw=1))
     goal = np.asarray(goal).reshape(3)
     same = dataset.objects[scene].get(scenes.CLASSES[target], np.zeros((0, 3)))
     others = same[np.linalg.norm(same - goal, axis=1) > 1e-3]

@@ -33,7 +33,8 @@ def save(path, state: Any, meta: dict | None = None) -> Path:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as handle:
-            np.savez(handle, header=np.asarray(json.dumps(header)), **arrays)
+            # numpy's stub lets **arrays bind allow_pickle; the keys are all leaf_NNNNN
+            np.savez(handle, header=np.asarray(json.dumps(header)), **arrays)  # pyright: ignore[reportArgumentType]
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -55,7 +55,8 @@ def coarse_free_space(labels: np.ndarray, voxel_size: float, cell_size: float = 
     if any(p[1] for p in pads):
         occ = np.pad(occ, pads)
     cx, cy, cz = (n // f for n in occ.shape)
-    return ~occ.reshape(cx, f, cy, f, cz, f).any(axis=(1, 3, 5))
+    # numpy's stub allows a scalar from any(axis=...); over 3 of 6 axes it is a 3-D array
+    return ~occ.reshape(cx, f, cy, f, cz, f).any(axis=(1, 3, 5))  # pyright: ignore[reportReturnType]
 
 
 def _edge_slices(shape, offset):

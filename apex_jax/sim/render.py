@@ -140,12 +140,16 @@ def build_accel(labels, max_distance: int = 255) -> np.ndarray:
         footprint = np.ones((3, 3, 3), bool)
         if channel > 0:  # neighbours within the layer across axis channel - 1 only
             footprint = np.zeros((3, 3, 3), bool)
-            index = [slice(None)] * 3
+            index: list[slice | int] = [slice(None)] * 3
             index[channel - 1] = 1
             footprint[tuple(index)] = True
         # Distance from every empty voxel to the nearest solid one (the border is not solid);
         # -1 where the (layer's) component holds no solid voxel at all.
-        dist = ndimage.distance_transform_cdt(empty, metric=footprint).astype(np.int64)
+        # (scipy is unannotated: pyright types metric by its default, a str, and the result
+        # by every return form)
+        dist = ndimage.distance_transform_cdt(
+            empty, metric=footprint  # pyright: ignore[reportArgumentType]
+        ).astype(np.int64)  # pyright: ignore[reportAttributeAccessIssue, reportOptionalMemberAccess]
         dist = np.where(dist < 0, max_distance, np.minimum(dist, max_distance))
         out[..., channel] = np.where(empty, dist, 0)
     return out
@@ -262,9 +266,9 @@ def march_jax(
         raise ValueError(f"grid.shape {grid.shape} is too large to pack voxel coordinates")
 
     def pack(v):
-        return sum((jnp.clip(v[a], -1, grid.shape[a]) + 1) << shifts[a] for a in range(3)).astype(
-            jnp.int32
-        )
+        # (a sum of three arrays, never the int start: pyright types it Array | Literal[0])
+        return sum((jnp.clip(v[a], -1, grid.shape[a]) + 1) << shifts[a]
+                   for a in range(3)).astype(jnp.int32)  # pyright: ignore[reportAttributeAccessIssue]
 
     def unpack(packed):
         return tuple(((packed >> shifts[a]) & ((1 << bits[a]) - 1)) - 1 for a in range(3))

@@ -283,7 +283,8 @@ def instances(scene_or_labels: Scene | np.ndarray, name: str,
     except ImportError as e:  # pragma: no cover - scipy is normally present
         raise ImportError("instances() of a bare label grid needs scipy; pass a Scene") from e
     mask = np.asarray(scene_or_labels) == class_id(name)
-    comp, n = ndimage.label(mask, structure=np.ones((3, 3, 3), bool))
+    # scipy is unannotated; the inferred return includes label's in-place form (a bare count)
+    comp, n = ndimage.label(mask, structure=np.ones((3, 3, 3), bool))  # pyright: ignore[reportGeneralTypeIssues]
     if n == 0:
         return np.zeros((0, 3), np.float32)
     centres = ndimage.center_of_mass(mask, comp, range(1, n + 1))
