@@ -38,7 +38,7 @@ from apex_jax.sim.splits import env_of, load_split
 
 def parse_args(argv=None) -> argparse.Namespace:
     defaults = evaluation.EvalConfig()
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--checkpoint", type=Path, nargs="*", default=[],
                         help="train.py run folders (their policy.npz), one per training seed; "
                              "needed by apex and no-tg")
@@ -52,6 +52,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     add_flags(parser, EnvConfig(), ("backend",), choices={"backend": BACKENDS})
     parser.add_argument("--camera", type=int, default=EVAL_CAMERA.width,
                         help="side of the square mapping frame (APEX: 256)")
+    assert defaults.detector_camera is not None  # EvalConfig's default: APEX's detector frame
     parser.add_argument("--detector-camera", type=int, default=defaults.detector_camera.width,
                         help="side of the frame grounding reads (APEX: 512; 0: the mapping frame)")
     parser.add_argument("--tasks", type=int, default=None, help="only the first N eval tasks")
@@ -115,6 +116,8 @@ def record_from_rows(rows: list, env, tasks) -> metrics.EpisodeRecord:
 def plot_episodes(env, dataset, method, tasks, record, trajectories, out_dir, count):
     """Top-down pictures of the first `count` episodes: path, start, goal, distractors,
     estimate."""
+    from matplotlib.figure import Figure
+
     from apex_jax.experiments.viz import plot_task, plt
 
     split = env.arrays.tasks
@@ -130,8 +133,10 @@ def plot_episodes(env, dataset, method, tasks, record, trajectories, out_dir, co
             ax.scatter([record.final_point[i, 0]], [record.final_point[i, 1]], marker="X", s=140,
                        c="cyan", edgecolors="k", label="estimate", zorder=5)
             ax.legend(loc="lower right", fontsize=8)
-        ax.figure.savefig(out_dir / f"{method}_task{task:03d}.png", dpi=70)
-        plt.close(ax.figure)
+        figure = ax.figure
+        assert isinstance(figure, Figure)  # plot_task's own figure, not a subfigure
+        figure.savefig(out_dir / f"{method}_task{task:03d}.png", dpi=70)
+        plt.close(figure)
 
 
 def write_results(out: Path, args, config, rows, results, timing, tasks, seen) -> str:

@@ -193,6 +193,7 @@ def _update_core(
     # Attraction (eq. 8): a candidate (score, depth) per voxel, kept only if closer.
     attr, attr_depth = state.attr.ravel(), state.attr_depth.ravel()
     if masks is not None and masks.shape[0] > 0:  # zero detections: nothing to attribute
+        assert scores is not None  # given with masks (`_validate`)
         s_new, d_new = _owned_observation(point_voxel, hit, depth, masks, scores, grid)
     elif offline_attr is not None:
         s_new = jnp.nan_to_num(offline_attr.ravel(), nan=0.0, posinf=0.0, neginf=0.0)
@@ -233,8 +234,9 @@ def _validate(state, depth, pose, masks, scores, offline_attr, camera, grid, bat
     if not isinstance(pose, Pose):
         raise ValueError(f"pose must be a geometry.Pose, got {type(pose).__name__}")
     lead = batch
-    state = MapState(*map(as_array, state))
-    pose = Pose(*map(as_array, pose))
+    # NumPy or jax arrays (checked below, then traced): not yet the jax.Arrays of the fields
+    state = MapState(*map(as_array, state))  # pyright: ignore[reportArgumentType]
+    pose = Pose(*map(as_array, pose))  # pyright: ignore[reportArgumentType]
     depth = as_array(depth)
     for field, kind in zip(MapState._fields, "fffb", strict=True):
         check_array(f"state.{field}", getattr(state, field), lead + grid.shape, kind)
