@@ -28,7 +28,7 @@ from apex_jax.core.maps import CropSpec, MapParams, MapState, crop, init, update
 # the image corners (Euclidean length up to 1.8 x planar depth) are cut at max_range.
 GRID = GridSpec(shape=(10, 10, 5), voxel_size=5.0, origin=(-25.0, -25.0, -5.0))
 CAM = Camera(width=16, height=12, fov_deg=90.0, max_depth=30.0)
-PARAMS = MapParams(decay=0.06, gain=0.7, max_range=35.0)
+PARAMS = MapParams(decay=0.06, gain=0.7, max_range=35.0, backend="jax")
 K = 4
 BAD_VALUES = (np.nan, np.inf, -np.inf, 0.0, -0.0, -2.0)
 
@@ -278,7 +278,7 @@ def test_hits_outside_grid_write_nothing():
 def test_obstacle_has_no_range_limit():
     """A hit farther than max_range marks its voxel occupied; its ray stops at max_range, so
     that voxel is not visible (and gains no exploration)."""
-    params = MapParams(decay=0.06, gain=0.7, max_range=12.0)
+    params = MapParams(decay=0.06, gain=0.7, max_range=12.0, backend="jax")
     pose = make_pose([-22.5, 2.5, 7.5], 0.0)  # centre of voxel (0, 5, 2)
     depth = np.full((CAM.height, CAM.width), np.nan, np.float32)
     depth[5:7, 7:9] = 21.0  # four central pixels -> voxel (4, 5, 2), 21 m ahead
@@ -292,7 +292,7 @@ def test_obstacle_has_no_range_limit():
 
 
 def test_no_return_clears_ray_but_marks_nothing():
-    params = MapParams(decay=0.1, gain=2.0, max_range=35.0)
+    params = MapParams(decay=0.1, gain=2.0, max_range=35.0, backend="jax")
     pose = make_pose([-22.5, 2.5, 7.5], 0.0)
     depth = np.full((CAM.height, CAM.width), -1.0, np.float32)
     depth[5:7, 7:9] = CAM.max_depth  # exactly max_depth: no return (30 m < max_range)
@@ -327,7 +327,7 @@ def test_default_configuration_matches_reference():
     """APEX's real setting once: 40 x 40 x 10 grid at 5 m, 64 x 64 camera, default MapParams
     (50 m rays, so the traversal's step bound is exercised), UAV at the episode start (a voxel
     corner: every ray starts on 8 voxels) with a cardinal heading."""
-    grid, camera, params = GridSpec(), Camera(), MapParams()
+    grid, camera, params = GridSpec(), Camera(), MapParams(backend="jax")
     rng = np.random.default_rng(11)
     state = random_state(rng, grid)
     masks, scores = random_masks(rng, camera)

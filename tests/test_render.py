@@ -19,6 +19,7 @@ import pytest
 import reference_render as ref
 
 from apex_jax.core.geometry import Camera, GridSpec, make_pose
+from apex_jax.core.raycast import DEFAULT_BACKEND
 from apex_jax.sim import render as render_mod
 from apex_jax.sim.render import (
     RenderParams,
@@ -33,8 +34,10 @@ GRID = GridSpec(shape=(32, 32, 16), voxel_size=1.0, origin=(0.0, 0.0, 0.0))
 # An odd voxel size and origin for generality (the simulator uses 1 m voxels at the origin).
 GRID_ODD = GridSpec(shape=(20, 16, 10), voxel_size=2.5, origin=(-30.0, -17.5, -4.0))
 CAM = Camera(width=12, height=10, fov_deg=90.0, max_depth=40.0)  # non-square: catches H/W swaps
+JAX = RenderParams(backend="jax")
 WARP = RenderParams(backend="warp")
-PLAIN = RenderParams(skip_empty=False, max_iterations=100)  # > 1 + sum(n - 1): every ray ends
+# max_iterations > 1 + sum(n - 1): every ray ends
+PLAIN = RenderParams(skip_empty=False, max_iterations=100, backend="jax")
 
 
 def _scene(kind, seed, grid=GRID):
@@ -59,12 +62,12 @@ def _random_pose(rng, grid, outside=False):
     return np.float32(pos), np.float32(yaw), np.float32(pitch)
 
 
-def _render_np(labels, accel, pose, camera=CAM, grid=GRID, params=RenderParams()):
+def _render_np(labels, accel, pose, camera=CAM, grid=GRID, params=JAX):
     depth, label = render(labels, accel, make_pose(*pose), camera, grid, params)
     return np.asarray(depth), np.asarray(label)
 
 
-def _compare_to_reference(labels, pose, camera=CAM, grid=GRID, params=RenderParams()):
+def _compare_to_reference(labels, pose, camera=CAM, grid=GRID, params=JAX):
     depth, label = _render_np(labels, build_accel(labels), pose, camera, grid, params)
     assert depth.shape == label.shape == (camera.height, camera.width)
     assert depth.dtype == np.float32 and label.dtype == np.uint8
@@ -115,7 +118,7 @@ def _wall_scene():
     return labels
 
 
-@pytest.mark.parametrize("params", [RenderParams(), WARP], ids=["jax", "warp"])
+@pytest.mark.parametrize("params", [JAX, WARP], ids=["jax", "warp"])
 def test_instance_image_is_the_hit_voxels_instance(params):
     """With a per-voxel instance grid the renderer returns the instance value of the voxel each
     pixel hit (0 for no return), as the reference's hit voxel says; batched and per-env forms
@@ -228,7 +231,7 @@ def test_downward_camera_sees_the_ground():
         ground = np.asarray([x, y]) + (altitude - 3.0) * rays[..., :2]
         inside = np.all((ground > 1e-3) & (ground < 32 - 1e-3), axis=-1)
         assert inside.sum() > 20
-        for params in (RenderParams(), WARP):
+        for params in (JAX, WARP):
             depth, label = _render_np(
                 labels, accel, ([x, y, altitude], yaw, -math.pi / 2), params=params
             )
@@ -249,14 +252,14 @@ def test_no_return_cases():
         ([16.0, 16.0, 8.0], 0.0, float("nan")),
     ]
     for pose in cases:
-        for params in (RenderParams(), WARP):
+        for params in (JAX, WARP):
             depth, label = _render_np(labels, accel, pose, params=params)
             assert (depth == CAM.max_depth).all() and (label == 0).all(), pose
 
 
 def test_camera_inside_solid_reads_depth_zero():
     labels = _ground_scene(GRID)
-    for params in (RenderParams(), WARP):
+    for params in (JAX, WARP):
         depth, label = _render_np(
             labels, build_accel(labels), ([5.5, 5.5, 2.5], 0.0, -0.3), params=params
         )
@@ -336,7 +339,7 @@ def test_backends_agree_single():
         for i in range(4):
             pose = make_pose(*_random_pose(rng, GRID, outside=i == 3))
             for jax_params, warp_params in (
-                (RenderParams(), WARP),
+                (JAX, WARP),
                 (PLAIN, RenderParams(skip_empty=False, max_iterations=100, backend="warp")),
                 (SHORT, RenderParams(max_iterations=SHORT.max_iterations, backend="warp")),
             ):
@@ -362,7 +365,7 @@ def test_backends_agree_batched():
     scenes, accel, index, poses, batch = _batch_inputs()
     scenes_d, accel_d = jnp.asarray(scenes), jnp.asarray(accel)
     out = {}
-    for params in (RenderParams(), WARP):
+    for params in (JAX, WARP):
         depth, label = render_batch(scenes_d, accel_d, index, batch, CAM, GRID, params)
         assert depth.shape == label.shape == (4, CAM.height, CAM.width)
         out[params.backend] = (np.asarray(depth), np.asarray(label))
@@ -382,7 +385,7 @@ def test_user_vmap_of_per_env_render_copies_no_scene():
     scenes, accel, index, _, batch = _batch_inputs()
     scenes_d, accel_d = jnp.asarray(scenes), jnp.asarray(accel)
     expected = render_batch(scenes_d, accel_d, index, batch, CAM, GRID)
-    for params in (RenderParams(), WARP):
+    for params in (JAX, WARP):
 
         @jax.jit
         def step(index, pose, params=params):
@@ -460,7 +463,7 @@ def test_bad_inputs_raise_value_error():
 
 def test_render_params_is_hashable_static_config():
     assert hash(RenderParams()) == hash(RenderParams())
-    assert RenderParams(backend="warp") != RenderParams()
+    assert WARP != JAX and RenderParams().backend == DEFAULT_BACKEND
     with pytest.raises(dataclasses_frozen_error()):
         RenderParams().max_iterations = 3  # type: ignore[misc]
 

@@ -16,11 +16,12 @@ import jax
 import jax.numpy as jnp
 import warp as wp
 
+from apex_jax.core.backends import init_warp
 from apex_jax.core.geometry import GridSpec, segment_in_grid
 
 __all__ = ["visible_mask"]
 
-wp.config.quiet = True
+init_warp()
 
 
 @wp.func

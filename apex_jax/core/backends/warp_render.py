@@ -27,9 +27,11 @@ import jax
 import jax.numpy as jnp
 import warp as wp
 
+from apex_jax.core.backends import init_warp
+
 __all__ = ["march"]
 
-wp.config.quiet = True
+init_warp()
 
 
 @wp.func
