@@ -39,41 +39,62 @@ from apex_jax.sim.splits import env_of, load_split
 def parse_args(argv=None) -> argparse.Namespace:
     defaults = evaluation.EvalConfig()
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    parser.add_argument("--checkpoint", type=Path, nargs="*", default=[],
-                        help="train.py run folders (their policy.npz), one per training seed; "
-                             "needed by apex and no-tg")
+    parser.add_argument(
+        "--checkpoint",
+        type=Path,
+        nargs="*",
+        default=[],
+        help="train.py run folders (their policy.npz), one per training seed; "
+        "needed by apex and no-tg",
+    )
     parser.add_argument("--methods", default="apex,heuristic,fbe,random,no-tg,hover,oracle")
-    parser.add_argument("--seeds", type=int, default=1,
-                        help="runs of the methods without a policy (at least one per checkpoint)")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        help="runs of the methods without a policy (at least one per checkpoint)",
+    )
     parser.add_argument("--dataset", type=Path, default=DEFAULT_DATASET)
-    parser.add_argument("--out", type=Path, default=None,
-                        help="default: the first checkpoint's eval/, or runs/eval")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="default: the first checkpoint's eval/, or runs/eval"
+    )
     add_flags(parser, defaults, ("max_steps",))
     add_flags(parser, EnvConfig(), ("backend",), choices={"backend": BACKENDS})
-    parser.add_argument("--camera", type=int, default=EVAL_CAMERA.width,
-                        help="side of the square mapping frame (APEX: 256)")
+    parser.add_argument(
+        "--camera",
+        type=int,
+        default=EVAL_CAMERA.width,
+        help="side of the square mapping frame (APEX: 256)",
+    )
     assert defaults.detector_camera is not None  # EvalConfig's default: APEX's detector frame
-    parser.add_argument("--detector-camera", type=int, default=defaults.detector_camera.width,
-                        help="side of the frame grounding reads (APEX: 512; 0: the mapping frame)")
+    parser.add_argument(
+        "--detector-camera",
+        type=int,
+        default=defaults.detector_camera.width,
+        help="side of the frame grounding reads (APEX: 512; 0: the mapping frame)",
+    )
     parser.add_argument("--tasks", type=int, default=None, help="only the first N eval tasks")
     parser.add_argument("--batch", type=int, default=40, help="tasks flown at once")
     parser.add_argument("--greedy", action="store_true", help="argmax actions of the policy")
     parser.add_argument("--plots", type=int, default=3, help="trajectory PNGs per method")
     parser.add_argument("--seed", type=int, default=0, help="first evaluation seed")
-    parser.add_argument("--resume", action="store_true",
-                        help="reuse the episodes of methods already in --out")
+    parser.add_argument(
+        "--resume", action="store_true", help="reuse the episodes of methods already in --out"
+    )
     parser.add_argument("--no-progress", action="store_true")
     return parser.parse_args(argv)
 
 
 def eval_config(args: argparse.Namespace) -> evaluation.EvalConfig:
     """The `EvalConfig` of the command line (cameras square, FOV and range of EVAL_CAMERA)."""
+
     def camera(side):
         return dataclasses.replace(EVAL_CAMERA, width=side, height=side)
 
     detector: Camera | None = camera(args.detector_camera) if args.detector_camera else None
-    return evaluation.EvalConfig(max_steps=args.max_steps, camera=camera(args.camera),
-                                 detector_camera=detector)
+    return evaluation.EvalConfig(
+        max_steps=args.max_steps, camera=camera(args.camera), detector_camera=detector
+    )
 
 
 def env_config(args: argparse.Namespace) -> EnvConfig:
@@ -81,19 +102,33 @@ def env_config(args: argparse.Namespace) -> EnvConfig:
     return evaluation.eval_env_config(eval_config(args), EnvConfig(backend=args.backend))
 
 
-def episode_rows(method: str, seed: int, tasks, record: metrics.EpisodeRecord, rollout,
-                 seen) -> list:
+def episode_rows(
+    method: str, seed: int, tasks, record: metrics.EpisodeRecord, rollout, seen
+) -> list:
     """JSON-ready per-episode rows of one method and seed."""
     values = metrics.episode_values(record)
-    return [{"method": method, "seed": seed, "task": int(task), "seen": bool(seen[i]),
-             "success": bool(record.success[i]), "detected": bool(record.detected[i]),
-             "oracle": bool(record.oracle[i]), "ne_m": float(values["NE"][i]),
-             "spl": float(values["SPL"][i]) / 100.0, "path_m": float(record.path_length[i]),
-             "geodesic_m": float(record.geodesic[i]), "collided": bool(record.collided[i]),
-             "out_of_bounds": bool(rollout.out_of_bounds[i]),
-             "safe_distance_m": float(record.safe_distance[i]), "steps": int(record.steps[i]),
-             "latency_s": float(record.latency_s[i]), "final_point": record.final_point[i].tolist()}
-            for i, task in enumerate(tasks)]
+    return [
+        {
+            "method": method,
+            "seed": seed,
+            "task": int(task),
+            "seen": bool(seen[i]),
+            "success": bool(record.success[i]),
+            "detected": bool(record.detected[i]),
+            "oracle": bool(record.oracle[i]),
+            "ne_m": float(values["NE"][i]),
+            "spl": float(values["SPL"][i]) / 100.0,
+            "path_m": float(record.path_length[i]),
+            "geodesic_m": float(record.geodesic[i]),
+            "collided": bool(record.collided[i]),
+            "out_of_bounds": bool(rollout.out_of_bounds[i]),
+            "safe_distance_m": float(record.safe_distance[i]),
+            "steps": int(record.steps[i]),
+            "latency_s": float(record.latency_s[i]),
+            "final_point": record.final_point[i].tolist(),
+        }
+        for i, task in enumerate(tasks)
+    ]
 
 
 def record_from_rows(rows: list, env, tasks) -> metrics.EpisodeRecord:
@@ -105,12 +140,18 @@ def record_from_rows(rows: list, env, tasks) -> metrics.EpisodeRecord:
         return np.array([row[name] for row in rows], dtype)
 
     return metrics.EpisodeRecord(
-        success=column("success", bool), detected=column("detected", bool),
+        success=column("success", bool),
+        detected=column("detected", bool),
         final_point=column("final_point", np.float64),
-        targets=np.asarray(env.arrays.tasks.goal)[tasks][:, None], oracle=column("oracle", bool),
-        path_length=column("path_m", np.float64), geodesic=column("geodesic_m", np.float64),
-        collided=column("collided", bool), safe_distance=column("safe_distance_m", np.float64),
-        steps=column("steps", np.int64), latency_s=column("latency_s", np.float64))
+        targets=np.asarray(env.arrays.tasks.goal)[tasks][:, None],
+        oracle=column("oracle", bool),
+        path_length=column("path_m", np.float64),
+        geodesic=column("geodesic_m", np.float64),
+        collided=column("collided", bool),
+        safe_distance=column("safe_distance_m", np.float64),
+        steps=column("steps", np.int64),
+        latency_s=column("latency_s", np.float64),
+    )
 
 
 def plot_episodes(env, dataset, method, tasks, record, trajectories, out_dir, count):
@@ -124,14 +165,28 @@ def plot_episodes(env, dataset, method, tasks, record, trajectories, out_dir, co
     for i, task in enumerate(tasks[:count]):
         scene = int(split.scene[task])
         start = np.asarray(split.start[task])
-        path = np.concatenate([start[None], trajectories[i, :max(int(record.steps[i]), 1)]])
-        ax = plot_task(dataset, scene, start, np.asarray(split.goal[task]),
-                       int(split.target[task]), path,
-                       f"{method}, task {task}: {env.descriptions[task]} "
-                       f"({'success' if record.success[i] else 'failure'})")
+        path = np.concatenate([start[None], trajectories[i, : max(int(record.steps[i]), 1)]])
+        ax = plot_task(
+            dataset,
+            scene,
+            start,
+            np.asarray(split.goal[task]),
+            int(split.target[task]),
+            path,
+            f"{method}, task {task}: {env.descriptions[task]} "
+            f"({'success' if record.success[i] else 'failure'})",
+        )
         if record.detected[i]:
-            ax.scatter([record.final_point[i, 0]], [record.final_point[i, 1]], marker="X", s=140,
-                       c="cyan", edgecolors="k", label="estimate", zorder=5)
+            ax.scatter(
+                [record.final_point[i, 0]],
+                [record.final_point[i, 1]],
+                marker="X",
+                s=140,
+                c="cyan",
+                edgecolors="k",
+                label="estimate",
+                zorder=5,
+            )
             ax.legend(loc="lower right", fontsize=8)
         figure = ax.figure
         assert isinstance(figure, Figure)  # plot_task's own figure, not a subfigure
@@ -143,15 +198,22 @@ def write_results(out: Path, args, config, rows, results, timing, tasks, seen) -
     """episodes.jsonl, summary.json and table.md of the methods done so far; returns the table."""
     with (out / "episodes.jsonl").open("w") as handle:
         handle.writelines(json.dumps(row) + "\n" for row in rows)
-    summary = {"command": " ".join(["python", *sys.argv]), "device": jax.devices()[0].device_kind,
-               "jax_version": jax.__version__,
-               "checkpoints": [str(path) for path in args.checkpoint],
-               "eval_config": {"max_steps": config.max_steps,
-                               "camera": dataclasses.asdict(config.camera),
-                               "detector_camera": config.detector_camera
-                               and dataclasses.asdict(config.detector_camera)},
-               "tasks": len(tasks), "seen": int(seen.sum()), "wall_s": timing,
-               "results": results}
+    summary = {
+        "command": " ".join(["python", *sys.argv]),
+        "device": jax.devices()[0].device_kind,
+        "jax_version": jax.__version__,
+        "checkpoints": [str(path) for path in args.checkpoint],
+        "eval_config": {
+            "max_steps": config.max_steps,
+            "camera": dataclasses.asdict(config.camera),
+            "detector_camera": config.detector_camera
+            and dataclasses.asdict(config.detector_camera),
+        },
+        "tasks": len(tasks),
+        "seen": int(seen.sum()),
+        "wall_s": timing,
+        "results": results,
+    }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     table = f"{metrics.markdown_table(results)}\n\n{metrics.markdown_safety_table(results)}\n"
     (out / "table.md").write_text(table)
@@ -170,8 +232,9 @@ def main(argv=None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     policies = [load_policy(path)[0] for path in args.checkpoint]
     config = eval_config(args)
-    data = load_split(args.dataset, "eval", env_config(args), build=True,
-                      log=functools.partial(print, flush=True))
+    data = load_split(
+        args.dataset, "eval", env_config(args), build=True, log=functools.partial(print, flush=True)
+    )
     env, dataset = env_of(data, env_config(args)), data.dataset
     tasks = np.arange(env.num_tasks if args.tasks is None else min(args.tasks, env.num_tasks))
     seen = np.asarray(env.arrays.tasks.seen)[tasks]
@@ -180,8 +243,11 @@ def main(argv=None) -> None:
     earlier = []
     if args.resume and (out / "episodes.jsonl").is_file():
         earlier = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
-        timing = json.loads((out / "summary.json").read_text()).get("wall_s", {}) if (
-            out / "summary.json").is_file() else {}
+        timing = (
+            json.loads((out / "summary.json").read_text()).get("wall_s", {})
+            if (out / "summary.json").is_file()
+            else {}
+        )
         methods = list(dict.fromkeys([row["method"] for row in earlier] + methods))
     for number, name in enumerate(methods):
         uses_policy = name in evaluation.POLICY_METHODS
@@ -201,14 +267,22 @@ def main(argv=None) -> None:
 
             def progress(done, name=name, number=number, run=run, started=started):
                 if not args.no_progress:
-                    sys.stderr.write(f"\r{name:10} [{number + 1}/{len(methods)}] seed {run}: "
-                                     f"{done}/{len(tasks)} tasks, "
-                                     f"{time.perf_counter() - started:6.1f} s")
+                    sys.stderr.write(
+                        f"\r{name:10} [{number + 1}/{len(methods)}] seed {run}: "
+                        f"{done}/{len(tasks)} tasks, "
+                        f"{time.perf_counter() - started:6.1f} s"
+                    )
                     sys.stderr.flush()
 
             record, rollout, trajectories = evaluation.evaluate(
-                env, act, tasks, jax.random.PRNGKey(seed),
-                dataclasses.replace(config, grounding=grounding), args.batch, progress)
+                env,
+                act,
+                tasks,
+                jax.random.PRNGKey(seed),
+                dataclasses.replace(config, grounding=grounding),
+                args.batch,
+                progress,
+            )
             records.append(record)
             rows += episode_rows(name, seed, tasks, record, rollout, seen)
             if run == 0:
@@ -219,8 +293,10 @@ def main(argv=None) -> None:
         results[name] = metrics.summarize_seeds(records, seen)
         # Written after every method: an interrupted run resumes from here (--resume).
         table = write_results(out, args, config, rows, results, timing, tasks, seen)
-    print(f"\n{len(tasks)} tasks ({int(seen.sum())} seen), {args.max_steps} steps, "
-          f"95 % intervals over seeds and tasks -> {out}\n")
+    print(
+        f"\n{len(tasks)} tasks ({int(seen.sum())} seen), {args.max_steps} steps, "
+        f"95 % intervals over seeds and tasks -> {out}\n"
+    )
     print(table)
 
 

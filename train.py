@@ -18,11 +18,14 @@ from apex_jax.experiments.training import train
 
 def main(argv=None) -> None:
     config, args = parse_train_args(argv, (__doc__ or "").splitlines()[0])
-    _, rows = train(config, args.out, args.dataset, resume=args.resume,
-                    progress=not args.no_progress)
+    _, rows = train(
+        config, args.out, args.dataset, resume=args.resume, progress=not args.no_progress
+    )
     last = rows[-1]
-    print(f"{last['env_steps']} env steps in {last['wall_s']:.0f} s: return "
-          f"{last['episode_return']:.2f}, success {last['success_rate']:.2f} -> {args.out}")
+    print(
+        f"{last['env_steps']} env steps in {last['wall_s']:.0f} s: return "
+        f"{last['episode_return']:.2f}, success {last['success_rate']:.2f} -> {args.out}"
+    )
 
 
 if __name__ == "__main__":

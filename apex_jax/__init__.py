@@ -21,8 +21,11 @@ def register_envs() -> None:
     except ImportError:
         return
     if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="apex_jax.sim.gym:make_env",
-                           vector_entry_point="apex_jax.sim.gym:make_vector_env")
+        gymnasium.register(
+            id=ENV_ID,
+            entry_point="apex_jax.sim.gym:make_env",
+            vector_entry_point="apex_jax.sim.gym:make_vector_env",
+        )
 
 
 register_envs()

@@ -37,31 +37,49 @@ def main() -> None:
     base, train_args = parse_train_args(rest)
     config = evaluation.EvalConfig(max_steps=args.max_steps)
 
-    env = open_env(train_args.dataset, "eval", evaluation.eval_env_config(
-        config, EnvConfig(backend=base.env.backend)), build=True, log=print)
+    env = open_env(
+        train_args.dataset,
+        "eval",
+        evaluation.eval_env_config(config, EnvConfig(backend=base.env.backend)),
+        build=True,
+        log=print,
+    )
     tasks = np.arange(env.num_tasks if args.tasks is None else min(args.tasks, env.num_tasks))
     results = {}
     for alpha in args.alphas:
         run_dir = train_args.out / f"alpha_{alpha:g}"
-        training.train(replace_path(base, "env.reward_params.alpha", alpha), run_dir,
-                       train_args.dataset,
-                       progress=not train_args.no_progress)
+        training.train(
+            replace_path(base, "env.reward_params.alpha", alpha),
+            run_dir,
+            train_args.dataset,
+            progress=not train_args.no_progress,
+        )
         policy, _ = load_policy(run_dir)
         act, grounding = evaluation.method_actor("apex", env, policy)
-        record, _, _ = evaluation.evaluate(env, act, tasks, jax.random.PRNGKey(0),
-                                           dataclasses.replace(config, grounding=grounding),
-                                           args.batch)
+        record, _, _ = evaluation.evaluate(
+            env,
+            act,
+            tasks,
+            jax.random.PRNGKey(0),
+            dataclasses.replace(config, grounding=grounding),
+            args.batch,
+        )
         results[f"alpha={alpha:g}"] = metrics.summarize_groups(
-            record, np.asarray(env.arrays.tasks.seen)[tasks])
+            record, np.asarray(env.arrays.tasks.seen)[tasks]
+        )
         print(f"alpha {alpha:g}: {results[f'alpha={alpha:g}']['overall']}", flush=True)
 
     table = metrics.markdown_table(results)
     out = train_args.out
     out.mkdir(parents=True, exist_ok=True)
     (out / "alpha_sweep.md").write_text(table + "\n")
-    (out / "alpha_sweep.json").write_text(json.dumps(provenance(
-        base, eval_config=config, train_config=base.to_json(), results=results),
-        indent=2) + "\n")
+    (out / "alpha_sweep.json").write_text(
+        json.dumps(
+            provenance(base, eval_config=config, train_config=base.to_json(), results=results),
+            indent=2,
+        )
+        + "\n"
+    )
     print(table)
 
 

@@ -52,23 +52,32 @@ def bench(dataset, batch, backend, num_steps, repeats):
     tasks = dataset.train_tasks.num_tasks
     offline = np.random.default_rng(0).uniform(0, 1, (tasks, *config.grid.shape))
     env = AerialObjectNav(dataset, "train", config, offline_attr=offline.astype(np.float32))
-    state = jax.jit(lambda e, k: jax.vmap(e.reset)(k))(env, jax.random.split(
-        jax.random.PRNGKey(0), batch))
+    state = jax.jit(lambda e, k: jax.vmap(e.reset)(k))(
+        env, jax.random.split(jax.random.PRNGKey(0), batch)
+    )
     run = rollout_fn(num_steps)
-    timing, (_, _, total) = time_steps(lambda out: run(env, *out[:2]),
-                                       (state, jax.random.PRNGKey(1), None), repeats)
-    return {"backend": backend, "batch": batch, "steps_per_call": num_steps,
-            "compile_plus_first_s": timing.compile_s, "median_s": timing.median_s,
-            "repeats": repeats, "env_steps_per_s": batch * num_steps / timing.median_s,
-            "mean_reward": float(total) / (batch * num_steps),
-            "rays_per_step": batch * config.camera.width * config.camera.height}
+    timing, (_, _, total) = time_steps(
+        lambda out: run(env, *out[:2]), (state, jax.random.PRNGKey(1), None), repeats
+    )
+    return {
+        "backend": backend,
+        "batch": batch,
+        "steps_per_call": num_steps,
+        "compile_plus_first_s": timing.compile_s,
+        "median_s": timing.median_s,
+        "repeats": repeats,
+        "env_steps_per_s": batch * num_steps / timing.median_s,
+        "mean_reward": float(total) / (batch * num_steps),
+        "rays_per_step": batch * config.camera.width * config.camera.height,
+    }
 
 
 def main() -> None:
     on_cpu = jax.devices()[0].platform == "cpu"
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--batches", type=int, nargs="+", default=[64] if on_cpu
-                        else [64, 1024, 4096])
+    parser.add_argument(
+        "--batches", type=int, nargs="+", default=[64] if on_cpu else [64, 1024, 4096]
+    )
     parser.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=BACKENDS)
     parser.add_argument("--steps", type=int, default=10 if on_cpu else 50)
     parser.add_argument("--repeats", type=int, default=3 if on_cpu else 5)
@@ -79,21 +88,31 @@ def main() -> None:
     if args.dataset is None:
         args.dataset = Path(tempfile.mkdtemp()) / "dataset"
     # Scenes and tasks only: the benchmark feeds random offline maps of its own.
-    dataset = load_split(args.dataset, "train", EnvConfig(attraction="online"), build=True,
-                         log=print).dataset
+    dataset = load_split(
+        args.dataset, "train", EnvConfig(attraction="online"), build=True, log=print
+    ).dataset
     rows = []
     for batch in args.batches:
         for backend in args.backends:
             try:
                 rows.append(bench(dataset, batch, backend, args.steps, args.repeats))
             except Exception as error:  # noqa: BLE001 - an OOM is a result too
-                rows.append({"backend": backend, "batch": batch,
-                             "error": f"{type(error).__name__}: {str(error)[:200]}"})
+                rows.append(
+                    {
+                        "backend": backend,
+                        "batch": batch,
+                        "error": f"{type(error).__name__}: {str(error)[:200]}",
+                    }
+                )
             print(json.dumps(rows[-1]), flush=True)
     config = EnvConfig()
-    result = provenance(config, camera=[config.camera.width, config.camera.height],
-                        map=list(config.grid.shape), scene=list(dataset.labels.shape[1:]),
-                        rows=rows)
+    result = provenance(
+        config,
+        camera=[config.camera.width, config.camera.height],
+        map=list(config.grid.shape),
+        scene=list(dataset.labels.shape[1:]),
+        rows=rows,
+    )
     out = args.out or result_path("env")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
@@ -103,8 +122,10 @@ def main() -> None:
         if "error" in r:
             print(f"{r['backend']:8} {r['batch']:>6} {r['error'][:70]}")
             continue
-        print(f"{r['backend']:8} {r['batch']:>6} {r['compile_plus_first_s']:9.1f} "
-              f"{r['median_s'] / r['steps_per_call'] * 1e3:9.2f} {r['env_steps_per_s']:12.0f}")
+        print(
+            f"{r['backend']:8} {r['batch']:>6} {r['compile_plus_first_s']:9.1f} "
+            f"{r['median_s'] / r['steps_per_call'] * 1e3:9.2f} {r['env_steps_per_s']:12.0f}"
+        )
 
 
 if __name__ == "__main__":

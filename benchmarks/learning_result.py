@@ -44,38 +44,45 @@ def score_episodes(env, act, tasks, key, num_steps: int) -> dict:
             state = jax.vmap(env.step)(state, act(step_key, state.obs))
             total = total + jnp.where(active, state.reward, 0.0)
             ended = active & (state.done > 0)
-            outcome = {name: value | (ended & (state.info[name] > 0))
-                       for name, value in outcome.items()}
+            outcome = {
+                name: value | (ended & (state.info[name] > 0)) for name, value in outcome.items()
+            }
             return (state, active & ~ended, total, outcome), None
 
         zeros = jnp.zeros(tasks.shape[0], bool)
         outcome = {name: zeros for name in ("success", "collision", "out_of_bounds")}
         carry = (state, ~zeros, jnp.zeros(tasks.shape[0]), outcome)
-        (_, _, total, outcome), _ = jax.lax.scan(body, carry, jax.random.split(key_run,
-                                                                              num_steps))
+        (_, _, total, outcome), _ = jax.lax.scan(body, carry, jax.random.split(key_run, num_steps))
         return total, outcome
 
     total, outcome = jax.jit(run)(env, tasks, key)
-    return {"episode_return": float(jnp.mean(total)),
-            **{f"{name}_rate": float(jnp.mean(value)) for name, value in outcome.items()},
-            "episodes": int(tasks.shape[0])}
+    return {
+        "episode_return": float(jnp.mean(total)),
+        **{f"{name}_rate": float(jnp.mean(value)) for name, value in outcome.items()},
+        "episodes": int(tasks.shape[0]),
+    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=8, help="per training task")
     parser.add_argument("--results", type=Path, default=None)
-    parser.add_argument("--skip-training", action="store_true",
-                        help="score the run already in --out instead of training it")
+    parser.add_argument(
+        "--skip-training",
+        action="store_true",
+        help="score the run already in --out instead of training it",
+    )
     args, rest = parser.parse_known_args()
     config, train_args = parse_train_args(rest)
     started = time.perf_counter()
     if not args.skip_training:
-        training.train(config, train_args.out, train_args.dataset,
-                       progress=not train_args.no_progress)
+        training.train(
+            config, train_args.out, train_args.dataset, progress=not train_args.no_progress
+        )
     train_wall = time.perf_counter() - started
-    rows = [json.loads(line) for line in (train_args.out / "metrics.jsonl").read_text()
-            .splitlines()]
+    rows = [
+        json.loads(line) for line in (train_args.out / "metrics.jsonl").read_text().splitlines()
+    ]
 
     env = open_env(train_args.dataset, "train", config.env, build=True, log=print)
     policy, meta = load_policy(train_args.out)
@@ -83,34 +90,53 @@ def main() -> None:
     key = jax.random.PRNGKey(12345)
     steps = env.config.max_steps
     scores = {
-        "random": score_episodes(env, lambda k, obs: jax.random.randint(
-            k, (tasks.shape[0],), 0, env.action_size), tasks, key, steps),
-        "trained (sampled)": score_episodes(env, lambda k, obs: losses.sample(
-            k, policy(obs)[0]), tasks, key, steps),
-        "trained (greedy)": score_episodes(env, lambda k, obs: jnp.argmax(
-            policy(obs)[0], axis=-1), tasks, key, steps),
+        "random": score_episodes(
+            env,
+            lambda k, obs: jax.random.randint(k, (tasks.shape[0],), 0, env.action_size),
+            tasks,
+            key,
+            steps,
+        ),
+        "trained (sampled)": score_episodes(
+            env, lambda k, obs: losses.sample(k, policy(obs)[0]), tasks, key, steps
+        ),
+        "trained (greedy)": score_episodes(
+            env, lambda k, obs: jnp.argmax(policy(obs)[0], axis=-1), tasks, key, steps
+        ),
     }
     result = provenance(config)
     device = result["device"]
     out = args.results or result_path("learning")
     out.parent.mkdir(parents=True, exist_ok=True)
-    plot_learning_curve(rows, out.with_suffix(".png"), baseline=scores["random"],
-                        title=f"{config.total_steps} env steps, {config.ppo.num_envs} envs, "
-                              f"{device}")
-    tail = rows[-max(len(rows) // 5, 1):]
-    result.update({
-        "train_config": config.to_json(), "policy_update": meta["update"],
-        "train_wall_s_including_compile": train_wall if not args.skip_training else None,
-        "scores": scores, "curve": rows,
-        "last_fifth_return_slope_per_update": float(np.polyfit(
-            [r["update"] for r in tail], [r["episode_return"] for r in tail], 1)[0])
-        if len(tail) > 1 else None})
+    plot_learning_curve(
+        rows,
+        out.with_suffix(".png"),
+        baseline=scores["random"],
+        title=f"{config.total_steps} env steps, {config.ppo.num_envs} envs, {device}",
+    )
+    tail = rows[-max(len(rows) // 5, 1) :]
+    result.update(
+        {
+            "train_config": config.to_json(),
+            "policy_update": meta["update"],
+            "train_wall_s_including_compile": train_wall if not args.skip_training else None,
+            "scores": scores,
+            "curve": rows,
+            "last_fifth_return_slope_per_update": float(
+                np.polyfit([r["update"] for r in tail], [r["episode_return"] for r in tail], 1)[0]
+            )
+            if len(tail) > 1
+            else None,
+        }
+    )
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"\n{device}  jax {result['jax_version']}  training {train_wall:.0f} s -> {out}")
     print(f"{'policy':20} {'return':>9} {'success':>8} {'collision':>9} {'out':>6}")
     for name, s in scores.items():
-        print(f"{name:20} {s['episode_return']:9.2f} {s['success_rate']:8.3f} "
-              f"{s['collision_rate']:9.3f} {s['out_of_bounds_rate']:6.3f}")
+        print(
+            f"{name:20} {s['episode_return']:9.2f} {s['success_rate']:8.3f} "
+            f"{s['collision_rate']:9.3f} {s['out_of_bounds_rate']:6.3f}"
+        )
 
 
 if __name__ == "__main__":

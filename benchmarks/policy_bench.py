@@ -27,8 +27,9 @@ ARCHITECTURES = {
     "strides (2,2,1) [default]": PolicyConfig(),
     "strides (1,2,2)": PolicyConfig(map_strides=(1, 2, 2)),
     "strides (2,1,2)": PolicyConfig(map_strides=(2, 1, 2)),
-    "channels (16,32,64), strides (1,2,2)": PolicyConfig(map_channels=(16, 32, 64),
-                                                         map_strides=(1, 2, 2)),
+    "channels (16,32,64), strides (1,2,2)": PolicyConfig(
+        map_channels=(16, 32, 64), map_strides=(1, 2, 2)
+    ),
     "2 convs (32,64), strides (2,2)": PolicyConfig(map_channels=(32, 64), map_strides=(2, 2)),
 }
 SCAN_STEPS = 8
@@ -38,14 +39,18 @@ def bench(name: str, config: PolicyConfig, batch: int, repeats: int) -> dict:
     """One row: gradient-step and forward-pass times of architecture `config` at `batch`."""
     key_params, key_obs = jax.random.split(jax.random.PRNGKey(0))
     params = init_policy(key_params, config)
-    shapes = {"attr": config.attr_shape, "expl": config.expl_shape,
-              "obst": config.obst_shape, "state": (config.state_size,)}
+    shapes = {
+        "attr": config.attr_shape,
+        "expl": config.expl_shape,
+        "obst": config.obst_shape,
+        "state": (config.state_size,),
+    }
     keys = dict(zip(shapes, jax.random.split(key_obs, len(shapes)), strict=True))
     obs = {k: jax.random.normal(keys[k], (SCAN_STEPS, batch, *s)) for k, s in shapes.items()}
 
     def loss(p, o):
         logits, value = apply_policy(p, o, config)
-        return jnp.sum(logits ** 2) + jnp.sum(value ** 2)
+        return jnp.sum(logits**2) + jnp.sum(value**2)
 
     def sgd_step(p, o):
         grads = jax.grad(loss)(p, o)
@@ -58,12 +63,18 @@ def bench(name: str, config: PolicyConfig, batch: int, repeats: int) -> dict:
     fwd, _ = time_steps(lambda _: forward(params, first), None, repeats)
     flops = forward.lower(params, first).compile().cost_analysis()
     flops = (flops[0] if isinstance(flops, list) else flops or {}).get("flops")
-    return {"architecture": name, "map_channels": list(config.map_channels),
-            "map_strides": list(config.map_strides), "batch": batch,
-            "grad_step_ms": grad.median_s * 1e3 / SCAN_STEPS, "forward_ms": fwd.median_s * 1e3,
-            "grad_compile_s": grad.compile_s, "forward_compile_s": fwd.compile_s,
-            "forward_mflop_per_sample": flops / batch / 1e6 if flops else None,
-            "repeats": repeats}
+    return {
+        "architecture": name,
+        "map_channels": list(config.map_channels),
+        "map_strides": list(config.map_strides),
+        "batch": batch,
+        "grad_step_ms": grad.median_s * 1e3 / SCAN_STEPS,
+        "forward_ms": fwd.median_s * 1e3,
+        "grad_compile_s": grad.compile_s,
+        "forward_compile_s": fwd.compile_s,
+        "forward_mflop_per_sample": flops / batch / 1e6 if flops else None,
+        "repeats": repeats,
+    }
 
 
 def main() -> None:
@@ -85,8 +96,10 @@ def main() -> None:
     print(f"{'architecture':40} {'grad step ms':>12} {'forward ms':>10} {'MFLOP/sample':>12}")
     for r in rows:
         mflop = r["forward_mflop_per_sample"]
-        print(f"{r['architecture']:40} {r['grad_step_ms']:12.3f} {r['forward_ms']:10.3f} "
-              f"{mflop if mflop is None else round(mflop, 2):>12}")
+        print(
+            f"{r['architecture']:40} {r['grad_step_ms']:12.3f} {r['forward_ms']:10.3f} "
+            f"{mflop if mflop is None else round(mflop, 2):>12}"
+        )
 
 
 if __name__ == "__main__":

@@ -31,9 +31,11 @@ from apex_jax.experiments.benchmarking import provenance, result_path, time_step
 
 # Measured earlier on this project's 2-core CPU and not rerun by this benchmark (the authors'
 # code and OctoMap are not dependencies of this repo).
-RECORDED = ("Recorded earlier on this project's 2-core CPU, not rerun here: the authors' own "
-            "NumPy update 97 ms per 64x64 frame and 1.7 s per 256x256 frame; OctoMap (C++ "
-            "insertPointCloud), 4096 rays of 5-50 m: 53 ms at 1 m voxels, 3.3 ms at 5 m voxels.")
+RECORDED = (
+    "Recorded earlier on this project's 2-core CPU, not rerun here: the authors' own "
+    "NumPy update 97 ms per 64x64 frame and 1.7 s per 256x256 frame; OctoMap (C++ "
+    "insertPointCloud), 4096 rays of 5-50 m: 53 ms at 1 m voxels, 3.3 ms at 5 m voxels."
+)
 
 
 def random_frames(key, batch: int, side: int, camera: geometry.Camera, grid: geometry.GridSpec):
@@ -59,13 +61,18 @@ def copy_bandwidth(megabytes: int, repeats: int) -> float:
 
 def listed_voxels(depth, pose, camera, grid, params) -> float:
     """Mean voxels listed per ray (the useful DDA steps) for the first frame of a batch."""
-    rays = geometry.pixel_rays(camera) @ geometry.body_to_world_rotation(
-        jax.tree.map(lambda x: x[0], pose)).T
+    rays = (
+        geometry.pixel_rays(camera)
+        @ geometry.body_to_world_rotation(jax.tree.map(lambda x: x[0], pose)).T
+    )
     hit, no_return = geometry.valid_depth(depth[0], camera)
-    reach = jnp.minimum(jnp.where(hit, depth[0], camera.max_depth),
-                        params.max_range / jnp.linalg.norm(rays, axis=-1))
-    ends = jnp.where((hit | no_return)[..., None], pose.position[0] + reach[..., None] * rays,
-                     jnp.nan)
+    reach = jnp.minimum(
+        jnp.where(hit, depth[0], camera.max_depth),
+        params.max_range / jnp.linalg.norm(rays, axis=-1),
+    )
+    ends = jnp.where(
+        (hit | no_return)[..., None], pose.position[0] + reach[..., None] * rays, jnp.nan
+    )
     steps = max_traversal_steps(grid, params.max_range)
     flat = walk_voxels(jnp.broadcast_to(pose.position[0], ends.shape), ends, grid, steps)
     return float(jnp.mean(jnp.sum(flat < grid.num_voxels, axis=0)))
@@ -84,26 +91,41 @@ def bench_update(batch, side, backend, repeats, grid, key):
     else:
         update = maps.update_batch
     step = jax.jit(lambda s, d, p, o: update(s, d, p, camera, grid, params, offline_attr=o))
-    timing, (new_state, info) = time_steps(lambda out: step(out[0], depth, pose, offline),
-                                           (state, None), repeats)
+    timing, (new_state, info) = time_steps(
+        lambda out: step(out[0], depth, pose, offline), (state, None), repeats
+    )
     if batch == 1:
         depth, pose = depth[None], jax.tree.map(lambda x: x[None], pose)
     rays = batch * side * side
     steps = max_traversal_steps(grid, params.max_range)
     return {
-        "backend": backend, "batch": batch, "depth": [side, side], "rays_per_update": rays,
-        "step_bound": steps, "listed_voxels_per_ray": listed_voxels(depth, pose, camera, grid,
-                                                                     params),
-        "compile_s": timing.compile_s, "median_s": timing.median_s, "repeats": repeats,
-        "env_updates_per_s": batch / timing.median_s, "rays_per_s": rays / timing.median_s,
+        "backend": backend,
+        "batch": batch,
+        "depth": [side, side],
+        "rays_per_update": rays,
+        "step_bound": steps,
+        "listed_voxels_per_ray": listed_voxels(depth, pose, camera, grid, params),
+        "compile_s": timing.compile_s,
+        "median_s": timing.median_s,
+        "repeats": repeats,
+        "env_updates_per_s": batch / timing.median_s,
+        "rays_per_s": rays / timing.median_s,
         "voxel_steps_per_s": rays * steps / timing.median_s,
     }, (info.visible, new_state)
 
 
 def numpy_ray_sampling_update(
-    expl: np.ndarray, obst: np.ndarray, depth: np.ndarray, position: np.ndarray,
-    rotation: np.ndarray, body_rays: np.ndarray, camera: geometry.Camera,
-    grid: geometry.GridSpec, spacing: float = 2.5, max_range: float = 50.0, gain: float = 10.0,
+    expl: np.ndarray,
+    obst: np.ndarray,
+    depth: np.ndarray,
+    position: np.ndarray,
+    rotation: np.ndarray,
+    body_rays: np.ndarray,
+    camera: geometry.Camera,
+    grid: geometry.GridSpec,
+    spacing: float = 2.5,
+    max_range: float = 50.0,
+    gain: float = 10.0,
     decay: float = 3.0 / 50.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Fold one depth frame into the exploration and obstacle maps by sampling points along the
@@ -124,8 +146,7 @@ def numpy_ray_sampling_update(
     finite = np.isfinite(depth)
     hit = finite & (depth > 0) & (depth < camera.max_depth)
     no_return = finite & (depth >= camera.max_depth)
-    reach = np.minimum(np.where(hit, depth * norm, np.where(no_return, max_range, 0.0)),
-                       max_range)
+    reach = np.minimum(np.where(hit, depth * norm, np.where(no_return, max_range, 0.0)), max_range)
     distances = spacing * np.arange(1, int(max_range / spacing) + 1)
     samples = position + distances[:, None, None] * (rays / norm[:, None])  # [samples, rays, 3]
     flat, inside = _flat_voxels(samples, grid)
@@ -153,26 +174,39 @@ def bench_numpy(side: int, repeats: int, grid: geometry.GridSpec, key) -> dict:
     camera = geometry.Camera(width=side, height=side)
     depth, pose = random_frames(key, 1, side, camera, grid)
     pose = jax.tree.map(lambda x: x[0], pose)
-    frame = (np.asarray(depth[0], np.float64), np.asarray(pose.position, np.float64),
-             np.asarray(geometry.body_to_world_rotation(pose), np.float64),
-             np.asarray(geometry.pixel_rays(camera), np.float64))
+    frame = (
+        np.asarray(depth[0], np.float64),
+        np.asarray(pose.position, np.float64),
+        np.asarray(geometry.body_to_world_rotation(pose), np.float64),
+        np.asarray(geometry.pixel_rays(camera), np.float64),
+    )
     empty = (np.zeros(grid.shape, np.float32), np.zeros(grid.shape, bool))
-    timing, _ = time_steps(lambda m: numpy_ray_sampling_update(*m, *frame, camera, grid),
-                           empty, repeats)
-    return {"depth": [side, side], "first_call_s": timing.compile_s, "median_s": timing.median_s,
-            "repeats": repeats}
+    timing, _ = time_steps(
+        lambda m: numpy_ray_sampling_update(*m, *frame, camera, grid), empty, repeats
+    )
+    return {
+        "depth": [side, side],
+        "first_call_s": timing.compile_s,
+        "median_s": timing.median_s,
+        "repeats": repeats,
+    }
 
 
 def main() -> None:
     on_cpu = jax.devices()[0].platform == "cpu"
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--batches", type=int, nargs="+", default=[1, 64] if on_cpu
-                        else [1, 64, 1024, 4096])
+    parser.add_argument(
+        "--batches", type=int, nargs="+", default=[1, 64] if on_cpu else [1, 64, 1024, 4096]
+    )
     parser.add_argument("--sizes", type=int, nargs="+", default=[64, 256])
     parser.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=BACKENDS)
     parser.add_argument("--repeats", type=int, default=20)
-    parser.add_argument("--max-rays", type=int, default=2**20 if on_cpu else 2**28,
-                        help="skip configurations casting more rays than this per update")
+    parser.add_argument(
+        "--max-rays",
+        type=int,
+        default=2**20 if on_cpu else 2**28,
+        help="skip configurations casting more rays than this per update",
+    )
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
 
@@ -180,9 +214,13 @@ def main() -> None:
     key = jax.random.PRNGKey(0)
     out = args.out or result_path("raycast")
     out.parent.mkdir(parents=True, exist_ok=True)
-    result = provenance(grid, grid=list(grid.shape), voxel_size=grid.voxel_size,
-                        mode="offline attraction (training)",
-                        copy_bandwidth_GBps=copy_bandwidth(64 if on_cpu else 2048, args.repeats))
+    result = provenance(
+        grid,
+        grid=list(grid.shape),
+        voxel_size=grid.voxel_size,
+        mode="offline attraction (training)",
+        copy_bandwidth_GBps=copy_bandwidth(64 if on_cpu else 2048, args.repeats),
+    )
     rows = result["rows"] = []
     for side in args.sizes:
         for batch in args.batches:
@@ -194,47 +232,68 @@ def main() -> None:
                     row, output = bench_update(batch, side, backend, args.repeats, grid, key)
                     outputs.append(output)
                 except Exception as error:  # noqa: BLE001 - an OOM or missing backend is a result
-                    row = {"backend": backend, "batch": batch, "depth": [side, side],
-                           "error": f"{type(error).__name__}: {str(error)[:200]}"}
+                    row = {
+                        "backend": backend,
+                        "batch": batch,
+                        "depth": [side, side],
+                        "error": f"{type(error).__name__}: {str(error)[:200]}",
+                    }
                 rows.append(row)
                 print(json.dumps(row), flush=True)
                 out.write_text(json.dumps(result, indent=2) + "\n")  # partial results survive
             if len(outputs) > 1:  # the fast backends must compute the same maps on this device
                 rows[-1]["same_result_as_" + args.backends[0]] = all(
                     bool(jnp.array_equal(a, b))
-                    for a, b in zip(jax.tree.leaves(outputs[0]), jax.tree.leaves(outputs[-1]),
-                                    strict=True))
+                    for a, b in zip(
+                        jax.tree.leaves(outputs[0]), jax.tree.leaves(outputs[-1]), strict=True
+                    )
+                )
             del outputs
 
-    baseline = result["numpy_ray_sampling"] = [bench_numpy(side, args.repeats, grid, key)
-                                               for side in args.sizes]
+    baseline = result["numpy_ray_sampling"] = [
+        bench_numpy(side, args.repeats, grid, key) for side in args.sizes
+    ]
     speedup = result["speedup_vs_numpy_ray_sampling"] = {
         f"{b['depth'][0]}x{b['depth'][1]}": {
-            r["backend"]: b["median_s"] / r["median_s"] for r in rows
-            if r["batch"] == 1 and r["depth"] == b["depth"] and "median_s" in r}
-        for b in baseline}
+            r["backend"]: b["median_s"] / r["median_s"]
+            for r in rows
+            if r["batch"] == 1 and r["depth"] == b["depth"] and "median_s" in r
+        }
+        for b in baseline
+    }
     out.write_text(json.dumps(result, indent=2) + "\n")
 
-    print(f"\n{result['device']}  jax {result['jax_version']}  "
-          f"copy {result['copy_bandwidth_GBps']:.0f} GB/s  -> {out}")
-    print(f"{'backend':8} {'batch':>6} {'depth':>8} {'compile s':>9} {'ms/update':>10} "
-          f"{'env-upd/s':>11} {'Grays/s':>8} {'Gvox-steps/s':>12}")
+    print(
+        f"\n{result['device']}  jax {result['jax_version']}  "
+        f"copy {result['copy_bandwidth_GBps']:.0f} GB/s  -> {out}"
+    )
+    print(
+        f"{'backend':8} {'batch':>6} {'depth':>8} {'compile s':>9} {'ms/update':>10} "
+        f"{'env-upd/s':>11} {'Grays/s':>8} {'Gvox-steps/s':>12}"
+    )
     for r in rows:
         label = f"{r['backend']:8} {r['batch']:>6} {r['depth'][0]:>4}x{r['depth'][1]:<3}"
         if "error" in r:
             print(f"{label} {r['error'][:60]}")
             continue
         agree = {True: "  same maps", False: "  MAPS DIFFER"}.get(
-            next((v for k, v in r.items() if k.startswith("same_result")), None), "")
-        print(f"{label} {r['compile_s']:9.2f} {r['median_s'] * 1e3:10.3f} "
-              f"{r['env_updates_per_s']:11.0f} {r['rays_per_s'] / 1e9:8.3f} "
-              f"{r['voxel_steps_per_s'] / 1e9:12.2f}{agree}")
+            next((v for k, v in r.items() if k.startswith("same_result")), None), ""
+        )
+        print(
+            f"{label} {r['compile_s']:9.2f} {r['median_s'] * 1e3:10.3f} "
+            f"{r['env_updates_per_s']:11.0f} {r['rays_per_s'] / 1e9:8.3f} "
+            f"{r['voxel_steps_per_s'] / 1e9:12.2f}{agree}"
+        )
     print("\nmaps.update (1 frame) vs the vectorised NumPy ray-sampling update, same frame:")
     for b in baseline:
         size = f"{b['depth'][0]}x{b['depth'][1]}"
-        print(f"  {size:>7}: NumPy {b['median_s'] * 1e3:.1f} ms; maps.update "
-              + (", ".join(f"{name} {ratio:.1f}x faster" for name, ratio in speedup[size].items())
-                 or "not run at batch 1"))
+        print(
+            f"  {size:>7}: NumPy {b['median_s'] * 1e3:.1f} ms; maps.update "
+            + (
+                ", ".join(f"{name} {ratio:.1f}x faster" for name, ratio in speedup[size].items())
+                or "not run at batch 1"
+            )
+        )
     print(RECORDED)
 
 

@@ -26,39 +26,66 @@ from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.splits import open_env
 
 
-def bench(full: AerialObjectNav, num_envs: int, num_steps: int, minibatch: int, epochs: int,
-          map_strides: tuple[int, ...], repeats: int) -> dict:
+def bench(
+    full: AerialObjectNav,
+    num_envs: int,
+    num_steps: int,
+    minibatch: int,
+    epochs: int,
+    map_strides: tuple[int, ...],
+    repeats: int,
+) -> dict:
     """One row: `repeats` PPO updates of `num_envs` envs after a compiling one, the training
     state threaded from update to update."""
-    ppo = PPOConfig(num_envs=num_envs, num_steps=num_steps, num_epochs=epochs,
-                    num_minibatches=max(num_envs * num_steps // minibatch, 1))
+    ppo = PPOConfig(
+        num_envs=num_envs,
+        num_steps=num_steps,
+        num_epochs=epochs,
+        num_minibatches=max(num_envs * num_steps // minibatch, 1),
+    )
     env = curriculum.stage_env(full, 2, full.config.reward_params)
     update, init = training.compile_stage(ppo, training.policy_config(env, map_strides))
     state = jax.block_until_ready(init(env, jax.random.PRNGKey(0)))
     timing, (_, metrics) = time_steps(lambda out: update(env, out[0]), (state, None), repeats)
     median = timing.median_s
     steps = num_envs * num_steps
-    return {"num_envs": num_envs, "num_steps": num_steps, "backend": full.config.backend,
-            "minibatch": steps // ppo.num_minibatches, "epochs": ppo.num_epochs,
-            "map_strides": list(map_strides),
-            "compile_plus_first_s": timing.compile_s, "median_update_s": median, "repeats": repeats,
-            "env_steps_per_s": steps / median,
-            "seconds_per_million_steps": 1e6 / (steps / median),
-            "finite_loss": bool(np.isfinite(float(np.asarray(metrics["value_loss"])[-1])))}
+    return {
+        "num_envs": num_envs,
+        "num_steps": num_steps,
+        "backend": full.config.backend,
+        "minibatch": steps // ppo.num_minibatches,
+        "epochs": ppo.num_epochs,
+        "map_strides": list(map_strides),
+        "compile_plus_first_s": timing.compile_s,
+        "median_update_s": median,
+        "repeats": repeats,
+        "env_steps_per_s": steps / median,
+        "seconds_per_million_steps": 1e6 / (steps / median),
+        "finite_loss": bool(np.isfinite(float(np.asarray(metrics["value_loss"])[-1]))),
+    }
 
 
 def main() -> None:
     on_cpu = jax.devices()[0].platform == "cpu"
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--batches", type=int, nargs="+", default=[64] if on_cpu
-                        else [64, 1024, 4096])
+    parser.add_argument(
+        "--batches", type=int, nargs="+", default=[64] if on_cpu else [64, 1024, 4096]
+    )
     parser.add_argument("--num-steps", type=int, default=16)
-    parser.add_argument("--minibatch", type=int, default=4096,
-                        help="samples per minibatch (num_minibatches follows)")
+    parser.add_argument(
+        "--minibatch",
+        type=int,
+        default=4096,
+        help="samples per minibatch (num_minibatches follows)",
+    )
     parser.add_argument("--num-epochs", type=int, default=PPOConfig().num_epochs)
-    parser.add_argument("--map-strides", type=int, nargs="+",
-                        default=training.TrainConfig().map_strides,
-                        help="conv strides of the attraction / exploration encoders")
+    parser.add_argument(
+        "--map-strides",
+        type=int,
+        nargs="+",
+        default=training.TrainConfig().map_strides,
+        help="conv strides of the attraction / exploration encoders",
+    )
     parser.add_argument("--backend", default=DEFAULT_BACKEND, choices=BACKENDS)
     parser.add_argument("--repeats", type=int, default=2 if on_cpu else 5)
     parser.add_argument("--dataset", type=Path, default=training.DEFAULT_DATASET)
@@ -69,11 +96,21 @@ def main() -> None:
     rows = []
     for num_envs in args.batches:
         try:
-            rows.append(bench(full, num_envs, args.num_steps, args.minibatch, args.num_epochs,
-                              tuple(args.map_strides), args.repeats))
+            rows.append(
+                bench(
+                    full,
+                    num_envs,
+                    args.num_steps,
+                    args.minibatch,
+                    args.num_epochs,
+                    tuple(args.map_strides),
+                    args.repeats,
+                )
+            )
         except Exception as error:  # noqa: BLE001 - an OOM is a result too
-            rows.append({"num_envs": num_envs, "error": f"{type(error).__name__}: "
-                                                        f"{str(error)[:200]}"})
+            rows.append(
+                {"num_envs": num_envs, "error": f"{type(error).__name__}: {str(error)[:200]}"}
+            )
         print(json.dumps(rows[-1]), flush=True)
     policy = training.policy_config(full, tuple(args.map_strides))
     result = provenance(policy, policy=policy, rows=rows)
@@ -81,16 +118,20 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"\n{result['device']}  jax {result['jax_version']}  -> {out}")
-    print(f"{'envs':>6} {'steps/update':>12} {'epochs':>6} {'strides':>9} {'compile s':>9} "
-          f"{'update s':>9} {'SPS':>9} {'s per 1M':>9}")
+    print(
+        f"{'envs':>6} {'steps/update':>12} {'epochs':>6} {'strides':>9} {'compile s':>9} "
+        f"{'update s':>9} {'SPS':>9} {'s per 1M':>9}"
+    )
     for r in rows:
         if "error" in r:
             print(f"{r['num_envs']:>6} {r['error'][:70]}")
             continue
-        print(f"{r['num_envs']:>6} {r['num_envs'] * r['num_steps']:>12} {r['epochs']:>6} "
-              f"{','.join(map(str, r['map_strides'])):>9} {r['compile_plus_first_s']:9.1f} "
-              f"{r['median_update_s']:9.3f} "
-              f"{r['env_steps_per_s']:9.0f} {r['seconds_per_million_steps']:9.1f}")
+        print(
+            f"{r['num_envs']:>6} {r['num_envs'] * r['num_steps']:>12} {r['epochs']:>6} "
+            f"{','.join(map(str, r['map_strides'])):>9} {r['compile_plus_first_s']:9.1f} "
+            f"{r['median_update_s']:9.3f} "
+            f"{r['env_steps_per_s']:9.0f} {r['seconds_per_million_steps']:9.1f}"
+        )
 
 
 if __name__ == "__main__":

@@ -38,21 +38,29 @@ def main() -> None:
         ckpt = out / "checkpoint.npz"
         resume = ckpt.is_file()  # continues (or extends) it; another config is refused
         started = time.perf_counter()
-        _, rows = training.train(run, out, train_args.dataset, resume=resume,
-                                 progress=not train_args.no_progress)
+        _, rows = training.train(
+            run, out, train_args.dataset, resume=resume, progress=not train_args.no_progress
+        )
         wall[seed] = time.perf_counter() - started
         runs[f"seed {seed}"] = rows
         last = rows[-1]
-        print(f"seed {seed}: {last['env_steps']} env steps, return {last['episode_return']:.2f},"
-              f" success {last['success_rate']:.3f}, {wall[seed]:.0f} s -> {out}", flush=True)
-    result = provenance(config, train_config=config.to_json(), wall_s_including_compile=wall,
-                        runs=runs)
+        print(
+            f"seed {seed}: {last['env_steps']} env steps, return {last['episode_return']:.2f},"
+            f" success {last['success_rate']:.3f}, {wall[seed]:.0f} s -> {out}",
+            flush=True,
+        )
+    result = provenance(
+        config, train_config=config.to_json(), wall_s_including_compile=wall, runs=runs
+    )
     device = result["device"]
     results = args.results or result_path("curves")
     results.parent.mkdir(parents=True, exist_ok=True)
-    plot_learning_curve(runs, results.with_suffix(".png"),
-                        title=f"{config.total_steps} env steps, {config.ppo.num_envs} envs, "
-                              f"seeds {args.seeds}, {device}")
+    plot_learning_curve(
+        runs,
+        results.with_suffix(".png"),
+        title=f"{config.total_steps} env steps, {config.ppo.num_envs} envs, "
+        f"seeds {args.seeds}, {device}",
+    )
     results.write_text(json.dumps(result, indent=2) + "\n")
     print(f"\n{device}  jax {result['jax_version']} -> {results}")
 

@@ -21,9 +21,22 @@ def _colour(colour_table, cls: int, inst: int, num_colours: int) -> int:
     return c if 0 <= c < num_colours else 0
 
 
-def candidates(labels, instances, depth, colour_table, goal_class: int, goal_colour: int,
-               position, yaw: float, pitch: float, camera, params, lookalikes: dict,
-               silhouettes, num_colours: int) -> list[dict]:
+def candidates(
+    labels,
+    instances,
+    depth,
+    colour_table,
+    goal_class: int,
+    goal_colour: int,
+    position,
+    yaw: float,
+    pitch: float,
+    camera,
+    params,
+    lookalikes: dict,
+    silhouettes,
+    num_colours: int,
+) -> list[dict]:
     """The candidate objects, largest first (ties: the goal category, then the look-alikes in
     table order, then the smaller instance value), at most
     params.max_candidates, each a dict: class_id, instance, colour, relation, pixels, box,
@@ -47,8 +60,9 @@ def candidates(labels, instances, depth, colour_table, goal_class: int, goal_col
             d = float(depth[v, u])
             if ref.classify_depth(d, camera.max_depth) != "hit":
                 continue
-            o = objects.setdefault((cls, inst), {"rows": [], "cols": [], "depths": [],
-                                                 "points": []})
+            o = objects.setdefault(
+                (cls, inst), {"rows": [], "cols": [], "depths": [], "points": []}
+            )
             o["rows"].append(v)
             o["cols"].append(u)
             o["depths"].append(d)
@@ -84,32 +98,83 @@ def candidates(labels, instances, depth, colour_table, goal_class: int, goal_col
         else:
             relation, text = DISTRACTOR, params.text_distractor
         accepted = big and confidence >= params.box_threshold and text >= params.text_threshold
-        out.append({
-            "class_id": cls, "instance": inst, "colour": colour, "relation": relation,
-            "pixels": n, "box": box, "mean_depth": mean_depth,
-            "point": np.mean(np.asarray(o["points"]), axis=0), "confidence": confidence,
-            "text_score": text, "big_enough": big, "accepted": accepted,
-            "margin": abs(confidence - params.box_threshold),
-        })
+        out.append(
+            {
+                "class_id": cls,
+                "instance": inst,
+                "colour": colour,
+                "relation": relation,
+                "pixels": n,
+                "box": box,
+                "mean_depth": mean_depth,
+                "point": np.mean(np.asarray(o["points"]), axis=0),
+                "confidence": confidence,
+                "text_score": text,
+                "big_enough": big,
+                "accepted": accepted,
+                "margin": abs(confidence - params.box_threshold),
+            }
+        )
     return out
 
 
-def detect(labels, instances, depth, colour_table, goal_class: int, goal_colour: int, position,
-           yaw: float, pitch: float, camera, params, lookalikes: dict, silhouettes,
-           num_colours: int) -> dict:
+def detect(
+    labels,
+    instances,
+    depth,
+    colour_table,
+    goal_class: int,
+    goal_colour: int,
+    position,
+    yaw: float,
+    pitch: float,
+    camera,
+    params,
+    lookalikes: dict,
+    silhouettes,
+    num_colours: int,
+) -> dict:
     """The accepted candidate of highest confidence (first in candidate order among equals):
     a dict with found, confidence, text_score, box, pixels, point, class_id, instance (zeros and
     the camera position, non-finite coordinates as 0, when none) and `candidates`."""
-    cands = candidates(labels, instances, depth, colour_table, goal_class, goal_colour, position,
-                       yaw, pitch, camera, params, lookalikes, silhouettes, num_colours)
+    cands = candidates(
+        labels,
+        instances,
+        depth,
+        colour_table,
+        goal_class,
+        goal_colour,
+        position,
+        yaw,
+        pitch,
+        camera,
+        params,
+        lookalikes,
+        silhouettes,
+        num_colours,
+    )
     best = None
     for c in cands:
         if c["accepted"] and (best is None or c["confidence"] > best["confidence"]):
             best = c
     if best is None:
         point = np.array([x if math.isfinite(x) else 0.0 for x in np.asarray(position, float)])
-        return {"found": False, "confidence": 0.0, "text_score": 0.0, "box": [0, 0, 0, 0],
-                "pixels": 0, "point": point, "class_id": 0, "instance": 0, "candidates": cands}
-    return {"found": True, **{k: best[k] for k in ("confidence", "text_score", "box", "pixels",
-                                                   "point", "class_id", "instance")},
-            "candidates": cands}
+        return {
+            "found": False,
+            "confidence": 0.0,
+            "text_score": 0.0,
+            "box": [0, 0, 0, 0],
+            "pixels": 0,
+            "point": point,
+            "class_id": 0,
+            "instance": 0,
+            "candidates": cands,
+        }
+    return {
+        "found": True,
+        **{
+            k: best[k]
+            for k in ("confidence", "text_score", "box", "pixels", "point", "class_id", "instance")
+        },
+        "candidates": cands,
+    }

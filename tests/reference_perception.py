@@ -9,8 +9,17 @@ from __future__ import annotations
 import numpy as np
 
 
-def perceive(labels, instances, colour_table, goal_class: int, goal_colour: int, num_masks: int,
-             matrix, distractor_score: float, num_colours: int):
+def perceive(
+    labels,
+    instances,
+    colour_table,
+    goal_class: int,
+    goal_colour: int,
+    num_masks: int,
+    matrix,
+    distractor_score: float,
+    num_colours: int,
+):
     """(masks bool[K, H, W], scores f64[K], captions list of (class, colour)) of the noise-free
     model: one caption per (class, colour) group of known, non-air pixels; the score is the
     matrix entry (1.0 for the goal category whose colour fits the description, distractor_score

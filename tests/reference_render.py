@@ -81,8 +81,19 @@ def march_pixel(labels, p0, d, max_depth):
     return float(max_depth), 0, ambiguous, None
 
 
-def render(labels, position, yaw, pitch, width, height, fov_deg, max_depth, voxel_size, origin,
-           instances=None):
+def render(
+    labels,
+    position,
+    yaw,
+    pitch,
+    width,
+    height,
+    fov_deg,
+    max_depth,
+    voxel_size,
+    origin,
+    instances=None,
+):
     """Planar depth f64[H, W], labels i64[H, W], ambiguous bool[H, W] for one camera, and with
     `instances` (a grid of labels' shape) the value of the hit voxel per pixel, i64[H, W]
     (0 for no return)."""

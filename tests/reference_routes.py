@@ -20,7 +20,7 @@ def blocked(labels, voxel_size, point, radius):
     reach = math.ceil(radius / voxel_size)
     lo = [max(0, ijk[a] - reach) for a in range(3)]
     hi = [min(labels.shape[a], ijk[a] + reach + 1) for a in range(3)]
-    return bool(np.any(labels[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] != 0))
+    return bool(np.any(labels[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] != 0))
 
 
 def move_clear(labels, voxel_size, a, b, samples, radius):
@@ -36,6 +36,7 @@ def move_clear(labels, voxel_size, a, b, samples, radius):
 def bfs(labels, voxel_size, start, yaw, node_range, samples, radius):
     """{(i, j, k, h): fewest actions} over the lattice start + (10 i, 10 j, 5 k), headings
     yaw + h pi/2; node_range: ((i0, i1), (j0, j1), (k0, k1)) half-open offset ranges."""
+
     def position(i, j, k):
         return (start[0] + 10.0 * i, start[1] + 10.0 * j, start[2] + 5.0 * k)
 
@@ -51,8 +52,9 @@ def bfs(labels, voxel_size, start, yaw, node_range, samples, radius):
         di, dj = round(math.cos(angle)), round(math.sin(angle))
         nexts = [(i, j, k, (h + 1) % 4), (i, j, k, (h - 1) % 4), (i, j, k, (h + 2) % 4)]
         for target in ((i + di, j + dj, k), (i, j, k + 1), (i, j, k - 1)):
-            if inside(*target) and move_clear(labels, voxel_size, here, position(*target),
-                                              samples, radius):
+            if inside(*target) and move_clear(
+                labels, voxel_size, here, position(*target), samples, radius
+            ):
                 nexts.append((*target, h))
         for state in nexts:
             if state not in dist:

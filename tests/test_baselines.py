@@ -36,17 +36,21 @@ def batched(act):
 ACT = {name: batched(act) for name, act in baselines.BASELINES.items()}
 SAFE = jax.jit(jax.vmap(lambda env, s: baselines.safe_moves(env, s.pipeline_state), (None, 0)))
 PREDICT = {
-    occlusion: jax.jit(jax.vmap(
-        lambda env, s, o=occlusion: baselines.predicted_rewards(
-            env, s.pipeline_state, baselines.HeuristicParams(occlusion=o)), (None, 0)))
+    occlusion: jax.jit(
+        jax.vmap(
+            lambda env, s, o=occlusion: baselines.predicted_rewards(
+                env, s.pipeline_state, baselines.HeuristicParams(occlusion=o)
+            ),
+            (None, 0),
+        )
+    )
     for occlusion in (True, False)
 }
 
 
 @pytest.fixture(scope="module")
 def env():
-    dataset = small_dataset(seed=1, train_scenes=1, train_tasks=1, unseen_scenes=1,
-                            eval_tasks=1)
+    dataset = small_dataset(seed=1, train_scenes=1, train_tasks=1, unseen_scenes=1, eval_tasks=1)
     return AerialObjectNav(dataset, "train", CONFIG, allow_empty_attraction=True)
 
 
@@ -62,18 +66,22 @@ def centre(ijk) -> np.ndarray:
 
 def known_maps(expl=1.0):
     """Everything seen (expl), nothing occupied, no attraction: no frontier anywhere."""
-    return {"attr": np.zeros(GRID.shape, np.float32),
-            "attr_depth": np.full(GRID.shape, np.inf, np.float32),
-            "expl": np.full(GRID.shape, expl, np.float32),
-            "obst": np.zeros(GRID.shape, bool)}
+    return {
+        "attr": np.zeros(GRID.shape, np.float32),
+        "attr_depth": np.full(GRID.shape, np.inf, np.float32),
+        "expl": np.full(GRID.shape, expl, np.float32),
+        "obst": np.zeros(GRID.shape, bool),
+    }
 
 
 def make_state(base, maps, position, yaw):
     """`base` with hand maps and a map-frame pose (position m, yaw rad)."""
     nav = base.pipeline_state
-    nav = nav._replace(maps=MapState(**{k: jnp.asarray(v) for k, v in maps.items()}),
-                       position=nav.origin + jnp.asarray(position, jnp.float32),
-                       yaw=jnp.float32(yaw))
+    nav = nav._replace(
+        maps=MapState(**{k: jnp.asarray(v) for k, v in maps.items()}),
+        position=nav.origin + jnp.asarray(position, jnp.float32),
+        yaw=jnp.float32(yaw),
+    )
     return base.replace(pipeline_state=nav)
 
 
@@ -85,16 +93,22 @@ def stack(states):
 def random_case(rng):
     """Random maps (some unknown, some occupied, scattered attraction) and a map-frame pose."""
     seen = rng.random(GRID.shape) < 0.6
-    maps = {"attr": np.where(rng.random(GRID.shape) < 0.3, rng.random(GRID.shape), 0.0),
-            "attr_depth": np.where(seen & (rng.random(GRID.shape) < 0.5),
-                                   rng.uniform(1.0, 50.0, GRID.shape), np.inf),
-            "expl": np.where(seen, rng.uniform(0.01, 1.0, GRID.shape), 0.0),
-            "obst": rng.random(GRID.shape) < 0.12}
+    maps = {
+        "attr": np.where(rng.random(GRID.shape) < 0.3, rng.random(GRID.shape), 0.0),
+        "attr_depth": np.where(
+            seen & (rng.random(GRID.shape) < 0.5), rng.uniform(1.0, 50.0, GRID.shape), np.inf
+        ),
+        "expl": np.where(seen, rng.uniform(0.01, 1.0, GRID.shape), 0.0),
+        "obst": rng.random(GRID.shape) < 0.12,
+    }
     maps = {k: v.astype(bool if k == "obst" else np.float32) for k, v in maps.items()}
     low = np.asarray(GRID.origin) + 0.5
     position = rng.uniform(low, low + np.asarray(GRID.extent) - 1.0)
-    yaw = rng.choice([0.0, math.pi / 2, math.pi, -math.pi / 2]) if rng.random() < 0.5 \
+    yaw = (
+        rng.choice([0.0, math.pi / 2, math.pi, -math.pi / 2])
+        if rng.random() < 0.5
         else rng.uniform(-math.pi, math.pi)
+    )
     return maps, position.astype(np.float32), float(np.float32(yaw))
 
 
@@ -220,8 +234,10 @@ def ref_predicted_glass(maps, position, yaw, params=CONFIG.reward_params):
             u = CAMERA.width / 2 - focal * (offset @ left) / depth
             v = CAMERA.height / 2 - focal * offset[2] / depth
             distance = np.linalg.norm(offset)
-            if not (0 <= u < CAMERA.width and 0 <= v < CAMERA.height) \
-                    or distance >= params.d_thresh:
+            if (
+                not (0 <= u < CAMERA.width and 0 <= v < CAMERA.height)
+                or distance >= params.d_thresh
+            ):
                 continue
             weight = 1.0 - distance / params.d_thresh
             total += params.attr_weight * maps["attr"][ijk] * weight
@@ -245,7 +261,12 @@ def test_frontiers_match_loop_reference_and_hand_cases(random_batches):
     maps["obst"][4, 5, 5] = True  # an occupied neighbour is not free, hence not a frontier
     got = np.asarray(baselines.frontiers(MapState(**maps)))
     assert set(zip(*np.nonzero(got), strict=True)) == {
-        (6, 5, 5), (5, 4, 5), (5, 6, 5), (5, 5, 4), (5, 5, 6)}
+        (6, 5, 5),
+        (5, 4, 5),
+        (5, 6, 5),
+        (5, 5, 4),
+        (5, 5, 6),
+    }
 
 
 def test_safe_moves_match_loop_reference(env, random_batches):
@@ -261,8 +282,12 @@ def test_safe_moves_hand_cases(env, base):
     wall["obst"][9, 8, 3] = True  # 5 m ahead: forward is blocked
     wall["obst"][8, 8, 3] = True  # the UAV's own voxel never blocks
     top = centre((8, 8, GRID.shape[2] - 1))  # ascending leaves the grid, descending does not
-    got = np.asarray(SAFE(env, stack([make_state(base, wall, home, 0.0),
-                                      make_state(base, known_maps(), top, 0.0)])))
+    got = np.asarray(
+        SAFE(
+            env,
+            stack([make_state(base, wall, home, 0.0), make_state(base, known_maps(), top, 0.0)]),
+        )
+    )
     np.testing.assert_array_equal(got[0], [False, True, True, True, True, True])
     np.testing.assert_array_equal(got[1], [True, True, True, True, False, True])
 
@@ -286,8 +311,11 @@ def test_fbe_heads_for_the_frontier(env, base):
         if obstacle is not None:
             maps["obst"][obstacle] = True
         cases.append((make_state(base, maps, home, 0.0), expected))
-    got = np.asarray(ACT["fbe"](env, jax.random.split(jax.random.PRNGKey(0), BATCH),
-                                stack([c[0] for c in cases])))
+    got = np.asarray(
+        ACT["fbe"](
+            env, jax.random.split(jax.random.PRNGKey(0), BATCH), stack([c[0] for c in cases])
+        )
+    )
     assert got.tolist() == [c[1] for c in cases]
 
 
@@ -306,21 +334,27 @@ def test_planners_match_references_and_stay_safe(env, random_batches):
             assert fbe[b] == ref_fbe(*case)
             assert heuristic[b] == np.argmax(occluded[b])
             np.testing.assert_array_equal(np.isinf(occluded[b]), ~safe[b])
-            np.testing.assert_allclose(glass[b], ref_predicted_glass(*case), rtol=1e-4,
-                                       atol=1e-3)
+            np.testing.assert_allclose(glass[b], ref_predicted_glass(*case), rtol=1e-4, atol=1e-3)
 
 
 def test_heuristic_turns_toward_an_attraction_blob(env, base):
     home = centre(HOME)
     cases = []
     # expl = epsilon everywhere: exploration predicts 0, only attraction decides
-    for blob, expected in (((8, 11, 3), LEFT), ((8, 5, 3), RIGHT), ((5, 8, 3), AROUND),
-                           ((15, 8, 3), FORWARD)):  # 35 m ahead: only forward brings it in range
+    for blob, expected in (
+        ((8, 11, 3), LEFT),
+        ((8, 5, 3), RIGHT),
+        ((5, 8, 3), AROUND),
+        ((15, 8, 3), FORWARD),
+    ):  # 35 m ahead: only forward brings it in range
         maps = known_maps(expl=CONFIG.reward_params.epsilon)
         maps["attr"][blob] = 1.0
         cases.append((make_state(base, maps, home, 0.0), expected))
-    got = np.asarray(ACT["heuristic"](env, jax.random.split(jax.random.PRNGKey(0), BATCH),
-                                      stack([c[0] for c in cases])))
+    got = np.asarray(
+        ACT["heuristic"](
+            env, jax.random.split(jax.random.PRNGKey(0), BATCH), stack([c[0] for c in cases])
+        )
+    )
     assert got[: len(cases)].tolist() == [c[1] for c in cases]
 
 
@@ -346,7 +380,8 @@ def test_attraction_peak_hand_map():
     attr[3, 4, 5] = attr[2, 9, 1] = 0.9  # tie: (2, 9, 1) has the lower flat index
     attr[1, 1, 1] = 0.5
     point, score = jax.jit(baselines.attraction_peak, static_argnums=1)(
-        maps._replace(attr=jnp.asarray(attr)), GRID)
+        maps._replace(attr=jnp.asarray(attr)), GRID
+    )
     np.testing.assert_allclose(point, centre((2, 9, 1)))
     assert float(score) == pytest.approx(0.9)
 
@@ -359,8 +394,8 @@ def test_random_action_covers_the_action_set(env, base):
     counts = np.bincount(got, minlength=env.action_size)
     assert (counts > 60).all()  # 100 expected per id
     np.testing.assert_array_equal(
-        np.asarray(ACT["random"](env, keys[:BATCH], stack([base]))),
-        got[:BATCH])
+        np.asarray(ACT["random"](env, keys[:BATCH], stack([base]))), got[:BATCH]
+    )
 
 
 def test_make_binds_params_and_rejects_bad_names():

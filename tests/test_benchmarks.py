@@ -34,8 +34,20 @@ class Outer:
 def test_provenance_has_every_key_and_serialises_a_nested_dataclass():
     record = provenance(Outer(), rows=[{"a": (1, 2)}])
     assert set(record) == {
-        "device", "platform", "device_count", "jax_version", "jaxlib_version", "numpy_version",
-        "warp_version", "python", "command", "utc", "git_commit", "config", "rows"}
+        "device",
+        "platform",
+        "device_count",
+        "jax_version",
+        "jaxlib_version",
+        "numpy_version",
+        "warp_version",
+        "python",
+        "command",
+        "utc",
+        "git_commit",
+        "config",
+        "rows",
+    }
     assert record["config"] == {"inner": {"shape": [2, 3]}, "name": "x", "path": "data/apex"}
     assert record["rows"] == [{"a": [1, 2]}]
     assert record["command"].startswith("python ")
@@ -75,8 +87,15 @@ def test_numpy_baseline_on_one_ray_along_x():
     grid = GridSpec(shape=(10, 3, 3), voxel_size=5.0, origin=(0.0, -7.5, -7.5))
     expl, obst = np.zeros(grid.shape, np.float32), np.zeros(grid.shape, bool)
     raycast_bench.numpy_ray_sampling_update(
-        expl, obst, np.array([[22.0]]), np.array([1.0, 0.0, 0.0]), np.eye(3),
-        np.asarray(pixel_rays(camera), np.float64), camera, grid)
+        expl,
+        obst,
+        np.array([[22.0]]),
+        np.array([1.0, 0.0, 0.0]),
+        np.eye(3),
+        np.asarray(pixel_rays(camera), np.float64),
+        camera,
+        grid,
+    )
     expected = np.zeros(grid.shape)
     for i, d in enumerate([2.5, 5.0, 10.0, 15.0, 20.0]):
         expected[i, 1, 1] = 10.0 * math.exp(-3.0 * d / 50.0)

@@ -55,8 +55,9 @@ def test_stage_two_keeps_observation_statistics_and_resets_reward_scaling(runner
     init, update_many = runner
     trained, _ = update_many(init(jax.random.PRNGKey(3)), 2)
     second = begin_stage_two(trained)
-    for a, b in zip(jax.tree.leaves(trained.obs_stats), jax.tree.leaves(second.obs_stats),
-                    strict=True):
+    for a, b in zip(
+        jax.tree.leaves(trained.obs_stats), jax.tree.leaves(second.obs_stats), strict=True
+    ):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert float(trained.reward_scaler.stats.count) > 1.0
     assert float(second.reward_scaler.stats.count) < 1e-3

@@ -27,8 +27,15 @@ from apex_jax.sim.geodesic import SUCCESS_RADIUS
 from apex_jax.sim.tasks import TaskConfig
 
 ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = (TrainConfig, PPOConfig, EnvConfig, evaluation.EvalConfig, RewardParams, TaskConfig,
-           offline.CoverageConfig)
+CONFIGS = (
+    TrainConfig,
+    PPOConfig,
+    EnvConfig,
+    evaluation.EvalConfig,
+    RewardParams,
+    TaskConfig,
+    offline.CoverageConfig,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,7 +87,8 @@ def test_from_dict_nested_partial_and_errors():
         from_dict(Root, {"leaf": 3})
     changed = replace_path(TrainConfig(), "env.reward_params.alpha", 0.5)
     assert [path for path, _, _ in diff(TrainConfig().to_json(), changed.to_json())] == [
-        "env.reward_params.alpha"]
+        "env.reward_params.alpha"
+    ]
     with pytest.raises(ValueError, match="backend"):
         replace_path(TrainConfig(), "env.backend", "cuda")  # every level's checks run
 
@@ -93,7 +101,8 @@ def test_flags_come_from_the_fields():
     assert "50%" in parser.format_help()
     args = parser.parse_args(["--size", "7", "--names", "u", "v", "--no-on"])
     assert from_flags(Root(), args, ("leaf.size", "leaf.names", "on")) == Root(
-        leaf=Leaf(size=7, names=("u", "v")), on=False)
+        leaf=Leaf(size=7, names=("u", "v")), on=False
+    )
     with pytest.raises(ValueError, match="not a field"):
         add_flags(argparse.ArgumentParser(), Root(), ("leaf.nope",))
 
@@ -115,16 +124,19 @@ def test_each_value_is_defined_once():
     assert TaskConfig().view_camera is EVAL_CAMERA and evaluation.EvalConfig().camera is EVAL_CAMERA
     assert evaluation.EvalConfig().detector_camera is DETECTOR_CAMERA
     assert {(c.fov_deg, c.max_depth) for c in (TRAIN_CAMERA, EVAL_CAMERA, DETECTOR_CAMERA)} == {
-        (TRAIN_CAMERA.fov_deg, TRAIN_CAMERA.max_depth)}
+        (TRAIN_CAMERA.fov_deg, TRAIN_CAMERA.max_depth)
+    }
     # the episode map
     assert EnvConfig().grid == offline.CoverageConfig().grid == TaskConfig().map_grid == GridSpec()
     # success radius: the env's, the task builder's and the metrics' are one constant
     assert EnvConfig().success_radius == TaskConfig().success_radius == SUCCESS_RADIUS
     assert inspect.signature(metrics.is_success).parameters["radius"].default == SUCCESS_RADIUS
     # collision model
-    assert (TaskConfig().drone_radius, TaskConfig().sweep_step) == (
-        EnvConfig().drone_radius, EnvConfig().sweep_step) == (motion.DRONE_RADIUS,
-                                                            motion.SWEEP_STEP)
+    assert (
+        (TaskConfig().drone_radius, TaskConfig().sweep_step)
+        == (EnvConfig().drone_radius, EnvConfig().sweep_step)
+        == (motion.DRONE_RADIUS, motion.SWEEP_STEP)
+    )
     # backend: one default, one field for both kernels
     backend = raycast.DEFAULT_BACKEND
     assert maps.MapParams().backend == render.RenderParams().backend == backend
@@ -146,19 +158,26 @@ def test_no_literal_copies_of_the_shared_values():
     literal (they all read core.raycast.DEFAULT_BACKEND)."""
     for path, tree in _sources():
         for node in ast.walk(tree):
-            if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "Camera" and (
-                    node.args or node.keywords) and path.name != "geometry.py":
-                assert all(not isinstance(k.value, ast.Constant) for k in node.keywords
-                           if k.arg in ("fov_deg", "max_depth")), f"{path}:{node.lineno}"
+            if (
+                isinstance(node, ast.Call)
+                and getattr(node.func, "id", None) == "Camera"
+                and (node.args or node.keywords)
+                and path.name != "geometry.py"
+            ):
+                assert all(
+                    not isinstance(k.value, ast.Constant)
+                    for k in node.keywords
+                    if k.arg in ("fov_deg", "max_depth")
+                ), f"{path}:{node.lineno}"
             defaults = []
             if isinstance(node, ast.AnnAssign) and getattr(node.target, "id", "") == "backend":
                 defaults.append(node.value)
             if isinstance(node, ast.arguments):
-                names = [a.arg for a in node.args[len(node.args) - len(node.defaults):]]
-                defaults += [d for n, d in zip(names, node.defaults, strict=True)
-                             if n == "backend"]
-            if isinstance(node, ast.Call) and any(isinstance(a, ast.Constant)
-                                                  and a.value == "--backend" for a in node.args):
+                names = [a.arg for a in node.args[len(node.args) - len(node.defaults) :]]
+                defaults += [d for n, d in zip(names, node.defaults, strict=True) if n == "backend"]
+            if isinstance(node, ast.Call) and any(
+                isinstance(a, ast.Constant) and a.value == "--backend" for a in node.args
+            ):
                 defaults += [k.value for k in node.keywords if k.arg == "default"]
             for value in defaults:
                 assert not isinstance(value, ast.Constant), f"{path}:{value.lineno}"

@@ -32,8 +32,9 @@ def hand(labels, start, yaw, goal, instances=None):
 
 
 def make_env(data, **config):
-    return AerialObjectNav(data, "train", dataclasses.replace(CONFIG, **config),
-                           allow_empty_attraction=True)
+    return AerialObjectNav(
+        data, "train", dataclasses.replace(CONFIG, **config), allow_empty_attraction=True
+    )
 
 
 def run(env, actions, key=0):
@@ -103,7 +104,8 @@ def test_reaching_a_distractor_is_not_a_success(dataset):
     (state,) = run(env, [FORWARD])
     assert float(state.info["success"]) == 0.0 and float(state.done) == 0.0
     assert float(state.metrics["distance_to_target"]) == pytest.approx(
-        math.dist((30.0, 48.0, 8.0), (81.5, 81.5, 3.0)), rel=1e-5)
+        math.dist((30.0, 48.0, 8.0), (81.5, 81.5, 3.0)), rel=1e-5
+    )
 
 
 def test_step_input_is_scaled_the_same_whatever_the_episode_length(dataset):
@@ -125,8 +127,7 @@ def test_leaving_the_map_grid_terminates(dataset):
 
 
 def test_truncation_is_not_termination(dataset):
-    env = make_env(hand(ground_scene(), (48.0, 48.0, 8.0), 0.0, (90, 90, 3)),
-                   max_steps=3)
+    env = make_env(hand(ground_scene(), (48.0, 48.0, 8.0), 0.0, (90, 90, 3)), max_steps=3)
     states = run(env, [LEFT, LEFT, LEFT])
     assert [float(s.done) for s in states] == [0, 0, 1]
     last = states[-1]
@@ -155,8 +156,9 @@ def test_auto_reset_draws_new_tasks_inside_jit(dataset):
 def test_batch_of_64_steps_under_jit_without_recompiling(dataset):
     env = make_env(dataset)
     step = jax.jit(lambda e, s, a: jax.vmap(e.step)(s, a))
-    state = jax.jit(lambda e, k: jax.vmap(e.reset)(k))(env, jax.random.split(jax.random.PRNGKey(0),
-                                                                               64))
+    state = jax.jit(lambda e, k: jax.vmap(e.reset)(k))(
+        env, jax.random.split(jax.random.PRNGKey(0), 64)
+    )
     rng = np.random.default_rng(0)
     for _ in range(3):
         state = step(env, state, jnp.asarray(rng.integers(0, 6, 64), jnp.int32))
@@ -189,8 +191,9 @@ def test_offline_maps_score_the_goal_and_context_above_the_rest(dataset):
     for i in range(tasks.num_tasks):
         observed = attr[i] > 0
         assert observed.mean() > 0.01 and np.all((attr[i] >= 0) & (attr[i] <= 1))
-        ijk = np.floor((tasks.goal[i] - tasks.start[i] - np.asarray(grid.origin))
-                       / grid.voxel_size).astype(int)
+        ijk = np.floor(
+            (tasks.goal[i] - tasks.start[i] - np.asarray(grid.origin)) / grid.voxel_size
+        ).astype(int)
         near = attr[i][tuple(slice(max(c - 1, 0), c + 2) for c in ijk)]
         above += near.max() > attr[i][observed].mean()  # the goal's surroundings stand out
         assert attr[i].max() >= 0.5  # something goal-like or contextual was scored high

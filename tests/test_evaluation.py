@@ -34,7 +34,7 @@ def tents(goal_at=(40, 46), distractor_at=None):
     for value, at in ((1, goal_at), (2, distractor_at)):
         if at is not None:
             x, y = at
-            labels[x:x + 6, y:y + 8, 2:8], instances[x:x + 6, y:y + 8, 2:8] = TENT, value
+            labels[x : x + 6, y : y + 8, 2:8], instances[x : x + 6, y : y + 8, 2:8] = TENT, value
     colours = {"tent": np.array([RED, BLUE], np.uint8)}
     goal = (goal_at[0] + 3.0, goal_at[1] + 4.0, 5.0)
     return labels, instances, colours, goal
@@ -51,18 +51,24 @@ def forward(key, state):
 
 
 def fly(data, grounding, act=forward, max_steps=3):
-    config = evaluation.EvalConfig(max_steps=max_steps, grounding=grounding, camera=CAMERA,
-                                   detector_camera=None, detector=DetectorParams.exact())
-    env = AerialObjectNav(data, "train", evaluation.eval_env_config(config, EnvConfig()),
-                          allow_empty_attraction=True)
-    record, rollout, trajectory = evaluation.evaluate(env, act, [0], jax.random.PRNGKey(0),
-                                                      config)
+    config = evaluation.EvalConfig(
+        max_steps=max_steps,
+        grounding=grounding,
+        camera=CAMERA,
+        detector_camera=None,
+        detector=DetectorParams.exact(),
+    )
+    env = AerialObjectNav(
+        data, "train", evaluation.eval_env_config(config, EnvConfig()), allow_empty_attraction=True
+    )
+    record, rollout, trajectory = evaluation.evaluate(env, act, [0], jax.random.PRNGKey(0), config)
     return env, rollout, trajectory, record
 
 
 def test_detector_grounds_a_visible_goal_and_flies_short_of_it():
     """Facing away at the start, the UAV turns around, sees the tent 20 m ahead, grounds it and
     flies to the estimate."""
+
     def around(key, state):
         return jnp.full(state.done.shape, 3, jnp.int32)
 
@@ -74,8 +80,7 @@ def test_detector_grounds_a_visible_goal_and_flies_short_of_it():
     assert 46.0 <= rollout.point[0, 1] <= 54.0 and 2.0 <= rollout.point[0, 2] <= 8.0
     # the flight stops short of the face (drone radius 1 m) and is the whole path
     assert 35.0 < rollout.position[0, 0] < 39.0
-    assert rollout.path[0] == pytest.approx(np.linalg.norm(rollout.position[0] - START),
-                                            rel=1e-4)
+    assert rollout.path[0] == pytest.approx(np.linalg.norm(rollout.position[0] - START), rel=1e-4)
     assert not rollout.collided[0] and rollout.safe[0] == pytest.approx(rollout.path[0])
     np.testing.assert_allclose(trajectory[0, 0], rollout.position[0], atol=1e-5)
     np.testing.assert_allclose(trajectory[0, 1:], trajectory[0, :1].repeat(2, 0), atol=1e-5)
@@ -101,8 +106,9 @@ def test_a_distractor_in_view_is_not_the_goal():
     assert rollout.detected[0] and rollout.steps[0] == 2 and not record.success[0]
     np.testing.assert_allclose(rollout.point[0], [30.0, 48.0, 8.0], atol=1e-4)
     error = metrics.navigation_error(record.final_point, record.targets)[0]
-    assert error == pytest.approx(np.linalg.norm(np.array([7.0, 88.0, 5.0]) - [30, 48, 8]),
-                                  rel=1e-5)
+    assert error == pytest.approx(
+        np.linalg.norm(np.array([7.0, 88.0, 5.0]) - [30, 48, 8]), rel=1e-5
+    )
 
 
 def test_without_grounding_the_uav_flies_into_the_tent():
@@ -123,8 +129,14 @@ def test_attraction_peak_grounds_near_the_goal():
 @pytest.mark.slow
 def test_hover_random_and_oracle_methods():
     data = tent_data(goal_at=(60, 46), route=(LEFT, LEFT, FORWARD, FORWARD), yaw=np.pi)
-    env = AerialObjectNav(data, "train", evaluation.eval_env_config(evaluation.EvalConfig(
-        camera=CAMERA, detector_camera=None), EnvConfig()), allow_empty_attraction=True)
+    env = AerialObjectNav(
+        data,
+        "train",
+        evaluation.eval_env_config(
+            evaluation.EvalConfig(camera=CAMERA, detector_camera=None), EnvConfig()
+        ),
+        allow_empty_attraction=True,
+    )
     # hover: the UAV never moves, the decisions are counted
     act, grounding = evaluation.method_actor("hover", env)
     _, rollout, _, record = fly(data, grounding, act, max_steps=4)
@@ -171,18 +183,43 @@ def test_eval_cli_over_seeds_with_intervals(tiny_dir, tmp_path):
     policy = policy_config(env)
     obs = env.reset(jax.random.PRNGKey(0)).obs
     for seed in (0, 1):
-        save_policy(tmp_path / f"run{seed}" / "policy.npz",
-                    init_policy(jax.random.PRNGKey(seed), policy), normalize.stats_init(obs),
-                    policy, normalize_obs=True)
+        save_policy(
+            tmp_path / f"run{seed}" / "policy.npz",
+            init_policy(jax.random.PRNGKey(seed), policy),
+            normalize.stats_init(obs),
+            policy,
+            normalize_obs=True,
+        )
     out = tmp_path / "eval"
-    eval_cli.main(["--checkpoint", str(tmp_path / "run0"), str(tmp_path / "run1"),
-                   "--methods", "apex", "--dataset", str(data_dir),
-                   "--out", str(out), "--max-steps", "3", "--camera", "16",
-                   "--detector-camera", "0", "--backend", "jax", "--plots", "1",
-                   "--no-progress"])
+    eval_cli.main(
+        [
+            "--checkpoint",
+            str(tmp_path / "run0"),
+            str(tmp_path / "run1"),
+            "--methods",
+            "apex",
+            "--dataset",
+            str(data_dir),
+            "--out",
+            str(out),
+            "--max-steps",
+            "3",
+            "--camera",
+            "16",
+            "--detector-camera",
+            "0",
+            "--backend",
+            "jax",
+            "--plots",
+            "1",
+            "--no-progress",
+        ]
+    )
     rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
     assert len(rows) == 4 and {(row["method"], row["seed"]) for row in rows} == {
-        ("apex", 0), ("apex", 1)}
+        ("apex", 0),
+        ("apex", 1),
+    }
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["results"]["apex"]) == {"seen", "unseen", "overall"}
     overall = summary["results"]["apex"]["overall"]
@@ -193,10 +230,31 @@ def test_eval_cli_over_seeds_with_intervals(tiny_dir, tmp_path):
     assert "| apex |" in table and " [" in table
     assert len(list(out.glob("*.png"))) == 1
     # in pieces: a resumed run keeps the earlier methods' episodes and adds the new ones
-    eval_cli.main(["--checkpoint", str(tmp_path / "run0"), str(tmp_path / "run1"),
-                   "--methods", "random", "--dataset", str(data_dir), "--out", str(out),
-                   "--max-steps", "3", "--camera", "16", "--detector-camera", "0",
-                   "--backend", "jax", "--plots", "0", "--no-progress", "--resume"])
+    eval_cli.main(
+        [
+            "--checkpoint",
+            str(tmp_path / "run0"),
+            str(tmp_path / "run1"),
+            "--methods",
+            "random",
+            "--dataset",
+            str(data_dir),
+            "--out",
+            str(out),
+            "--max-steps",
+            "3",
+            "--camera",
+            "16",
+            "--detector-camera",
+            "0",
+            "--backend",
+            "jax",
+            "--plots",
+            "0",
+            "--no-progress",
+            "--resume",
+        ]
+    )
     again = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
     assert len(again) == 8 and [r for r in again if r["method"] != "random"] == rows
     resumed = json.loads((out / "summary.json").read_text())["results"]

@@ -35,8 +35,7 @@ def test_geodesic_maze_known_shortest_path():
     # would cut its corner); (3,3) -> G: 2 + sqrt 2.
     expected = 6.0 + 2.0 * math.sqrt(2.0)
     for method in ("scipy", "numpy"):
-        got = geodesic_distance(lab, 1.0, start, [goal], radius=0.5, cell_size=1.0,
-                                method=method)
+        got = geodesic_distance(lab, 1.0, start, [goal], radius=0.5, cell_size=1.0, method=method)
         assert got == pytest.approx(expected, abs=1e-9), method
     # a success radius lets the path stop early: the goal set is every cell within 1.5 m of G,
     # so (3, 3) -> (1, 3) ends it

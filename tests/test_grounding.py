@@ -36,8 +36,7 @@ CAM256 = Camera(width=256, height=256, fov_deg=90.0, max_depth=100.0)
 # are fractions of the image), and the minimum box side is 2 px there.
 CAM32 = Camera(width=32, height=32, fov_deg=90.0, max_depth=100.0)
 # Noise-free, loose thresholds: confidences spread over [0, 1], both outcomes occur.
-PARAMS_SMALL = DetectorParams(max_range=50.0, area_scale=0.02, text_threshold=0.4,
-                              max_candidates=4)
+PARAMS_SMALL = DetectorParams(max_range=50.0, area_scale=0.02, text_threshold=0.4, max_candidates=4)
 BAD_VALUES = (np.nan, np.inf, -np.inf, 0.0, -3.0)
 POSE = make_pose([0.0, 0.0, 10.0], 0.3)
 KEY, IDENTITY = jax.random.PRNGKey(0), jax.random.PRNGKey(1)
@@ -50,8 +49,17 @@ def colour_table(entries: dict[tuple[int, int], int]) -> np.ndarray:
     return table
 
 
-TABLE = colour_table({(CAR, 1): RED, (CAR, 2): BLUE, (CAR, 3): RED, (TENT, 1): RED,
-                      (TENT, 2): BLUE, (UMBRELLA, 1): RED, (BUS, 1): RED})
+TABLE = colour_table(
+    {
+        (CAR, 1): RED,
+        (CAR, 2): BLUE,
+        (CAR, 3): RED,
+        (TENT, 1): RED,
+        (TENT, 2): BLUE,
+        (UMBRELLA, 1): RED,
+        (BUS, 1): RED,
+    }
+)
 LOOKALIKES = {int(g): tuple(int(x) for x in row if x) for g, row in enumerate(gd.lookalike_ids())}
 
 
@@ -66,9 +74,9 @@ def _blank(camera=CAM, distance=40.0):
 
 def _put(frame, cls, inst, rows, cols, distance):
     labels, instances, depth = frame
-    labels[rows[0]:rows[1], cols[0]:cols[1]] = cls
-    instances[rows[0]:rows[1], cols[0]:cols[1]] = inst
-    depth[rows[0]:rows[1], cols[0]:cols[1]] = distance
+    labels[rows[0] : rows[1], cols[0] : cols[1]] = cls
+    instances[rows[0] : rows[1], cols[0] : cols[1]] = inst
+    depth[rows[0] : rows[1], cols[0] : cols[1]] = distance
     return frame
 
 
@@ -87,14 +95,15 @@ def test_tables():
 
 def _random_frame(rng, camera):
     h, w = camera.height, camera.width
-    labels = rng.choice(np.array([0, GRASS, BUILDING, TENT], np.uint8), (h, w),
-                        p=[0.3, 0.3, 0.3, 0.1])
+    labels = rng.choice(
+        np.array([0, GRASS, BUILDING, TENT], np.uint8), (h, w), p=[0.3, 0.3, 0.3, 0.1]
+    )
     instances = np.where(labels == TENT, rng.integers(0, 3, (h, w)), 0).astype(np.uint8)
     for _ in range(rng.integers(1, 5)):  # rectangles of cars, buses and boats
         r, c = rng.integers(0, h), rng.integers(0, w)
         rows, cols = (r, r + rng.integers(1, 6)), (c, c + rng.integers(1, 8))
-        labels[rows[0]:rows[1], cols[0]:cols[1]] = rng.choice([CAR, CAR, BUS, BOAT])
-        instances[rows[0]:rows[1], cols[0]:cols[1]] = rng.integers(0, 4)
+        labels[rows[0] : rows[1], cols[0] : cols[1]] = rng.choice([CAR, CAR, BUS, BOAT])
+        instances[rows[0] : rows[1], cols[0] : cols[1]] = rng.integers(0, 4)
     depth = rng.uniform(1.0, 70.0, (h, w))
     depth[rng.random((h, w)) < 0.1] = camera.max_depth * rng.choice([1.0, 2.0])
     bad = rng.random((h, w)) < 0.1
@@ -105,11 +114,26 @@ def _random_frame(rng, camera):
 def _compare(frame, goal, colour, position, yaw, pitch, camera, params, table=TABLE):
     labels, instances, depth = frame
     pose = make_pose(position, yaw, pitch)
-    got_c = _np(candidates(labels, instances, depth, table, goal, colour, pose, camera, None,
-                           params))
+    got_c = _np(
+        candidates(labels, instances, depth, table, goal, colour, pose, camera, None, params)
+    )
     got = _np(detect(labels, instances, depth, table, goal, colour, pose, camera, None, params))
-    want = ref.detect(labels, instances, depth, table, goal, colour, position, yaw, pitch,
-                      camera, params, LOOKALIKES, gd.silhouette_areas(), len(COLOURS))
+    want = ref.detect(
+        labels,
+        instances,
+        depth,
+        table,
+        goal,
+        colour,
+        position,
+        yaw,
+        pitch,
+        camera,
+        params,
+        LOOKALIKES,
+        gd.silhouette_areas(),
+        len(COLOURS),
+    )
     cands = want["candidates"]
     assert int(got_c["valid"].sum()) == len(cands)
     tol = 1e-4 * camera.max_depth
@@ -118,8 +142,7 @@ def _compare(frame, goal, colour, position, yaw, pitch, camera, params, table=TA
             assert int(got_c[name][i]) == c[name], (name, i)
         assert got_c["box"][i].tolist() == c["box"]
         np.testing.assert_allclose(got_c["mean_depth"][i], c["mean_depth"], rtol=1e-5)
-        np.testing.assert_allclose(got_c["confidence"][i], c["confidence"], rtol=1e-4,
-                                   atol=1e-6)
+        np.testing.assert_allclose(got_c["confidence"][i], c["confidence"], rtol=1e-4, atol=1e-6)
         np.testing.assert_allclose(got_c["text_score"][i], c["text_score"], rtol=1e-6)
         np.testing.assert_allclose(got_c["point"][i], c["point"], atol=tol)
         assert bool(got_c["big_enough"][i]) == c["big_enough"]
@@ -193,16 +216,18 @@ def test_rendered_cars_give_one_box_each():
     labels[20:25, 24:26, 0:2], instances[20:25, 24:26, 0:2] = CAR, 2
     labels[36:, :, :] = BUILDING
     pose = make_pose([8.0, 16.0, 9.0], 0.0, -0.5)
-    depth, image, image_instances = render(labels, build_accel(labels), pose, CAM, GRID,
-                                           instances=instances)
+    depth, image, image_instances = render(
+        labels, build_accel(labels), pose, CAM, GRID, instances=instances
+    )
     frame = (np.asarray(image), np.asarray(image_instances), np.asarray(depth))
     got = _np(candidates(*frame, TABLE, CAR, 0, pose, CAM, None))
     assert got["valid"][:2].all() and not got["valid"][2]
     assert sorted(got["instance"][:2].tolist()) == [1, 2]
     for i in range(2):  # each RP point lies on its own car's surface, within a voxel
         lo = np.array([20.0, 6.0 if got["instance"][i] == 1 else 24.0, 0.0])
-        assert np.all(got["point"][i] >= lo - 1.0) and np.all(got["point"][i] <= lo + [5, 2, 2]
-                                                              + 1.0)
+        assert np.all(got["point"][i] >= lo - 1.0) and np.all(
+            got["point"][i] <= lo + [5, 2, 2] + 1.0
+        )
     _compare(frame, CAR, 0, np.array([8.0, 16.0, 9.0]), 0.0, -0.5, CAM, DetectorParams())
 
 
@@ -226,10 +251,12 @@ def _terms():
         gd.size_term(jnp.array([0, 1, 2, 4, 8]), 4096, params),
         gd.range_term(jnp.array([0.5, 10.0, 50.0, 99.0, 100.0, 300.0]), params),
         gd.expected_pixels(jnp.array([CAR, CAR, GRASS]), jnp.array([10.0, 20.0, 5.0]), CAM),
-        gd.occlusion_term(jnp.array([0.0, 10.0, 50.0, 5.0]), jnp.array([40.0, 40.0, 40.0, 0.0]),
-                          params),
-        gd.detection_confidence(jnp.array([0, 400]), jnp.array([20.0, 20.0]),
-                                jnp.array([10.0, 10.0]), 4096, params),
+        gd.occlusion_term(
+            jnp.array([0.0, 10.0, 50.0, 5.0]), jnp.array([40.0, 40.0, 40.0, 0.0]), params
+        ),
+        gd.detection_confidence(
+            jnp.array([0, 400]), jnp.array([20.0, 20.0]), jnp.array([10.0, 10.0]), 4096, params
+        ),
         gd.miss_probability(jnp.array([0.0, 0.3, 0.5, 0.9, 1.0]), params),
     )
 
@@ -241,8 +268,7 @@ def test_confidence_terms():
     assert np.all(np.diff(ranged[:5]) < 0) and ranged[4] == 0.0 and ranged[5] == 0.0
     np.testing.assert_allclose(expected, [3.0 * 3.2**2, 3.0 * 1.6**2, 0.0], rtol=1e-5)
     np.testing.assert_allclose(occ, [0.0, 10 / 32, 1.0, 1.0], rtol=1e-6)
-    np.testing.assert_allclose(conf, [0.0, 0.8 * (1 - math.exp(-400 / 4096 / 0.0008))],
-                               rtol=1e-5)
+    np.testing.assert_allclose(conf, [0.0, 0.8 * (1 - math.exp(-400 / 4096 / 0.0008))], rtol=1e-5)
     assert np.all(np.diff(miss) < 0) and miss[-1] == pytest.approx(params.miss_floor)
     assert miss[0] == pytest.approx(1.0)
 
@@ -254,8 +280,9 @@ def _batched(camera):
     """jit(vmap(detect)) with the default parameters over frames, goals and both keys."""
 
     def one(labels, instances, depth, goal, colour, key, identity):
-        return detect(labels, instances, depth, TABLE, goal, colour, POSE, camera, key,
-                      identity_key=identity)
+        return detect(
+            labels, instances, depth, TABLE, goal, colour, POSE, camera, key, identity_key=identity
+        )
 
     return jax.jit(jax.vmap(one))
 
@@ -298,19 +325,39 @@ def test_calibration_goal_detected_10_to_20_m():
     n = 64
     rates = {}
     for i, name in enumerate(("car", "tent", "umbrella")):
-        frames = [_silhouette_frame(name, rng.uniform(10.0, 20.0), rng.uniform(0, 2 * math.pi),
-                                    math.radians(rng.uniform(15.0, 60.0))) for _ in range(n)]
+        frames = [
+            _silhouette_frame(
+                name,
+                rng.uniform(10.0, 20.0),
+                rng.uniform(0, 2 * math.pi),
+                math.radians(rng.uniform(15.0, 60.0)),
+            )
+            for _ in range(n)
+        ]
         labels, instances, depth = (np.stack(x) for x in zip(*frames, strict=True))
         keys = jax.random.split(jax.random.PRNGKey(100 + i), n)
         ids = jax.random.split(jax.random.PRNGKey(200 + i), n)
-        det = fn(labels, instances, depth, jnp.full(n, class_id(name)), jnp.full(n, RED), keys,
-                 ids)
+        det = fn(labels, instances, depth, jnp.full(n, class_id(name)), jnp.full(n, RED), keys, ids)
         rates[name] = float(np.mean(det.found))
         assert np.all(np.asarray(det.class_id)[np.asarray(det.found)] == class_id(name))
         # Without noise every one of these views passes all thresholds, with a margin.
-        want = [ref.detect(*f, TABLE, class_id(name), RED, np.asarray(POSE.position), 0.3, 0.0,
-                           CAM256, gd.DEFAULT_DETECTOR, LOOKALIKES, gd.silhouette_areas(),
-                           len(COLOURS)) for f in frames[:1]]
+        want = [
+            ref.detect(
+                *f,
+                TABLE,
+                class_id(name),
+                RED,
+                np.asarray(POSE.position),
+                0.3,
+                0.0,
+                CAM256,
+                gd.DEFAULT_DETECTOR,
+                LOOKALIKES,
+                gd.silhouette_areas(),
+                len(COLOURS),
+            )
+            for f in frames[:1]
+        ]
         assert all(w["found"] and w["confidence"] > 0.6 for w in want)
     # Misses (~1.1 % at these confidences) are what remains; 64 frames per category.
     assert min(rates.values()) >= 0.93, rates
@@ -360,9 +407,20 @@ def test_misses_more_often_for_small_far_goals():
     assert found_near.mean() > 0.97
     assert found_far.mean() < found_near.mean() - 0.1
     # Misses, not thresholds: the noise-free far car is accepted.
-    assert ref.detect(*far, TABLE, CAR, RED, np.asarray(POSE.position), 0.3, 0.0, CAM32,
-                      gd.DEFAULT_DETECTOR, LOOKALIKES, gd.silhouette_areas(),
-                      len(COLOURS))["found"]
+    assert ref.detect(
+        *far,
+        TABLE,
+        CAR,
+        RED,
+        np.asarray(POSE.position),
+        0.3,
+        0.0,
+        CAM32,
+        gd.DEFAULT_DETECTOR,
+        LOOKALIKES,
+        gd.silhouette_areas(),
+        len(COLOURS),
+    )["found"]
 
 
 def test_nothing_beyond_70_m():
@@ -394,8 +452,7 @@ def test_seed_determinism():
 def test_exact_params_ignore_keys():
     frame = _random_frame(np.random.default_rng(3), CAM)
     want = _np(candidates(*frame, TABLE, CAR, RED, POSE, CAM, None))
-    got = _np(candidates(*frame, TABLE, CAR, RED, POSE, CAM, KEY, DetectorParams.exact(),
-                         IDENTITY))
+    got = _np(candidates(*frame, TABLE, CAR, RED, POSE, CAM, KEY, DetectorParams.exact(), IDENTITY))
     for name in want:
         np.testing.assert_allclose(got[name], want[name], rtol=1e-6, err_msg=name)
 
@@ -423,8 +480,9 @@ def test_bad_depth_pixels_ignored():
     want = _compare(frame, CAR, RED, position, yaw, 0.0, CAM, DetectorParams())
     assert want["found"] and want["pixels"] == int((~bad[20:40, 20:40]).sum())
     frame[2][frame[0] == CAR] = np.nan  # every car pixel invalid: nothing, no NaN
-    got = _np(detect(*frame, TABLE, CAR, RED, make_pose(position, yaw), CAM, KEY,
-                     identity_key=IDENTITY))
+    got = _np(
+        detect(*frame, TABLE, CAR, RED, make_pose(position, yaw), CAM, KEY, identity_key=IDENTITY)
+    )
     assert not got["found"] and got["pixels"] == 0
     np.testing.assert_array_equal(got["point"], position.astype(np.float32))
 
@@ -432,8 +490,11 @@ def test_bad_depth_pixels_ignored():
 def test_non_finite_pose_finds_nothing_and_stays_finite():
     frame = _put(_blank(distance=15.0), CAR, 1, (20, 40), (20, 40), 15.0)
     for position, yaw in (([np.nan, 1.0, 2.0], 0.0), ([0.0, 1.0, 2.0], np.inf)):
-        got = _np(detect(*frame, TABLE, CAR, RED, make_pose(position, yaw), CAM, KEY,
-                         identity_key=IDENTITY))
+        got = _np(
+            detect(
+                *frame, TABLE, CAR, RED, make_pose(position, yaw), CAM, KEY, identity_key=IDENTITY
+            )
+        )
         assert not got["found"] and got["pixels"] == 0
         assert all(np.all(np.isfinite(v)) for v in got.values())
 
@@ -448,19 +509,41 @@ def test_vmap_and_jit_equal_a_loop():
     ids = jax.random.split(IDENTITY, 4)
     batched = _DETECT64(labels, instances, depth, goals, colours, keys, ids)
     for i in range(4):
-        single = detect(labels[i], instances[i], depth[i], TABLE, int(goals[i]),
-                        int(colours[i]), POSE, CAM, keys[i], identity_key=ids[i])
+        single = detect(
+            labels[i],
+            instances[i],
+            depth[i],
+            TABLE,
+            int(goals[i]),
+            int(colours[i]),
+            POSE,
+            CAM,
+            keys[i],
+            identity_key=ids[i],
+        )
         for name, value in single._asdict().items():
-            np.testing.assert_allclose(np.asarray(getattr(batched, name))[i], np.asarray(value),
-                                       rtol=1e-6, atol=1e-5, err_msg=name)
+            np.testing.assert_allclose(
+                np.asarray(getattr(batched, name))[i],
+                np.asarray(value),
+                rtol=1e-6,
+                atol=1e-5,
+                err_msg=name,
+            )
 
 
 def _args(**change):
     args = {
-        "labels": np.zeros((64, 64), np.uint8), "instances": np.zeros((64, 64), np.uint8),
-        "depth": np.ones((64, 64), np.float32), "colour_table": TABLE, "goal_class": CAR,
-        "goal_colour": RED, "pose": make_pose([0.0, 0.0, 0.0], 0.0), "camera": CAM,
-        "key": None, "params": DetectorParams(), "identity_key": None,
+        "labels": np.zeros((64, 64), np.uint8),
+        "instances": np.zeros((64, 64), np.uint8),
+        "depth": np.ones((64, 64), np.float32),
+        "colour_table": TABLE,
+        "goal_class": CAR,
+        "goal_colour": RED,
+        "pose": make_pose([0.0, 0.0, 0.0], 0.0),
+        "camera": CAM,
+        "key": None,
+        "params": DetectorParams(),
+        "identity_key": None,
     }
     args.update(change)
     return args
@@ -498,9 +581,17 @@ def test_bad_arguments_raise(change, match):
 
 @pytest.mark.parametrize(
     "kwargs",
-    [{"box_threshold": 1.5}, {"text_threshold": -0.1}, {"min_box_fraction": -0.1},
-     {"area_scale": 0.0}, {"max_range": math.inf}, {"max_range": -1.0}, {"max_candidates": 0},
-     {"box_noise": -0.1}, {"distractor_confusion_prob": 2.0}],
+    [
+        {"box_threshold": 1.5},
+        {"text_threshold": -0.1},
+        {"min_box_fraction": -0.1},
+        {"area_scale": 0.0},
+        {"max_range": math.inf},
+        {"max_range": -1.0},
+        {"max_candidates": 0},
+        {"box_noise": -0.1},
+        {"distractor_confusion_prob": 2.0},
+    ],
 )
 def test_bad_params_raise(kwargs):
     with pytest.raises(ValueError, match=next(iter(kwargs))):
@@ -508,6 +599,14 @@ def test_bad_params_raise(kwargs):
 
 
 def test_detection_fields():
-    assert Detection._fields == ("found", "confidence", "text_score", "box", "pixels", "point",
-                                 "class_id", "instance")
+    assert Detection._fields == (
+        "found",
+        "confidence",
+        "text_score",
+        "box",
+        "pixels",
+        "point",
+        "class_id",
+        "instance",
+    )
     assert dataclasses.is_dataclass(DetectorParams)

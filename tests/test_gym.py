@@ -101,7 +101,11 @@ def test_vector_reset_and_step_shapes_dtypes_and_spaces(vec):
     obs, infos = vec.reset(seed=0)
     assert obs in vec.observation_space and infos["_task"].all()
     assert {k: v.shape for k, v in obs.items()} == {
-        "attr": (N, 10, 20, 20), "expl": (N, 10, 20, 20), "obst": (N, 4, 8, 8), "state": (N, 6)}
+        "attr": (N, 10, 20, 20),
+        "expl": (N, 10, 20, 20),
+        "obst": (N, 4, 8, 8),
+        "state": (N, 6),
+    }
     assert all(v.dtype == np.float32 and v.flags.writeable for v in obs.values())
     obs, rewards, terms, truncs, infos = vec.step(np.full(N, LEFT))
     assert obs in vec.observation_space and "final_obs" not in infos
@@ -147,8 +151,10 @@ def test_seeded_reset_is_reproducible_and_matches_the_raw_env(vec, single):
     first, _ = vec.reset(seed=7)
     # the states of jax.vmap(env.reset)(split(PRNGKey(7), N)): reset passes split(key)[1] on,
     # and the episode splits it into the step key and the episode key
-    keys = [jax.random.split(jax.random.split(key)[1])[0]
-            for key in jax.random.split(jax.random.PRNGKey(7), N)]
+    keys = [
+        jax.random.split(jax.random.split(key)[1])[0]
+        for key in jax.random.split(jax.random.PRNGKey(7), N)
+    ]
     np.testing.assert_array_equal(np.asarray(vec.state.pipeline_state.key), np.stack(keys))
     step_1 = vec.step(np.array([0, LEFT, 4]))
     second, _ = vec.reset(seed=7)
@@ -189,7 +195,9 @@ def test_registration_and_factories(dataset, tiny_dir, tmp_path):
 def test_importing_the_package_registers_the_id():
     """`import apex_jax` is enough for `gymnasium.make("ApexAerialNav-v0", ...)`; the adapters
     load on the first make, not on the import."""
-    code = ("import sys, apex_jax, gymnasium; spec = gymnasium.spec('ApexAerialNav-v0'); "
-            "assert spec.entry_point == 'apex_jax.sim.gym:make_env'; "
-            "assert 'apex_jax.sim.gym' not in sys.modules")
+    code = (
+        "import sys, apex_jax, gymnasium; spec = gymnasium.spec('ApexAerialNav-v0'); "
+        "assert spec.entry_point == 'apex_jax.sim.gym:make_env'; "
+        "assert 'apex_jax.sim.gym' not in sys.modules"
+    )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

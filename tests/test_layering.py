@@ -118,12 +118,16 @@ def test_the_import_graph_has_no_cycle():
 
 
 def test_the_checker_sees_violations_and_cycles():
-    graph = {"apex_jax.core.maps": {"apex_jax.sim.env"}, "apex_jax.sim.env": {"apex_jax.core.maps"},
-             "apex_jax.ppo.ppo": {"apex_jax.sim.env"}, "apex_jax.sim.tasks.__main__": {
-                 "apex_jax.experiments.difficulty"}}
+    graph = {
+        "apex_jax.core.maps": {"apex_jax.sim.env"},
+        "apex_jax.sim.env": {"apex_jax.core.maps"},
+        "apex_jax.ppo.ppo": {"apex_jax.sim.env"},
+        "apex_jax.sim.tasks.__main__": {"apex_jax.experiments.difficulty"},
+    }
     assert violations(graph) == [
         "apex_jax.core.maps -> apex_jax.sim.env (upward: core -> sim)",
-        "apex_jax.ppo.ppo -> apex_jax.sim.env (ppo imports nothing else of the package)"]
+        "apex_jax.ppo.ppo -> apex_jax.sim.env (ppo imports nothing else of the package)",
+    ]
     assert cycles(graph) == [["apex_jax.core.maps", "apex_jax.sim.env"]]
 
 
@@ -143,8 +147,11 @@ def test_public_modules_declare_all():
         tree = ast.parse(path.read_text())
         declared, defined = None, set()
         for node in tree.body:
-            targets = node.targets if isinstance(node, ast.Assign) else (
-                [node.target] if isinstance(node, ast.AnnAssign) else [])
+            targets = (
+                node.targets
+                if isinstance(node, ast.Assign)
+                else ([node.target] if isinstance(node, ast.AnnAssign) else [])
+            )
             names = {n.id for t in targets for n in ast.walk(t) if isinstance(n, ast.Name)}
             if "__all__" in names:
                 declared = set(ast.literal_eval(node.value))
@@ -155,7 +162,9 @@ def test_public_modules_declare_all():
                 defined |= {(alias.asname or alias.name).split(".")[0] for alias in node.names}
         assert declared is not None, f"{path} has no __all__"
         assert declared <= defined, f"{path}: __all__ names {sorted(declared - defined)} undefined"
-        public = {node.name for node in tree.body if isinstance(node, ast.FunctionDef |
-                                                                 ast.ClassDef)
-                  and not node.name.startswith("_")}
+        public = {
+            node.name
+            for node in tree.body
+            if isinstance(node, ast.FunctionDef | ast.ClassDef) and not node.name.startswith("_")
+        }
         assert public <= declared, f"{path}: {sorted(public - declared)} missing from __all__"

@@ -35,10 +35,17 @@ def _record(**fields) -> EpisodeRecord:
     base = dict(
         success=np.array([True, False, False, True]),
         detected=np.array([True, False, True, True]),
-        final_point=np.array([[3.0, 4.0, 0.0], [0.0, 0.0, 12.0], [5.0, 12.0, 0.0],
-                              [7.0, 7.0, 7.0]]),
-        targets=np.array([[[0.0, 0.0, 0.0], NAN3], [[0.0, 0.0, 0.0], [0.0, 0.0, 20.0]],
-                          [INF3, [0.0, 0.0, 0.0]], [[7.0, 7.0, 7.0], NAN3]]),
+        final_point=np.array(
+            [[3.0, 4.0, 0.0], [0.0, 0.0, 12.0], [5.0, 12.0, 0.0], [7.0, 7.0, 7.0]]
+        ),
+        targets=np.array(
+            [
+                [[0.0, 0.0, 0.0], NAN3],
+                [[0.0, 0.0, 0.0], [0.0, 0.0, 20.0]],
+                [INF3, [0.0, 0.0, 0.0]],
+                [[7.0, 7.0, 7.0], NAN3],
+            ]
+        ),
         oracle=np.array([True, True, False, True]),
         path_length=np.array([45.0, 60.0, 25.0, 40.0]),
         geodesic=np.array([30.0, 50.0, 35.0, 40.0]),
@@ -65,9 +72,11 @@ def test_navigation_error_nearest_instance_ignores_padding():
 
 
 def test_spl_detour_and_guards():
-    got = spl(np.array([True, True, False, True, True, True]),
-              np.array([30.0, 40.0, 30.0, 0.0, 0.0, 50.0]),
-              np.array([45.0, 40.0, 30.0, 0.0, 5.0, 20.0]))
+    got = spl(
+        np.array([True, True, False, True, True, True]),
+        np.array([30.0, 40.0, 30.0, 0.0, 0.0, 50.0]),
+        np.array([45.0, 40.0, 30.0, 0.0, 5.0, 20.0]),
+    )
     # Detour 30 / 45; optimal path 1; failure 0; no distance at all 1; L_geo = 0 but moved 0;
     # a path shorter than the geodesic (impossible in the simulator) is capped at 1.
     np.testing.assert_allclose(got, [2.0 / 3.0, 1.0, 0.0, 1.0, 0.0, 1.0])
@@ -94,17 +103,24 @@ def _random_record(rng, n):
     targets[:, 0] = rng.uniform(-50, 50, (n, 3))  # at least one real instance
     detected = rng.random(n) < 0.5
     near = rng.random(n) < 0.5
-    final = np.where(near[:, None], targets[:, 0] + rng.uniform(-5, 5, (n, 3)),
-                     rng.uniform(-60, 60, (n, 3)))
+    final = np.where(
+        near[:, None], targets[:, 0] + rng.uniform(-5, 5, (n, 3)), rng.uniform(-60, 60, (n, 3))
+    )
     success = is_success(final, targets, detected)
     path = rng.uniform(0, 200, n)
     collided = rng.random(n) < 0.3
     return EpisodeRecord(
-        success=success, detected=detected, final_point=final, targets=targets,
-        oracle=success | (rng.random(n) < 0.3), path_length=path,
-        geodesic=rng.uniform(0, 150, n), collided=collided,
+        success=success,
+        detected=detected,
+        final_point=final,
+        targets=targets,
+        oracle=success | (rng.random(n) < 0.3),
+        path_length=path,
+        geodesic=rng.uniform(0, 150, n),
+        collided=collided,
         safe_distance=np.where(collided, path * rng.random(n), path),
-        steps=rng.integers(1, 200, n), latency_s=rng.uniform(0.01, 2.0, n),
+        steps=rng.integers(1, 200, n),
+        latency_s=rng.uniform(0.01, 2.0, n),
     )
 
 
@@ -112,8 +128,10 @@ def test_summarize_matches_episode_loop():
     rng = np.random.default_rng(0)
     record = _random_record(rng, 50)
     mask = rng.random(50) < 0.6
-    episodes = [dict(zip(EpisodeRecord._fields, [f[i].tolist() for f in record], strict=True))
-                for i in range(50)]
+    episodes = [
+        dict(zip(EpisodeRecord._fields, [f[i].tolist() for f in record], strict=True))
+        for i in range(50)
+    ]
     for selection in (None, mask):
         chosen = [e for e, keep in zip(episodes, mask, strict=True) if keep or selection is None]
         got, want = summarize(record, selection), ref.summarize(chosen)

@@ -54,11 +54,18 @@ def test_gae_matches_reference_loop():
     next_values[:-1] = np.where(done[:-1], next_values[:-1], values[1:])
     assert terminated.any() and truncated.any()
     gamma, lam = 0.9, 0.8
-    adv, ret = losses.gae(jnp.asarray(rewards, jnp.float32), jnp.asarray(values, jnp.float32),
-                          jnp.asarray(next_values, jnp.float32), jnp.asarray(terminated),
-                          jnp.asarray(truncated), gamma=gamma, lam=lam)
-    ref_adv, ref_ret = _gae_reference(rewards, values, next_values, terminated, truncated,
-                                      gamma, lam)
+    adv, ret = losses.gae(
+        jnp.asarray(rewards, jnp.float32),
+        jnp.asarray(values, jnp.float32),
+        jnp.asarray(next_values, jnp.float32),
+        jnp.asarray(terminated),
+        jnp.asarray(truncated),
+        gamma=gamma,
+        lam=lam,
+    )
+    ref_adv, ref_ret = _gae_reference(
+        rewards, values, next_values, terminated, truncated, gamma, lam
+    )
     assert adv.shape == ret.shape == (T, N) and adv.dtype == jnp.float32
     np.testing.assert_allclose(np.asarray(adv), ref_adv, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(np.asarray(ret), ref_ret, rtol=1e-5, atol=1e-5)
@@ -157,8 +164,9 @@ def test_ppo_loss_ratio_one():
     np.testing.assert_allclose(float(loss), 0.5 * vl, rtol=1e-5, atol=1e-6)
     # Unnormalised: policy_loss = -mean(A).
     _, m = losses.ppo_loss(old_log_probs=old_lp, normalize_advantages=False, **d)
-    np.testing.assert_allclose(float(m["policy_loss"]), -float(jnp.mean(d["advantages"])),
-                               rtol=1e-5)
+    np.testing.assert_allclose(
+        float(m["policy_loss"]), -float(jnp.mean(d["advantages"])), rtol=1e-5
+    )
 
 
 def test_ppo_loss_hand_example_clipping():
@@ -169,8 +177,17 @@ def test_ppo_loss_hand_example_clipping():
     old_lp = jnp.asarray(np.log(0.5) - np.log(ratios), jnp.float32)
     v = jnp.array([0.0, 1.0, 2.0, 3.0, 4.0])
     ret = jnp.array([1.0, 1.0, 1.0, 1.0, 1.0])
-    loss, m = losses.ppo_loss(logits, v, actions, old_lp, v, jnp.asarray(adv, jnp.float32),
-                              ret, normalize_advantages=False, entropy_coef=0.01)
+    loss, m = losses.ppo_loss(
+        logits,
+        v,
+        actions,
+        old_lp,
+        v,
+        jnp.asarray(adv, jnp.float32),
+        ret,
+        normalize_advantages=False,
+        entropy_coef=0.01,
+    )
     assert float(m["clip_fraction"]) == pytest.approx(2 / 5)
     # min(r A, clip(r) A): [1, 2.4 (clipped), -0.8 (clipped), -2.2, 2.55]
     pl = -np.mean([1.0, 2.4, -0.8, -2.2, 2.55])
@@ -182,24 +199,44 @@ def test_ppo_loss_hand_example_clipping():
     np.testing.assert_allclose(float(loss), pl + 0.5 * vl - 0.01 * np.log(2), rtol=1e-5)
     # Value clipping: V_clip = old + clip(V - old) = V here (V == old), so no change; move V.
     v_new = v + 1.0
-    _, mc = losses.ppo_loss(logits, v_new, actions, old_lp, v, jnp.asarray(adv, jnp.float32),
-                            ret, normalize_advantages=False, clip_value=True)
+    _, mc = losses.ppo_loss(
+        logits,
+        v_new,
+        actions,
+        old_lp,
+        v,
+        jnp.asarray(adv, jnp.float32),
+        ret,
+        normalize_advantages=False,
+        clip_value=True,
+    )
     vc = np.asarray(v) + 0.2
     ref = np.mean(np.maximum((1.0 - np.asarray(v_new)) ** 2, (1.0 - vc) ** 2))
     np.testing.assert_allclose(float(mc["value_loss"]), ref, rtol=1e-5)
 
 
-TINY = policy.PolicyConfig(attr_shape=(2, 8, 8), expl_shape=(2, 8, 8), obst_shape=(2, 4, 4),
-                           map_channels=(4, 4, 4), map_features=8, obst_channels=(4, 4),
-                           obst_features=8, hidden=(8, 8))
+TINY = policy.PolicyConfig(
+    attr_shape=(2, 8, 8),
+    expl_shape=(2, 8, 8),
+    obst_shape=(2, 4, 4),
+    map_channels=(4, 4, 4),
+    map_features=8,
+    obst_channels=(4, 4),
+    obst_features=8,
+    hidden=(8, 8),
+)
 
 
 def test_ppo_loss_gradient_finite_through_policy():
     rng = np.random.default_rng(4)
     b = 8
     params = policy.init_policy(jax.random.PRNGKey(0), TINY)
-    obs = {"attr": rng.random((b, *TINY.attr_shape)), "expl": rng.random((b, *TINY.expl_shape)),
-           "obst": rng.random((b, *TINY.obst_shape)), "state": rng.normal(size=(b, 6))}
+    obs = {
+        "attr": rng.random((b, *TINY.attr_shape)),
+        "expl": rng.random((b, *TINY.expl_shape)),
+        "obst": rng.random((b, *TINY.obst_shape)),
+        "state": rng.normal(size=(b, 6)),
+    }
     obs = {k: jnp.asarray(x, jnp.float32) for k, x in obs.items()}
     actions = jnp.asarray(rng.integers(0, 6, size=b))
     old_lp = jnp.asarray(np.log(1 / 6) + rng.normal(size=b) * 0.3, jnp.float32)
@@ -209,8 +246,17 @@ def test_ppo_loss_gradient_finite_through_policy():
 
     def loss_fn(p, clip_value):
         logits, value = policy.apply_policy(p, obs, TINY)
-        return losses.ppo_loss(logits, value, actions, old_lp, old_v, adv, ret,
-                               entropy_coef=0.01, clip_value=clip_value)
+        return losses.ppo_loss(
+            logits,
+            value,
+            actions,
+            old_lp,
+            old_v,
+            adv,
+            ret,
+            entropy_coef=0.01,
+            clip_value=clip_value,
+        )
 
     grad_fn = jax.jit(jax.grad(loss_fn, has_aux=True), static_argnums=1)
     for clip_value in (False, True):

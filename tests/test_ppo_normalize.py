@@ -9,8 +9,13 @@ from apex_jax.ppo import normalize
 
 def test_running_stats_match_numpy_over_streamed_batches():
     rng = np.random.default_rng(0)
-    batches = [{"a": rng.normal(3.0, 2.0, (n, 4)).astype(np.float32),
-                "b": rng.uniform(-1, 5, (n, 2, 3)).astype(np.float32)} for n in (5, 17, 1, 40)]
+    batches = [
+        {
+            "a": rng.normal(3.0, 2.0, (n, 4)).astype(np.float32),
+            "b": rng.uniform(-1, 5, (n, 2, 3)).astype(np.float32),
+        }
+        for n in (5, 17, 1, 40)
+    ]
     stats = normalize.stats_init({"a": np.zeros(4), "b": np.zeros((2, 3))})
     for batch in batches:
         stats = normalize.stats_update(stats, batch)
@@ -43,6 +48,7 @@ def test_reward_scaling_divides_by_the_std_of_the_discounted_return():
         ret = ret * gamma + rewards[t]
         seen.extend(ret.tolist())
         var = np.var(seen) * len(seen) / (len(seen) + 1e-4)  # the epsilon prior sample
-        np.testing.assert_allclose(scaled, np.clip(rewards[t] / np.sqrt(var + 1e-8), -10, 10),
-                                   rtol=2e-3, atol=1e-4)
+        np.testing.assert_allclose(
+            scaled, np.clip(rewards[t] / np.sqrt(var + 1e-8), -10, 10), rtol=2e-3, atol=1e-4
+        )
         ret = ret * (1 - dones[t])

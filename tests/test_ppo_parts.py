@@ -40,8 +40,9 @@ def test_dense_shapes_and_values():
     x = np.random.default_rng(1).normal(size=(2, 7, 5)).astype(np.float32)
     y = jax.jit(nn.dense)(p, x)
     assert y.shape == (2, 7, 3)
-    np.testing.assert_allclose(y, np.asarray(x) @ np.asarray(p["w"]) + np.arange(3.0),
-                               rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(
+        y, np.asarray(x) @ np.asarray(p["w"]) + np.arange(3.0), rtol=1e-5, atol=1e-5
+    )
 
 
 def _conv_reference(x, w, b, stride):
@@ -72,18 +73,26 @@ def _conv_reference(x, w, b, stride):
 @pytest.mark.parametrize("stride,size", [(1, 5), (2, 5), (2, 6)])
 def test_conv_matches_numpy_loop(stride, size, impl):
     rng = np.random.default_rng(stride * 10 + size)
-    p = {"w": rng.normal(size=(3, 3, 2, 3)).astype(np.float32),
-         "b": rng.normal(size=3).astype(np.float32)}
+    p = {
+        "w": rng.normal(size=(3, 3, 2, 3)).astype(np.float32),
+        "b": rng.normal(size=3).astype(np.float32),
+    }
     x = rng.normal(size=(2, 2, size, size)).astype(np.float32)
-    y = jax.jit(nn.conv, static_argnames=("stride", "padding", "impl"))(p, x, stride=stride,
-                                                                         impl=impl)
-    ref = _conv_reference(np.asarray(x, np.float64), np.asarray(p["w"], np.float64),
-                          np.asarray(p["b"], np.float64), stride)
+    y = jax.jit(nn.conv, static_argnames=("stride", "padding", "impl"))(
+        p, x, stride=stride, impl=impl
+    )
+    ref = _conv_reference(
+        np.asarray(x, np.float64),
+        np.asarray(p["w"], np.float64),
+        np.asarray(p["b"], np.float64),
+        stride,
+    )
     assert y.shape == ref.shape == (2, 3, math.ceil(size / stride), math.ceil(size / stride))
     np.testing.assert_allclose(y, ref, rtol=1e-4, atol=1e-4)
     # unbatched input gives the same result without the batch axis
-    np.testing.assert_allclose(nn.conv(p, x[1], stride=stride, impl=impl), y[1], rtol=1e-5,
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        nn.conv(p, x[1], stride=stride, impl=impl), y[1], rtol=1e-5, atol=1e-5
+    )
     valid = [nn.conv(p, x, stride=stride, padding="VALID", impl=i) for i in ("xla", "im2col")]
     np.testing.assert_allclose(valid[0], valid[1], rtol=1e-5, atol=1e-5)
 
@@ -95,7 +104,11 @@ def test_conv_shapes():
     assert jax.eval_shape(nn.conv, p, x).shape == (4, 32, 20, 20)
     assert jax.eval_shape(lambda p, x: nn.conv(p, x, stride=2), p, x).shape == (4, 32, 10, 10)
     assert jax.eval_shape(lambda p, x: nn.conv(p, x, padding="VALID"), p, x).shape == (
-        4, 32, 18, 18)
+        4,
+        32,
+        18,
+        18,
+    )
     assert nn.conv_out_size(20, 3, 1, "VALID") == 18 and nn.conv_out_size(5, 3, 2) == 3
     with pytest.raises(ValueError, match="conv expects"):
         nn.conv(p, jax.ShapeDtypeStruct((10, 20), jnp.float32))
@@ -192,8 +205,7 @@ def test_clip_by_global_norm():
     clip = jax.jit(adam.clip_by_global_norm)
     same, norm = clip(grads, 20.0)  # below the threshold: unchanged
     assert float(norm) == pytest.approx(norm_by_hand)
-    for x, y in zip(jax.tree_util.tree_leaves(same), jax.tree_util.tree_leaves(grads),
-                    strict=True):
+    for x, y in zip(jax.tree_util.tree_leaves(same), jax.tree_util.tree_leaves(grads), strict=True):
         np.testing.assert_allclose(x, y)
     clipped, norm = clip(grads, 6.5)  # above: scaled by 6.5 / 13 = 0.5
     assert float(norm) == pytest.approx(13.0)
@@ -216,10 +228,15 @@ CONFIG = policy.PolicyConfig()
 
 def _random_obs(seed, batch):
     rng = np.random.default_rng(seed)
-    shapes = {"attr": CONFIG.attr_shape, "expl": CONFIG.expl_shape, "obst": CONFIG.obst_shape,
-              "state": (CONFIG.state_size,)}
-    return {name: rng.uniform(size=(batch, *shape)).astype(np.float32)
-            for name, shape in shapes.items()}
+    shapes = {
+        "attr": CONFIG.attr_shape,
+        "expl": CONFIG.expl_shape,
+        "obst": CONFIG.obst_shape,
+        "state": (CONFIG.state_size,),
+    }
+    return {
+        name: rng.uniform(size=(batch, *shape)).astype(np.float32) for name, shape in shapes.items()
+    }
 
 
 apply_jit = jax.jit(policy.apply_policy, static_argnames="config")
@@ -235,7 +252,10 @@ def test_policy_structure(params):
     assert params["attr"]["dense"]["w"].shape == (64 * 5 * 5, 128)
     assert params["obst"]["dense"]["w"].shape == (64 * 4 * 4, 64)
     assert [c["w"].shape for c in params["attr"]["convs"]] == [
-        (3, 3, 10, 32), (3, 3, 32, 64), (3, 3, 64, 64)]
+        (3, 3, 10, 32),
+        (3, 3, 32, 64),
+        (3, 3, 64, 64),
+    ]
     assert [c["w"].shape for c in params["obst"]["convs"]] == [(3, 3, 4, 32), (3, 3, 32, 64)]
     assert CONFIG.feature_size == 326
     assert [layer["w"].shape for layer in params["actor"]] == [(326, 64), (64, 64), (64, 6)]
@@ -267,7 +287,11 @@ def test_encoders_see_only_their_own_map(params):
     enc = encode_jit
     base = enc(params, obs, CONFIG)
     assert {k: v.shape for k, v in base.items()} == {
-        "attr": (3, 128), "expl": (3, 128), "obst": (3, 64), "state": (3, 6)}
+        "attr": (3, 128),
+        "expl": (3, 128),
+        "obst": (3, 64),
+        "state": (3, 6),
+    }
     for name in ("attr", "expl", "obst", "state"):
         noise = np.random.default_rng(3).normal(size=obs[name].shape).astype(np.float32)
         perturbed = dict(obs, **{name: obs[name] + noise})
@@ -276,8 +300,9 @@ def test_encoders_see_only_their_own_map(params):
             if block == name:
                 assert not np.allclose(feats[block], base[block]), f"{name} had no effect"
             else:
-                np.testing.assert_array_equal(feats[block], base[block],
-                                              err_msg=f"perturbing {name} changed {block}")
+                np.testing.assert_array_equal(
+                    feats[block], base[block], err_msg=f"perturbing {name} changed {block}"
+                )
 
 
 def test_policy_rejects_bad_obs(params):
@@ -308,8 +333,9 @@ def test_config_defaults_match_env_crops():
     from apex_jax.core.maps import CropSpec
 
     spec = CropSpec()
-    assert CONFIG.attr_shape == CONFIG.expl_shape == (
-        spec.attr_levels, spec.attr_side, spec.attr_side)
+    assert (
+        CONFIG.attr_shape == CONFIG.expl_shape == (spec.attr_levels, spec.attr_side, spec.attr_side)
+    )
     assert CONFIG.obst_shape == (spec.obst_levels, spec.obst_side, spec.obst_side)
     assert CONFIG.state_size == 6 and CONFIG.num_actions == 6
     hash(CONFIG)  # usable as a static jit argument

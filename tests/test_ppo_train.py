@@ -31,8 +31,14 @@ class Corridor:
         zero = jnp.zeros(())
         start = jnp.zeros((), jnp.int32)
         obs = self._obs(start, zero)
-        return State(pipeline_state=(start, zero), obs=obs, reward=zero, done=zero, metrics={},
-                     info={"truncation": zero, "final_obs": obs})
+        return State(
+            pipeline_state=(start, zero),
+            obs=obs,
+            reward=zero,
+            done=zero,
+            metrics={},
+            info={"truncation": zero, "final_obs": obs},
+        )
 
     def step(self, state, action):
         position, steps = state.pipeline_state
@@ -45,15 +51,23 @@ class Corridor:
         final_obs = self._obs(position, steps)
         position = jnp.where(done, 0, position)
         steps = jnp.where(done, 0.0, steps)
-        return State(pipeline_state=(position, steps), obs=self._obs(position, steps),
-                     reward=reward, done=done.astype(jnp.float32), metrics={},
-                     info={"truncation": truncated.astype(jnp.float32), "final_obs": final_obs})
+        return State(
+            pipeline_state=(position, steps),
+            obs=self._obs(position, steps),
+            reward=reward,
+            done=done.astype(jnp.float32),
+            metrics={},
+            info={"truncation": truncated.astype(jnp.float32), "final_obs": final_obs},
+        )
 
 
 def init_mlp(key):
     k1, k2, k3 = jax.random.split(key, 3)
-    return {"hidden": nn.dense_init(k1, LENGTH + 1, 32), "pi": nn.dense_init(k2, 32, 2, 0.01),
-            "v": nn.dense_init(k3, 32, 1, 1.0)}
+    return {
+        "hidden": nn.dense_init(k1, LENGTH + 1, 32),
+        "pi": nn.dense_init(k2, 32, 2, 0.01),
+        "v": nn.dense_init(k3, 32, 1, 1.0),
+    }
 
 
 def apply_mlp(params, obs):
@@ -62,8 +76,15 @@ def apply_mlp(params, obs):
 
 
 def test_ppo_solves_the_corridor():
-    config = PPOConfig(num_envs=16, num_steps=32, num_updates=30, num_epochs=4,
-                       num_minibatches=4, lr=3e-3, entropy_coef=0.01)
+    config = PPOConfig(
+        num_envs=16,
+        num_steps=32,
+        num_updates=30,
+        num_epochs=4,
+        num_minibatches=4,
+        lr=3e-3,
+        entropy_coef=0.01,
+    )
     train = make_train(config, Corridor(), init_mlp, apply_mlp).train
     start = time.perf_counter()
     state, metrics = jax.jit(train)(jax.random.PRNGKey(0))
@@ -86,9 +107,10 @@ def test_truncated_values_match_a_loop_over_envs(num_truncated):
     truncated = np.zeros(num_envs, np.float32)
     truncated[rng.permutation(num_envs)[:num_truncated]] = 1.0
     values = jax.jit(truncated_values, static_argnums=(0, 4))(
-        apply_mlp, params, jnp.asarray(final_obs), jnp.asarray(truncated), capacity)
+        apply_mlp, params, jnp.asarray(final_obs), jnp.asarray(truncated), capacity
+    )
     expected = np.zeros(num_envs, np.float32)
     for env in range(num_envs):
         if truncated[env]:
-            expected[env] = float(apply_mlp(params, jnp.asarray(final_obs[env:env + 1]))[1][0])
+            expected[env] = float(apply_mlp(params, jnp.asarray(final_obs[env : env + 1]))[1][0])
     np.testing.assert_allclose(np.asarray(values), expected, rtol=1e-5, atol=1e-6)

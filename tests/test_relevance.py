@@ -73,10 +73,21 @@ def test_matrix():
     assert rel.relevance_matrix()[0, 0] == 1.0
 
 
-def _perceive(labels=LABELS, instances=INSTANCES, depth=DEPTH, table=TABLE, goal=TENT,
-              colour=RED, key=None, k=8, params=rel.DEFAULT_PERCEPTION, identity=None):
-    masks, scores = rel.perceive(labels, instances, depth, table, goal, colour, key, k, params,
-                                 identity)
+def _perceive(
+    labels=LABELS,
+    instances=INSTANCES,
+    depth=DEPTH,
+    table=TABLE,
+    goal=TENT,
+    colour=RED,
+    key=None,
+    k=8,
+    params=rel.DEFAULT_PERCEPTION,
+    identity=None,
+):
+    masks, scores = rel.perceive(
+        labels, instances, depth, table, goal, colour, key, k, params, identity
+    )
     return np.asarray(masks), np.asarray(scores)
 
 
@@ -138,16 +149,26 @@ def _random_frame(rng, h=6, w=7):
 
 
 @settings(max_examples=20)
-@given(seed=st.integers(0, 2**31 - 1), k=st.sampled_from([1, 8, 12]),
-       goal=st.sampled_from([class_id(t) for t in TARGETS] + [0, 40]),
-       colour=st.integers(0, len(COLOURS)))
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    k=st.sampled_from([1, 8, 12]),
+    goal=st.sampled_from([class_id(t) for t in TARGETS] + [0, 40]),
+    colour=st.integers(0, len(COLOURS)),
+)
 def test_noise_free_matches_reference(seed, k, goal, colour):
     labels, instances, table = _random_frame(np.random.default_rng(seed), 4, 6)
     masks, scores = _perceive(labels, instances, DEPTH, table, goal, colour, k=k)
-    want_masks, want_scores, _ = ref.perceive(labels, instances, table, goal, colour, k,
-                                              rel.relevance_matrix(),
-                                              rel.DEFAULT_PERCEPTION.distractor_score,
-                                              len(COLOURS))
+    want_masks, want_scores, _ = ref.perceive(
+        labels,
+        instances,
+        table,
+        goal,
+        colour,
+        k,
+        rel.relevance_matrix(),
+        rel.DEFAULT_PERCEPTION.distractor_score,
+        len(COLOURS),
+    )
     np.testing.assert_array_equal(masks, want_masks)
     np.testing.assert_allclose(scores, want_scores, rtol=1e-6)
 
@@ -156,8 +177,13 @@ def test_noise_free_matches_reference(seed, k, goal, colour):
 
 N_KEYS = 4000
 # Noisy scores, exact masks: captions are told apart by probing one of their pixels.
-SCORES_ONLY = dataclasses.replace(rel.DEFAULT_PERCEPTION, mask_size_max=0.0, mask_far_max=0.0,
-                                  boundary_drop=0.0, boundary_bleed=0.0)
+SCORES_ONLY = dataclasses.replace(
+    rel.DEFAULT_PERCEPTION,
+    mask_size_max=0.0,
+    mask_far_max=0.0,
+    boundary_drop=0.0,
+    boundary_bleed=0.0,
+)
 _IDS = jax.random.split(jax.random.PRNGKey(11), N_KEYS)
 _FRAMES = jax.random.split(jax.random.PRNGKey(12), N_KEYS)
 
@@ -167,8 +193,9 @@ def _scores_over_keys(keys, identities):
     """Scores by caption (red tent, blue tent, tree, road) for each (key, identity) pair."""
 
     def one(key, identity):
-        masks, scores = rel.perceive(LABELS, INSTANCES, DEPTH, TABLE, TENT, RED, key, 8,
-                                     SCORES_ONLY, identity)
+        masks, scores = rel.perceive(
+            LABELS, INSTANCES, DEPTH, TABLE, TENT, RED, key, 8, SCORES_ONLY, identity
+        )
         probes = jnp.array([[1, 1], [0, 5], [0, 0], [2, 0]])
         hit = masks[:, probes[:, 0], probes[:, 1]]  # [K, 4]
         return jnp.sum(jnp.where(hit, scores[:, None], 0.0), axis=0)
@@ -210,7 +237,8 @@ def test_distractor_usually_below_goal_sometimes_as_high():
         return 0.5 * math.erfc((x - mean) / (sigma * math.sqrt(2.0)))
 
     expected = p_confused * above(params.goal_mean) + (1 - p_confused) * above(
-        params.distractor_score)
+        params.distractor_score
+    )
     rate = np.mean(distractor > 0.8)
     assert abs(rate - expected) < 0.02, (rate, expected)
     assert np.mean(distractor < goal) > 0.75
@@ -266,8 +294,7 @@ def _objects_frame(small_depth):
 
 
 # No spurious scores: the car caption (~0.9) is always listed first, above grass (0.1).
-MASKS_ONLY = dataclasses.replace(rel.DEFAULT_PERCEPTION, spurious_prob=0.0,
-                                 spurious_frame_prob=0.0)
+MASKS_ONLY = dataclasses.replace(rel.DEFAULT_PERCEPTION, spurious_prob=0.0, spurious_frame_prob=0.0)
 
 
 @jax.jit
@@ -275,8 +302,9 @@ def _car_masks(labels, instances, depth, keys):
     table = jnp.zeros((C, 256), jnp.uint8)
 
     def one(key):
-        masks, _ = rel.perceive(labels, instances, depth, table, CAR, 0, key, 4, MASKS_ONLY,
-                                IDENTITY)
+        masks, _ = rel.perceive(
+            labels, instances, depth, table, CAR, 0, key, 4, MASKS_ONLY, IDENTITY
+        )
         return masks[0]
 
     return jax.vmap(one)(keys)
@@ -339,15 +367,24 @@ def test_jit_and_vmap_equal_per_frame_calls():
     def one(lab, ins, dep, tab, goal, colour, key, identity):
         return rel.perceive(lab, ins, dep, tab, goal, colour, key, 8, identity_key=identity)
 
-    masks, scores = jax.jit(jax.vmap(one))(labels, instances, depth, tables, goals, colours,
-                                           keys, ids)
+    masks, scores = jax.jit(jax.vmap(one))(
+        labels, instances, depth, tables, goals, colours, keys, ids
+    )
     assert masks.shape == (5, 8, 4, 6) and scores.shape == (5, 8)
     # Noisy masks (boundary bleed included) never cover air; scores stay in [0.1, 1].
     assert not np.asarray(masks).transpose(1, 0, 2, 3)[:, labels == 0].any()
     assert np.all((np.asarray(scores) >= 0.1) & (np.asarray(scores) <= 1.0))
     for b in range(5):
-        m, s = one(labels[b], instances[b], depth[b], tables[b], int(goals[b]), int(colours[b]),
-                   keys[b], ids[b])
+        m, s = one(
+            labels[b],
+            instances[b],
+            depth[b],
+            tables[b],
+            int(goals[b]),
+            int(colours[b]),
+            keys[b],
+            ids[b],
+        )
         np.testing.assert_array_equal(masks[b], m)
         np.testing.assert_allclose(scores[b], s, rtol=1e-6)
 
@@ -375,21 +412,45 @@ def test_jit_and_vmap_equal_per_frame_calls():
     ],
 )
 def test_bad_arguments_raise(change, match):
-    args = {"labels": LABELS, "instances": INSTANCES, "depth": DEPTH, "table": TABLE,
-            "goal": TENT, "colour": RED, "key": None, "k": 3,
-            "params": rel.DEFAULT_PERCEPTION, "identity": None}
+    args = {
+        "labels": LABELS,
+        "instances": INSTANCES,
+        "depth": DEPTH,
+        "table": TABLE,
+        "goal": TENT,
+        "colour": RED,
+        "key": None,
+        "k": 3,
+        "params": rel.DEFAULT_PERCEPTION,
+        "identity": None,
+    }
     args.update(change)
     with pytest.raises(ValueError, match=match):
-        rel.perceive(args["labels"], args["instances"], args["depth"], args["table"],
-                     args["goal"], args["colour"], args["key"], args["k"], args["params"],
-                     args["identity"])
+        rel.perceive(
+            args["labels"],
+            args["instances"],
+            args["depth"],
+            args["table"],
+            args["goal"],
+            args["colour"],
+            args["key"],
+            args["k"],
+            args["params"],
+            args["identity"],
+        )
 
 
 @pytest.mark.parametrize(
     "kwargs",
-    [{"goal_mean": 1.5}, {"spurious_prob": -0.1}, {"frame_std": -1.0},
-     {"identity_std": float("nan")}, {"mask_half_fraction": 0.0}, {"mask_far_end": 500.0},
-     {"boundary_bleed": 2.0}],
+    [
+        {"goal_mean": 1.5},
+        {"spurious_prob": -0.1},
+        {"frame_std": -1.0},
+        {"identity_std": float("nan")},
+        {"mask_half_fraction": 0.0},
+        {"mask_far_end": 500.0},
+        {"boundary_bleed": 2.0},
+    ],
 )
 def test_bad_params_raise(kwargs):
     with pytest.raises(ValueError, match=next(iter(kwargs))):

@@ -130,11 +130,21 @@ def test_instance_image_is_the_hit_voxels_instance(params):
     checked = 0
     for i in range(4):
         pose = _random_pose(rng, GRID, outside=i == 3)
-        depth, label, instance = map(np.asarray, render(labels, accel, make_pose(*pose), CAM,
-                                                        GRID, params, instances))
+        depth, label, instance = map(
+            np.asarray, render(labels, accel, make_pose(*pose), CAM, GRID, params, instances)
+        )
         assert instance.dtype == np.uint8
-        rd, rl, amb, ri = ref.render(labels, *pose, CAM.width, CAM.height, CAM.fov_deg,
-                                     CAM.max_depth, GRID.voxel_size, GRID.origin, instances)
+        rd, rl, amb, ri = ref.render(
+            labels,
+            *pose,
+            CAM.width,
+            CAM.height,
+            CAM.fov_deg,
+            CAM.max_depth,
+            GRID.voxel_size,
+            GRID.origin,
+            instances,
+        )
         sure = ~amb
         assert (instance[sure] == ri[sure]).all()
         assert (instance[label == 0] == 0).all()
@@ -143,17 +153,28 @@ def test_instance_image_is_the_hit_voxels_instance(params):
     stack = jnp.stack([jnp.asarray(labels), jnp.zeros_like(jnp.asarray(labels))])
     stack_accel = jnp.asarray(np.stack([accel, build_accel(np.zeros_like(labels))]))
     stack_inst = jnp.stack([jnp.asarray(instances), jnp.asarray(instances)])
-    poses = make_pose(jnp.asarray([[3.0, 5.0, 8.0], [3.0, 5.0, 8.0]]), jnp.asarray([0.3, 0.3]),
-                      -0.2)
-    _, _, batch_inst = render_batch(stack, stack_accel, jnp.asarray([0, 1], jnp.int32), poses,
-                                    CAM, GRID, params, stack_inst)
-    _, _, one = render(labels, accel, make_pose([3.0, 5.0, 8.0], 0.3, -0.2), CAM, GRID, params,
-                       instances)
+    poses = make_pose(
+        jnp.asarray([[3.0, 5.0, 8.0], [3.0, 5.0, 8.0]]), jnp.asarray([0.3, 0.3]), -0.2
+    )
+    _, _, batch_inst = render_batch(
+        stack, stack_accel, jnp.asarray([0, 1], jnp.int32), poses, CAM, GRID, params, stack_inst
+    )
+    _, _, one = render(
+        labels, accel, make_pose([3.0, 5.0, 8.0], 0.3, -0.2), CAM, GRID, params, instances
+    )
     np.testing.assert_array_equal(np.asarray(batch_inst[0]), np.asarray(one))
     assert not np.asarray(batch_inst[1]).any()  # the empty scene hits nothing
     with pytest.raises(ValueError, match="scene_instances"):
-        render_indexed(stack, stack_accel, jnp.int32(0), make_pose([3.0, 5.0, 8.0], 0.0), CAM,
-                       GRID, params, stack_inst[:1])
+        render_indexed(
+            stack,
+            stack_accel,
+            jnp.int32(0),
+            make_pose([3.0, 5.0, 8.0], 0.0),
+            CAM,
+            GRID,
+            params,
+            stack_inst[:1],
+        )
 
 
 def test_wall_face_planar_depth():

@@ -46,7 +46,7 @@ def class_within(scene: scenes.Scene, centre, name: str, radius: float) -> bool:
     c = np.asarray(centre, np.float64)
     lo = np.clip(np.floor((c - radius) / s).astype(int), 0, scene.labels.shape)
     hi = np.clip(np.floor((c + radius) / s).astype(int) + 1, 0, scene.labels.shape)
-    sub = scene.labels[lo[0]: hi[0], lo[1]: hi[1], lo[2]: hi[2]]
+    sub = scene.labels[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
     ax = [(np.arange(a, b) + 0.5) * s - x for a, b, x in zip(lo, hi, c, strict=True)]
     d2 = ax[0][:, None, None] ** 2 + ax[1][None, :, None] ** 2 + ax[2][None, None] ** 2
     return bool(np.any(sub[d2 <= radius * radius] == class_id(name)))
@@ -142,7 +142,7 @@ def test_layout_and_objects(style):
     # the ground layers are ground everywhere; ground classes never float above them
     assert np.isin(lab[:, :, :g], ground_ids).all()
     assert not np.isin(lab[:, :, g:], ground_ids).any()
-    assert (lab[:, :, :g] == lab[:, :, g - 1: g]).all()  # the surface class repeats downwards
+    assert (lab[:, :, :g] == lab[:, :, g - 1 : g]).all()  # the surface class repeats downwards
     assert (lab[:, :, -1] == 0).all()  # nothing reaches the top of the grid
     lo, hi = np.zeros(3), np.array(spec.extent)
     for name, centres in scene.objects.items():
@@ -181,7 +181,7 @@ def test_instance_grid_and_colours(style):
             common, rare = scenes.COLOUR_PALETTES[name]
             for colour in rare:
                 assert np.sum(colours == scenes.COLOURS.index(colour)) <= 1
-            np.testing.assert_array_equal(table[class_id(name), 1: 1 + len(centres)], colours)
+            np.testing.assert_array_equal(table[class_id(name), 1 : 1 + len(centres)], colours)
         assert table[class_id(name), 0] == 0
     again = build_scene(5, style, SMALL)
     for name in scene.colours:

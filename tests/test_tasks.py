@@ -30,8 +30,13 @@ SCENES = TRAIN_SCENES + UNSEEN_SCENES
 
 @pytest.fixture(scope="module")
 def dataset():
-    return small_dataset(seed=0, train_scenes=TRAIN_SCENES, train_tasks=TRAIN_TASKS,
-                         unseen_scenes=UNSEEN_SCENES, eval_tasks=EVAL_TASKS)
+    return small_dataset(
+        seed=0,
+        train_scenes=TRAIN_SCENES,
+        train_tasks=TRAIN_TASKS,
+        unseen_scenes=UNSEEN_SCENES,
+        eval_tasks=EVAL_TASKS,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -99,20 +104,31 @@ def test_goal_never_visible_in_a_first_frame(dataset):
     camera = dataset.config.view_camera
     accel = render.build_accel(dataset.labels)
     for split, b in splits(dataset):
-        env = AerialObjectNav(dataset, split, EnvConfig(camera=camera, expose_frame=True),
-                              allow_empty_attraction=True)
-        states = jax.jit(jax.vmap(env.reset_to))(np.arange(b.num_tasks, dtype=np.int32),
-                                                 jax.random.split(jax.random.PRNGKey(0),
-                                                                  b.num_tasks))
-        goal_pixels = ((np.asarray(states.info["labels"]) == b.target[:, None, None])
-                       & (np.asarray(states.info["instances"]) == b.instance[:, None, None]))
+        env = AerialObjectNav(
+            dataset, split, EnvConfig(camera=camera, expose_frame=True), allow_empty_attraction=True
+        )
+        states = jax.jit(jax.vmap(env.reset_to))(
+            np.arange(b.num_tasks, dtype=np.int32),
+            jax.random.split(jax.random.PRNGKey(0), b.num_tasks),
+        )
+        goal_pixels = (np.asarray(states.info["labels"]) == b.target[:, None, None]) & (
+            np.asarray(states.info["instances"]) == b.instance[:, None, None]
+        )
         assert not goal_pixels.any(), split
         for i in range(b.num_tasks):
             yaws = float(b.yaw[i]) + np.arange(4) * math.pi / 2
             pixels = visibility.instance_pixels(
-                dataset.labels, accel, dataset.instances, int(b.scene[i]),
-                np.tile(b.start[i], (4, 1)), yaws, int(b.target[i]), int(b.instance[i]),
-                camera, scenes.grid(SPEC))
+                dataset.labels,
+                accel,
+                dataset.instances,
+                int(b.scene[i]),
+                np.tile(b.start[i], (4, 1)),
+                yaws,
+                int(b.target[i]),
+                int(b.instance[i]),
+                camera,
+                scenes.grid(SPEC),
+            )
             assert not np.any(np.asarray(pixels)), (split, i)
 
 
@@ -123,13 +139,17 @@ def test_routes_fly_clear_and_end_seeing_the_goal(dataset):
     cfg = dataset.config
     camera = cfg.view_camera
     for split, b in splits(dataset):
-        env = AerialObjectNav(dataset, split, EnvConfig(camera=camera, expose_frame=True,
-                                                        success_ends_episode=False),
-                              allow_empty_attraction=True)
+        env = AerialObjectNav(
+            dataset,
+            split,
+            EnvConfig(camera=camera, expose_frame=True, success_ends_episode=False),
+            allow_empty_attraction=True,
+        )
         step = jax.jit(jax.vmap(env.step))
-        state = jax.jit(jax.vmap(env.reset_to))(np.arange(b.num_tasks, dtype=np.int32),
-                                                jax.random.split(jax.random.PRNGKey(1),
-                                                                 b.num_tasks))
+        state = jax.jit(jax.vmap(env.reset_to))(
+            np.arange(b.num_tasks, dtype=np.int32),
+            jax.random.split(jax.random.PRNGKey(1), b.num_tasks),
+        )
         done = np.zeros(b.num_tasks, bool)
         for t in range(int(b.route_length.max())):
             going = t < b.route_length
@@ -137,8 +157,9 @@ def test_routes_fly_clear_and_end_seeing_the_goal(dataset):
             failed = np.asarray(state.info["collision"] + state.info["out_of_bounds"]) > 0
             assert not (failed & going).any(), (split, t)
             last = t == b.route_length - 1
-            goal = ((np.asarray(state.info["labels"]) == b.target[:, None, None])
-                    & (np.asarray(state.info["instances"]) == b.instance[:, None, None]))
+            goal = (np.asarray(state.info["labels"]) == b.target[:, None, None]) & (
+                np.asarray(state.info["instances"]) == b.instance[:, None, None]
+            )
             pixels = goal.sum(axis=(1, 2))
             assert np.all(pixels[last] >= cfg.min_view_fraction * camera.width * camera.height)
             for i in np.flatnonzero(last):  # the pixel box is big enough for the detector
@@ -173,13 +194,21 @@ def test_describable_goals_are_unique_instances():
 def test_splits(dataset):
     tr, ev = dataset.train_tasks, dataset.eval_tasks
     defaults = inspect.signature(tasks.make_dataset).parameters
-    assert [defaults[name].default for name in ("num_train_scenes", "tasks_per_train_scene",
-            "num_unseen_scenes", "tasks_per_eval_scene")] == [9, 4, 3, 10]  # APEX's splits
+    assert [
+        defaults[name].default
+        for name in (
+            "num_train_scenes",
+            "tasks_per_train_scene",
+            "num_unseen_scenes",
+            "tasks_per_eval_scene",
+        )
+    ] == [9, 4, 3, 10]  # APEX's splits
     assert dataset.num_scenes == SCENES and dataset.labels.shape == (SCENES, *SPEC.shape)
     assert dataset.instances.shape == dataset.labels.shape
     assert tr.num_tasks == TRAIN_SCENES * TRAIN_TASKS and ev.num_tasks == SCENES * EVAL_TASKS
     assert np.bincount(tr.scene, minlength=SCENES).tolist() == (
-        [TRAIN_TASKS] * TRAIN_SCENES + [0] * UNSEEN_SCENES)
+        [TRAIN_TASKS] * TRAIN_SCENES + [0] * UNSEEN_SCENES
+    )
     assert np.bincount(ev.scene, minlength=SCENES).tolist() == [EVAL_TASKS] * SCENES
     assert dataset.eval_scenes == tuple(range(SCENES))
     assert dataset.unseen_scenes == tuple(range(TRAIN_SCENES, SCENES))
@@ -189,14 +218,18 @@ def test_splits(dataset):
     # a seen eval task differs from every training task of its scene: another goal, or a start
     # far from it; tasks of one split sharing a goal start far apart
     for i in range(ev.num_tasks):
-        same = (tr.scene == ev.scene[i]) & (tr.target == ev.target[i]) & (
-            tr.instance == ev.instance[i])
+        same = (
+            (tr.scene == ev.scene[i])
+            & (tr.target == ev.target[i])
+            & (tr.instance == ev.instance[i])
+        )
         if same.any():
             assert np.linalg.norm(tr.start[same] - ev.start[i], axis=1).min() >= sep - 1e-4
     for _, b in splits(dataset):
         for i in range(b.num_tasks):
-            same = (b.scene == b.scene[i]) & (b.target == b.target[i]) & (
-                b.instance == b.instance[i])
+            same = (
+                (b.scene == b.scene[i]) & (b.target == b.target[i]) & (b.instance == b.instance[i])
+            )
             same[i] = False
             if same.any():
                 assert np.linalg.norm(b.start[same] - b.start[i], axis=1).min() >= sep - 1e-4
@@ -220,12 +253,21 @@ def test_deterministic_and_seeded():
 def test_sample_tasks_direct_and_errors():
     scene = build_scene(2, "waterfront", SPEC)
     rejections = {}
-    got = tasks.sample_tasks(scene, 3, seed=[1, 2], scene_index=7, split="eval", seen=False,
-                             config=TASKS, rejections=rejections)
+    got = tasks.sample_tasks(
+        scene,
+        3,
+        seed=[1, 2],
+        scene_index=7,
+        split="eval",
+        seen=False,
+        config=TASKS,
+        rejections=rejections,
+    )
     assert len(got) == 3 and all(t.scene == 7 and t.split == "eval" and not t.seen for t in got)
     assert rejections.get("goal visible at the start", 0) > 0  # the check does refuse starts
-    again = tasks.sample_tasks(scene, 3, seed=[1, 2], scene_index=7, split="eval", seen=False,
-                               config=TASKS)
+    again = tasks.sample_tasks(
+        scene, 3, seed=[1, 2], scene_index=7, split="eval", seen=False, config=TASKS
+    )
     for x, y in zip(got, again, strict=True):
         np.testing.assert_array_equal(x.start, y.start)
         assert (x.target, x.instance, x.route) == (y.target, y.instance, y.route)
@@ -258,8 +300,9 @@ def test_save_load_round_trip(dataset, saved):
     back = load_dataset(saved)
     np.testing.assert_array_equal(back.labels, dataset.labels)
     np.testing.assert_array_equal(back.instances, dataset.instances)
-    for x, y in zip(back.train_tasks + back.eval_tasks,
-                    dataset.train_tasks + dataset.eval_tasks, strict=True):
+    for x, y in zip(
+        back.train_tasks + back.eval_tasks, dataset.train_tasks + dataset.eval_tasks, strict=True
+    ):
         assert x.dtype == y.dtype
         np.testing.assert_array_equal(x, y)
     assert back.train_descriptions == dataset.train_descriptions
@@ -309,8 +352,11 @@ def test_bad_datasets(saved, tmp_path):
     with pytest.raises(ValueError, match="format_version 1.*rebuild"):
         load_dataset(path)
     path = broken_copy(saved, tmp_path / "shape")
-    np.savez_compressed(path / "scenes.npz", labels=np.zeros((12, 8, 8, 8), np.uint8),
-                        instances=np.zeros((12, 8, 8, 8), np.uint8))
+    np.savez_compressed(
+        path / "scenes.npz",
+        labels=np.zeros((12, 8, 8, 8), np.uint8),
+        instances=np.zeros((12, 8, 8, 8), np.uint8),
+    )
     with pytest.raises(ValueError, match="scenes.npz.*labels"):
         load_dataset(path)
     np.savez_compressed(path / "scenes.npz", labels=np.zeros((12, *SPEC.shape), np.uint8))
@@ -336,9 +382,27 @@ def test_bad_datasets(saved, tmp_path):
 
 def test_cli(tmp_path, capsys):
     out = tmp_path / "cli"
-    rc = tasks_cli.main(["build", str(out), "--seed", "2", "--shape", "96", "96", "40",
-                     "--num-train-scenes", "2", "--tasks-per-train-scene", "1",
-                     "--num-unseen-scenes", "1", "--tasks-per-eval-scene", "1", "-q"])
+    rc = tasks_cli.main(
+        [
+            "build",
+            str(out),
+            "--seed",
+            "2",
+            "--shape",
+            "96",
+            "96",
+            "40",
+            "--num-train-scenes",
+            "2",
+            "--tasks-per-train-scene",
+            "1",
+            "--num-unseen-scenes",
+            "1",
+            "--tasks-per-eval-scene",
+            "1",
+            "-q",
+        ]
+    )
     assert rc == 0 and "wrote" in capsys.readouterr().out
     ds = load_dataset(out)
     assert ds.train_tasks.num_tasks == 2 and ds.eval_tasks.num_tasks == 3 and ds.seed == 2
@@ -354,8 +418,25 @@ def test_stats_cli_reports_the_difficulty(tmp_path, capsys):
     data = small_dataset(seed=2, train_scenes=1, train_tasks=1, unseen_scenes=1, eval_tasks=1)
     save_dataset(data, tmp_path / "data")
     out = tmp_path / "stats.json"
-    assert tasks_cli.main(["stats", str(tmp_path / "data"), "--camera", "16", "--detector-camera",
-                       "32", "--max-steps", "4", "--splits", "eval", "--out", str(out)]) == 0
+    assert (
+        tasks_cli.main(
+            [
+                "stats",
+                str(tmp_path / "data"),
+                "--camera",
+                "16",
+                "--detector-camera",
+                "32",
+                "--max-steps",
+                "4",
+                "--splits",
+                "eval",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "goal visible at the start: 0 tasks in the start frame, 0 in any heading" in text
     report = json.loads(out.read_text())

@@ -22,10 +22,16 @@ from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.splits import load_split
 from apex_jax.sim.tasks import load_dataset
 
-ENV = EnvConfig(camera=Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0), max_steps=6,
-                backend="jax")
-CONFIG = TrainConfig(total_steps=64, stage1_steps=32, checkpoint_every=1, env=ENV,
-                     ppo=PPOConfig(num_envs=4, num_steps=4, num_epochs=1, num_minibatches=2))
+ENV = EnvConfig(
+    camera=Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0), max_steps=6, backend="jax"
+)
+CONFIG = TrainConfig(
+    total_steps=64,
+    stage1_steps=32,
+    checkpoint_every=1,
+    env=ENV,
+    ppo=PPOConfig(num_envs=4, num_steps=4, num_epochs=1, num_minibatches=2),
+)
 
 
 @pytest.fixture(scope="module")
@@ -67,24 +73,24 @@ def test_two_stages_logs_and_bit_exact_resume(dataset_dir, straight, tmp_path):
     run(dataset_dir, tmp_path / "sliced", until_update=1)
     resumed, resumed_rows = run(dataset_dir, tmp_path / "sliced", resume=True)
     assert [row["update"] for row in resumed_rows] == [1, 2, 3, 4]
-    for a, b in zip(jax.tree.leaves(straight.params), jax.tree.leaves(resumed.params),
-                    strict=True):
+    for a, b in zip(jax.tree.leaves(straight.params), jax.tree.leaves(resumed.params), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    np.testing.assert_array_equal(np.asarray(straight.reward_scaler.discounted),
-                                  np.asarray(resumed.reward_scaler.discounted))
+    np.testing.assert_array_equal(
+        np.asarray(straight.reward_scaler.discounted), np.asarray(resumed.reward_scaler.discounted)
+    )
 
 
 def test_resume_errors(dataset_dir, straight, tmp_path):
     with pytest.raises(FileNotFoundError, match="nothing to resume"):
         run(dataset_dir, tmp_path / "none", resume=True)
     other = replace_path(CONFIG, "env.reward_params.alpha", 0.5)
-    with pytest.raises(ValueError,
-                       match=r"changed: env.reward_params.alpha \(saved 0.2, now 0.5\)"):
+    with pytest.raises(
+        ValueError, match=r"changed: env.reward_params.alpha \(saved 0.2, now 0.5\)"
+    ):
         train(other, straight[0], dataset_dir, resume=True, progress=False, log=lambda *_: None)
     shorter = dataclasses.replace(CONFIG, total_steps=CONFIG.total_steps // 2)
     with pytest.raises(ValueError, match="can only extend"):
-        train(shorter, straight[0], dataset_dir, resume=True, progress=False,
-              log=lambda *_: None)
+        train(shorter, straight[0], dataset_dir, resume=True, progress=False, log=lambda *_: None)
     (tmp_path / "bad").mkdir()
     (tmp_path / "bad" / "checkpoint.npz").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="corrupt"):
@@ -96,16 +102,18 @@ def test_resume_to_more_steps_extends_the_run(dataset_dir, straight, tmp_path):
     out, state, rows = straight
     shutil.copytree(out, tmp_path / "run")
     longer = dataclasses.replace(CONFIG, total_steps=CONFIG.total_steps + 2 * 16)
-    extended, new_rows = train(longer, tmp_path / "run", dataset_dir, resume=True,
-                               progress=False, log=lambda *_: None)
+    extended, new_rows = train(
+        longer, tmp_path / "run", dataset_dir, resume=True, progress=False, log=lambda *_: None
+    )
     assert [row["update"] for row in new_rows] == [1, 2, 3, 4, 5, 6]
     assert [row["stage"] for row in new_rows] == [1, 1, 2, 2, 2, 2]  # the stage switch stays
     assert new_rows[:4] == rows and new_rows[-1]["env_steps"] == 96 and int(extended.update) == 6
     saved = json.loads((tmp_path / "run" / "config.json").read_text())
     assert saved["total_steps"] == 96 and saved["stage1_updates"] == 2
     # resumed again with the same flags: nothing left to do, the state is the extended one
-    again, _ = train(longer, tmp_path / "run", dataset_dir, resume=True, progress=False,
-                     log=lambda *_: None)
+    again, _ = train(
+        longer, tmp_path / "run", dataset_dir, resume=True, progress=False, log=lambda *_: None
+    )
     for a, b in zip(jax.tree.leaves(extended.params), jax.tree.leaves(again.params), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
@@ -114,8 +122,9 @@ def test_offline_maps_are_built_on_the_env_grid(dataset_dir, tmp_path):
     shutil.copytree(dataset_dir, tmp_path / "data")
     offline.offline_path(tmp_path / "data", "train").unlink()
     grid = GridSpec(shape=(24, 24, 6))
-    attr = load_split(tmp_path / "data", "train", dataclasses.replace(ENV, grid=grid),
-                      build=True).offline_attr
+    attr = load_split(
+        tmp_path / "data", "train", dataclasses.replace(ENV, grid=grid), build=True
+    ).offline_attr
     assert attr.shape == (2, 24, 24, 6) and np.all(np.isfinite(attr))
     with pytest.raises(ValueError, match="expected"):  # the saved maps are on that grid
         load_split(tmp_path / "data", "train", ENV)
@@ -125,9 +134,12 @@ def test_exported_policy_acts(straight, tmp_path):
     act, meta = load_policy(straight[0])
     assert meta["update"] == 4
     assert tuple(meta["policy"]["map_strides"]) == TrainConfig().map_strides
-    obs = {"attr": np.zeros((3, 10, 20, 20), np.float32), "expl": np.zeros((3, 10, 20, 20),
-           np.float32), "obst": np.ones((3, 4, 8, 8), np.float32),
-           "state": np.zeros((3, 6), np.float32)}
+    obs = {
+        "attr": np.zeros((3, 10, 20, 20), np.float32),
+        "expl": np.zeros((3, 10, 20, 20), np.float32),
+        "obst": np.ones((3, 4, 8, 8), np.float32),
+        "state": np.zeros((3, 6), np.float32),
+    }
     logits, value = act(obs)
     assert logits.shape == (3, 6) and value.shape == (3,)
     assert np.all(np.isfinite(np.asarray(logits)))
@@ -140,9 +152,22 @@ def test_config_validation_and_cli_flags():
         TrainConfig(total_steps=10, stage1_steps=20)
     with pytest.raises(ValueError, match="backend"):
         EnvConfig(backend="cuda")
-    config, args = parse_train_args(["--num-envs", "8", "--total-steps", "1000",
-                                         "--stage1-steps", "600", "--alpha", "0.5",
-                                         "--out", "runs/x", "--seed", "3"])
+    config, args = parse_train_args(
+        [
+            "--num-envs",
+            "8",
+            "--total-steps",
+            "1000",
+            "--stage1-steps",
+            "600",
+            "--alpha",
+            "0.5",
+            "--out",
+            "runs/x",
+            "--seed",
+            "3",
+        ]
+    )
     assert config.ppo.num_envs == 8 and config.env.reward_params.alpha == 0.5
     assert config.seed == 3
     assert config.stage1_updates == 600 // (8 * config.ppo.num_steps) + 1

@@ -42,13 +42,15 @@ def test_batched_update_backends_agree():
     depth = rng.uniform(1.0, 80.0, (batch, CAMERA.height, CAMERA.width)).astype(np.float32)
     depth[rng.random(depth.shape) < 0.1] = np.nan
     depth[rng.random(depth.shape) < 0.05] = -1.0
-    pose = make_pose(rng.uniform(-35, 35, (batch, 3)), rng.uniform(-3, 3, batch),
-                     rng.uniform(-0.5, 0.5, batch))
+    pose = make_pose(
+        rng.uniform(-35, 35, (batch, 3)), rng.uniform(-3, 3, batch), rng.uniform(-0.5, 0.5, batch)
+    )
     state = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch, *x.shape)), maps.init(GRID))
     offline = rng.uniform(0, 1, (batch, *GRID.shape)).astype(np.float32)
     results = [
-        maps.update_batch(state, depth, pose, CAMERA, GRID, maps.MapParams(backend=b),
-                          offline_attr=offline)
+        maps.update_batch(
+            state, depth, pose, CAMERA, GRID, maps.MapParams(backend=b), offline_attr=offline
+        )
         for b in ("jax", "warp")
     ]
     assert int(results[0][1].visible.sum()) > 0

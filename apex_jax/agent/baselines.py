@@ -35,9 +35,22 @@ from apex_jax.core.raycast import max_traversal_steps, walk_voxels
 from apex_jax.sim.env import AerialObjectNav, NavState
 from apex_jax.sim.motion import ACTION_SETS
 
-__all__ = ["BASELINES", "Action", "attraction_peak", "frontier_action", "frontier_target",
-           "FrontierParams", "frontiers", "heuristic_action", "HeuristicParams", "make",
-           "predicted_rewards", "predicted_view", "random_action", "safe_moves"]
+__all__ = [
+    "BASELINES",
+    "Action",
+    "attraction_peak",
+    "frontier_action",
+    "frontier_target",
+    "FrontierParams",
+    "frontiers",
+    "heuristic_action",
+    "HeuristicParams",
+    "make",
+    "predicted_rewards",
+    "predicted_view",
+    "random_action",
+    "safe_moves",
+]
 
 Action = Callable[[AerialObjectNav, jax.Array, State], jax.Array]
 
@@ -102,8 +115,9 @@ def safe_moves(env: AerialObjectNav, nav: NavState) -> jax.Array:
     start = nav.position - nav.origin
     ends = positions - nav.origin
     longest = max(math.hypot(*move[:3]) for move in ACTION_SETS[env.config.action_set][1])
-    path = walk_voxels(jnp.broadcast_to(start, ends.shape), ends, grid,
-                       max_traversal_steps(grid, longest))  # [steps, A]
+    path = walk_voxels(
+        jnp.broadcast_to(start, ends.shape), ends, grid, max_traversal_steps(grid, longest)
+    )  # [steps, A]
     own_ijk, start_inside = geometry.world_to_voxel(start, grid)
     _, end_inside = geometry.world_to_voxel(ends, grid)
     own = geometry.ravel_voxel(own_ijk, grid)
@@ -126,13 +140,15 @@ def frontiers(maps: MapState) -> jax.Array:
     for axis in range(3):
         for shift in (-1, 1):  # the unknown neighbour at -1 / +1 along `axis`, in padded indices
             offset = [1 + shift * (a == axis) for a in range(3)]
-            near_unknown |= unknown[tuple(slice(o, o + n) for o, n in zip(offset, free.shape,
-                                                                            strict=True))]
+            near_unknown |= unknown[
+                tuple(slice(o, o + n) for o, n in zip(offset, free.shape, strict=True))
+            ]
     return free & near_unknown
 
 
-def frontier_target(maps: MapState, position: jax.Array, grid: GridSpec,
-                    params: FrontierParams = FrontierParams()) -> tuple[jax.Array, jax.Array]:
+def frontier_target(
+    maps: MapState, position: jax.Array, grid: GridSpec, params: FrontierParams = FrontierParams()
+) -> tuple[jax.Array, jax.Array]:
     """The FBE goal: the nearest frontier voxel centre to `position` (f32[3], map frame, m).
 
     Euclidean distance between voxel centre and UAV; centres closer than params.exclude_radius
@@ -146,8 +162,9 @@ def frontier_target(maps: MapState, position: jax.Array, grid: GridSpec,
     return centres[best], jnp.any(eligible)
 
 
-def frontier_action(env: AerialObjectNav, key: jax.Array, state: State,
-                    params: FrontierParams = FrontierParams()) -> jax.Array:
+def frontier_action(
+    env: AerialObjectNav, key: jax.Array, state: State, params: FrontierParams = FrontierParams()
+) -> jax.Array:
     """Frontier-based exploration (paper, baselines; Yamauchi 1997): an action id i32[].
 
     Goal: `frontier_target` from the UAV's map-frame position. Each safe action is scored by
@@ -172,9 +189,15 @@ def frontier_action(env: AerialObjectNav, key: jax.Array, state: State,
     return jnp.where(found, jnp.argmin(score), fallback).astype(jnp.int32)
 
 
-def predicted_view(maps: MapState, position: jax.Array, yaw: jax.Array, camera: Camera,
-                   grid: GridSpec, params: rewards.RewardParams,
-                   occlusion: bool = True) -> UpdateInfo:
+def predicted_view(
+    maps: MapState,
+    position: jax.Array,
+    yaw: jax.Array,
+    camera: Camera,
+    grid: GridSpec,
+    params: rewards.RewardParams,
+    occlusion: bool = True,
+) -> UpdateInfo:
     """Simulate(a, s, M) of algorithm "Heuristic Action Decision": the `UpdateInfo` a frame from
     pose (position f32[3] map frame m, yaw f32[] rad, level camera) is predicted to produce.
 
@@ -186,23 +209,36 @@ def predicted_view(maps: MapState, position: jax.Array, yaw: jax.Array, camera: 
     """
     centres = geometry.voxel_centers(grid).reshape(-1, 3)
     pixels, depth = geometry.project(centres, geometry.make_pose(position, yaw), camera)
-    in_image = ((depth > 0) & (pixels[:, 0] >= 0) & (pixels[:, 0] < camera.width)
-                & (pixels[:, 1] >= 0) & (pixels[:, 1] < camera.height))
+    in_image = (
+        (depth > 0)
+        & (pixels[:, 0] >= 0)
+        & (pixels[:, 0] < camera.width)
+        & (pixels[:, 1] >= 0)
+        & (pixels[:, 1] < camera.height)
+    )
     distance = jnp.linalg.norm(centres - position, axis=-1)
     visible = in_image & (distance < params.d_thresh)
     obst = maps.obst.ravel().astype(jnp.bool_)
     if occlusion:
         # Segments longer than d_thresh are cut short here, but those voxels are not visible.
-        path = walk_voxels(jnp.broadcast_to(position, centres.shape), centres, grid,
-                           max_traversal_steps(grid, params.d_thresh))  # [steps, V]
+        path = walk_voxels(
+            jnp.broadcast_to(position, centres.shape),
+            centres,
+            grid,
+            max_traversal_steps(grid, params.d_thresh),
+        )  # [steps, V]
         blocked = jnp.append(obst, False)[path] & (path != jnp.arange(grid.num_voxels))
         visible &= ~jnp.any(blocked, axis=0)
-    return UpdateInfo(visible.reshape(grid.shape), (visible & obst).reshape(grid.shape),
-                      distance.reshape(grid.shape))
+    return UpdateInfo(
+        visible.reshape(grid.shape),
+        (visible & obst).reshape(grid.shape),
+        distance.reshape(grid.shape),
+    )
 
 
-def predicted_rewards(env: AerialObjectNav, nav: NavState,
-                      params: HeuristicParams = HeuristicParams()) -> jax.Array:
+def predicted_rewards(
+    env: AerialObjectNav, nav: NavState, params: HeuristicParams = HeuristicParams()
+) -> jax.Array:
     """R[a] of algorithm "Heuristic Action Decision": f32[A] predicted dense reward per action.
 
     Safe actions: eq. 7 without the sparse term, W_attr R_attr(s') + alpha R_expl(s'), with
@@ -215,8 +251,15 @@ def predicted_rewards(env: AerialObjectNav, nav: NavState,
     positions, yaws, _ = env.candidate_moves(nav)
 
     def value(position, yaw):
-        info = predicted_view(nav.maps, position - nav.origin, yaw, cfg.camera, cfg.grid,
-                              reward_params, params.occlusion)
+        info = predicted_view(
+            nav.maps,
+            position - nav.origin,
+            yaw,
+            cfg.camera,
+            cfg.grid,
+            reward_params,
+            params.occlusion,
+        )
         r_attr = rewards.attraction_reward(nav.maps.attr, info, reward_params)
         r_expl = rewards.exploration_reward(nav.maps.expl, info, reward_params)
         return rewards.total_reward(r_attr, r_expl, 0.0, reward_params)
@@ -224,8 +267,9 @@ def predicted_rewards(env: AerialObjectNav, nav: NavState,
     return jnp.where(safe_moves(env, nav), jax.vmap(value)(positions, yaws), -jnp.inf)
 
 
-def heuristic_action(env: AerialObjectNav, key: jax.Array, state: State,
-                     params: HeuristicParams = HeuristicParams()) -> jax.Array:
+def heuristic_action(
+    env: AerialObjectNav, key: jax.Array, state: State, params: HeuristicParams = HeuristicParams()
+) -> jax.Array:
     """Heuristic Action Decision (paper appendix C): argmax_a R[a] of `predicted_rewards`, i32[].
 
     Ties go to the lowest id. Pure rotations are always safe, so the argmax never lands on an

@@ -207,10 +207,20 @@ class DetectorParams:
     lookalike_frame_prob: float = 0.001
 
     def __post_init__(self):
-        for name in ("box_threshold", "text_threshold", "min_box_fraction", "miss_floor",
-                     "miss_scale", "text_goal", "text_distractor", "text_lookalike",
-                     "distractor_confusion_prob", "distractor_frame_prob",
-                     "lookalike_confusion_prob", "lookalike_frame_prob"):
+        for name in (
+            "box_threshold",
+            "text_threshold",
+            "min_box_fraction",
+            "miss_floor",
+            "miss_scale",
+            "text_goal",
+            "text_distractor",
+            "text_lookalike",
+            "distractor_confusion_prob",
+            "distractor_frame_prob",
+            "lookalike_confusion_prob",
+            "lookalike_frame_prob",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 <= value <= 1.0):
                 raise ValueError(f"{name} must be in [0, 1], got {value!r}")
@@ -223,18 +233,31 @@ class DetectorParams:
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
         if self.miss_floor + self.miss_scale > 1.0:
-            raise ValueError(f"miss_floor + miss_scale must be <= 1, got {self.miss_floor!r} + "
-                             f"{self.miss_scale!r}")
-        if not isinstance(self.max_candidates, int) or isinstance(self.max_candidates, bool) \
-                or self.max_candidates < 1:
+            raise ValueError(
+                f"miss_floor + miss_scale must be <= 1, got {self.miss_floor!r} + "
+                f"{self.miss_scale!r}"
+            )
+        if (
+            not isinstance(self.max_candidates, int)
+            or isinstance(self.max_candidates, bool)
+            or self.max_candidates < 1
+        ):
             raise ValueError(f"max_candidates must be a positive int, got {self.max_candidates!r}")
 
     @classmethod
     def exact(cls) -> DetectorParams:
         """Every random effect off (no misses, no noise, no confusions) whatever the keys."""
-        return cls(box_noise=0.0, miss_floor=0.0, miss_scale=0.0, text_identity_std=0.0,
-                   text_frame_std=0.0, distractor_confusion_prob=0.0, distractor_frame_prob=0.0,
-                   lookalike_confusion_prob=0.0, lookalike_frame_prob=0.0)
+        return cls(
+            box_noise=0.0,
+            miss_floor=0.0,
+            miss_scale=0.0,
+            text_identity_std=0.0,
+            text_frame_std=0.0,
+            distractor_confusion_prob=0.0,
+            distractor_frame_prob=0.0,
+            lookalike_confusion_prob=0.0,
+            lookalike_frame_prob=0.0,
+        )
 
     def min_box_side(self, width: int) -> int:
         """Smallest accepted box side in pixels for an image `width` pixels wide (at least 1)."""
@@ -322,8 +345,13 @@ def range_term(mean_depth: jax.Array, params: DetectorParams) -> jax.Array:
     return jnp.clip(1.0 - jnp.asarray(mean_depth, jnp.float32) / params.max_range, 0.0, 1.0)
 
 
-def detection_confidence(pixels: jax.Array, mean_depth: jax.Array, expected: jax.Array,
-                         image_pixels: int, params: DetectorParams) -> jax.Array:
+def detection_confidence(
+    pixels: jax.Array,
+    mean_depth: jax.Array,
+    expected: jax.Array,
+    image_pixels: int,
+    params: DetectorParams,
+) -> jax.Array:
     """Noise-free box confidence f32[...] in [0, 1] (the conf_j of the paper's GD, sec. 3.4):
     size_term * occlusion_term * range_term. pixels: valid pixel count; mean_depth: metres;
     expected: `expected_pixels`; image_pixels: H * W. Zero pixels give 0."""
@@ -359,10 +387,13 @@ def _text_scores(relation, persistent, frame, params: DetectorParams):
     offset = jnp.zeros(relation.shape)
     confused = jnp.zeros(relation.shape, bool)
     for u, std, p_distractor, p_lookalike in (
-        (persistent, params.text_identity_std, params.distractor_confusion_prob,
-         params.lookalike_confusion_prob),
-        (frame, params.text_frame_std, params.distractor_frame_prob,
-         params.lookalike_frame_prob),
+        (
+            persistent,
+            params.text_identity_std,
+            params.distractor_confusion_prob,
+            params.lookalike_confusion_prob,
+        ),
+        (frame, params.text_frame_std, params.distractor_frame_prob, params.lookalike_frame_prob),
     ):
         if u is None:
             continue
@@ -372,8 +403,19 @@ def _text_scores(relation, persistent, frame, params: DetectorParams):
     return jnp.clip(base + offset, 0.0, 1.0).astype(jnp.float32)
 
 
-def _candidates_impl(labels, instances, depth, colour_table, goal_class, goal_colour, pose,
-                     key, identity_key, camera: Camera, params: DetectorParams) -> Candidates:
+def _candidates_impl(
+    labels,
+    instances,
+    depth,
+    colour_table,
+    goal_class,
+    goal_colour,
+    pose,
+    key,
+    identity_key,
+    camera: Camera,
+    params: DetectorParams,
+) -> Candidates:
     # Validity as in RP (`geometry.backproject`): a depth hit with a finite pose.
     hit = valid_depth(depth, camera)[0] & pose_is_finite(pose)
     lab, inst, _ = instance_colours(labels, instances, colour_table)
@@ -404,8 +446,17 @@ def _candidates_impl(labels, instances, depth, colour_table, goal_class, goal_co
     by_col, by_row = jnp.sum(masked, axis=1), jnp.sum(masked, axis=2)  # [M, W], [M, H]
     rays = pixel_rays(camera)
     depth_sum = jnp.sum(by_col, axis=-1)
-    body = jnp.stack([depth_sum, jnp.sum(by_col * rays[0, :, 1], axis=-1),
-                      jnp.sum(by_row * rays[:, 0, 2], axis=-1)], axis=-1) / denom[:, None]
+    body = (
+        jnp.stack(
+            [
+                depth_sum,
+                jnp.sum(by_col * rays[0, :, 1], axis=-1),
+                jnp.sum(by_row * rays[:, 0, 2], axis=-1),
+            ],
+            axis=-1,
+        )
+        / denom[:, None]
+    )
     point = jnp.sum(body[:, None, :] * body_to_world_rotation(pose)[None], axis=-1)
     point = point + pose.position
     mean_depth = depth_sum / denom
@@ -419,8 +470,11 @@ def _candidates_impl(labels, instances, depth, colour_table, goal_class, goal_co
     instance = jnp.where(valid, ids % NUM_INSTANCE_VALUES, 0).astype(jnp.int32)
     colour = colour_table.astype(jnp.int32)[class_id, instance]
     colour = jnp.where(valid & (colour >= 0) & (colour < NUM_COLOURS), colour, 0)
-    relation = jnp.where(class_id == goal, jnp.where(colour_compatible(colour, goal_colour),
-                                                     GOAL, DISTRACTOR), LOOKALIKE)
+    relation = jnp.where(
+        class_id == goal,
+        jnp.where(colour_compatible(colour, goal_colour), GOAL, DISTRACTOR),
+        LOOKALIKE,
+    )
 
     image_pixels = camera.height * camera.width
     expected = expected_pixels(class_id, mean_depth, camera)
@@ -447,22 +501,56 @@ def _candidates_impl(labels, instances, depth, colour_table, goal_class, goal_co
     confidence = jnp.where(valid, quality * ranged, 0.0).astype(jnp.float32)
     text_frame = None if frame is None else frame[3:]
     text = jnp.where(valid, _text_scores(relation, persistent, text_frame, params), 0.0)
-    accepted = (reported & big_enough & (confidence >= params.box_threshold)
-                & (text >= params.text_threshold))
+    accepted = (
+        reported
+        & big_enough
+        & (confidence >= params.box_threshold)
+        & (text >= params.text_threshold)
+    )
     return Candidates(
-        valid=valid, class_id=class_id, instance=instance, colour=colour,
-        relation=jnp.where(valid, relation, 0).astype(jnp.int32), pixels=pixels, box=box,
+        valid=valid,
+        class_id=class_id,
+        instance=instance,
+        colour=colour,
+        relation=jnp.where(valid, relation, 0).astype(jnp.int32),
+        pixels=pixels,
+        box=box,
         mean_depth=jnp.where(valid, mean_depth, 0.0).astype(jnp.float32),
         point=jnp.where(valid[:, None], point, 0.0).astype(jnp.float32),
-        confidence=confidence, text_score=text, reported=reported, big_enough=big_enough,
+        confidence=confidence,
+        text_score=text,
+        reported=reported,
+        big_enough=big_enough,
         accepted=accepted,
     )
 
 
-def _detect_impl(labels, instances, depth, colour_table, goal_class, goal_colour, pose, key,
-                 identity_key, camera: Camera, params: DetectorParams) -> Detection:
-    cand = _candidates_impl(labels, instances, depth, colour_table, goal_class, goal_colour,
-                            pose, key, identity_key, camera, params)
+def _detect_impl(
+    labels,
+    instances,
+    depth,
+    colour_table,
+    goal_class,
+    goal_colour,
+    pose,
+    key,
+    identity_key,
+    camera: Camera,
+    params: DetectorParams,
+) -> Detection:
+    cand = _candidates_impl(
+        labels,
+        instances,
+        depth,
+        colour_table,
+        goal_class,
+        goal_colour,
+        pose,
+        key,
+        identity_key,
+        camera,
+        params,
+    )
     # argmax returns the first maximum: among equal confidences the larger candidate wins.
     best = jnp.argmax(jnp.where(cand.accepted, cand.confidence, -1.0))
     found = cand.accepted[best]
@@ -487,8 +575,19 @@ _candidates_jit = jax.jit(_candidates_impl, static_argnames=("camera", "params")
 _detect_jit = jax.jit(_detect_impl, static_argnames=("camera", "params"))
 
 
-def _prepare(labels, instances, depth, colour_table, goal_class, goal_colour, pose, camera,
-             key, params, identity_key):
+def _prepare(
+    labels,
+    instances,
+    depth,
+    colour_table,
+    goal_class,
+    goal_colour,
+    pose,
+    camera,
+    key,
+    params,
+    identity_key,
+):
     """Eager argument checks (ValueError naming the argument) and conversion to JAX arrays."""
     if not isinstance(camera, Camera):
         raise ValueError(f"camera must be a geometry.Camera, got {type(camera).__name__}")
@@ -508,10 +607,15 @@ def _prepare(labels, instances, depth, colour_table, goal_class, goal_colour, po
     check_key("key", key)
     check_key("identity_key", identity_key)
     return (
-        jnp.asarray(labels), jnp.asarray(instances), jnp.asarray(depth, jnp.float32),
-        jnp.asarray(colour_table), jnp.asarray(goal_class, jnp.int32),
-        jnp.asarray(goal_colour, jnp.int32), Pose(*(jnp.asarray(x, jnp.float32) for x in pose)),
-        key, identity_key,
+        jnp.asarray(labels),
+        jnp.asarray(instances),
+        jnp.asarray(depth, jnp.float32),
+        jnp.asarray(colour_table),
+        jnp.asarray(goal_class, jnp.int32),
+        jnp.asarray(goal_colour, jnp.int32),
+        Pose(*(jnp.asarray(x, jnp.float32) for x in pose)),
+        key,
+        identity_key,
     )
 
 
@@ -530,8 +634,19 @@ def candidates(
 ) -> Candidates:
     """Every box the simulated GD considers in one frame (`Candidates`), before the pick of
     `detect`: for diagnostics and for measuring the error model. Arguments as `detect`."""
-    args = _prepare(labels, instances, depth, colour_table, goal_class, goal_colour, pose,
-                    camera, key, params, identity_key)
+    args = _prepare(
+        labels,
+        instances,
+        depth,
+        colour_table,
+        goal_class,
+        goal_colour,
+        pose,
+        camera,
+        key,
+        params,
+        identity_key,
+    )
     return _candidates_jit(*args, camera=camera, params=params)
 
 
@@ -563,14 +678,40 @@ def detect(
     computation is jitted once per (camera, params, which keys are given) and works under
     `jax.vmap` and `jax.jit`.
     """
-    args = _prepare(labels, instances, depth, colour_table, goal_class, goal_colour, pose,
-                    camera, key, params, identity_key)
+    args = _prepare(
+        labels,
+        instances,
+        depth,
+        colour_table,
+        goal_class,
+        goal_colour,
+        pose,
+        camera,
+        key,
+        params,
+        identity_key,
+    )
     return _detect_jit(*args, camera=camera, params=params)
 
 
 __all__ = [
-    "Candidates", "DEFAULT_DETECTOR", "DISTRACTOR", "Detection", "DetectorParams", "GOAL",
-    "LOOKALIKE", "LOOKALIKES", "MAX_LOOKALIKES", "candidates", "detect", "detection_confidence",
-    "expected_pixels", "lookalike_ids", "miss_probability", "occlusion_term", "range_term",
-    "silhouette_areas", "size_term",
+    "Candidates",
+    "DEFAULT_DETECTOR",
+    "DISTRACTOR",
+    "Detection",
+    "DetectorParams",
+    "GOAL",
+    "LOOKALIKE",
+    "LOOKALIKES",
+    "MAX_LOOKALIKES",
+    "candidates",
+    "detect",
+    "detection_confidence",
+    "expected_pixels",
+    "lookalike_ids",
+    "miss_probability",
+    "occlusion_term",
+    "range_term",
+    "silhouette_areas",
+    "size_term",
 ]

@@ -39,8 +39,17 @@ from jax.tree_util import Partial
 
 from apex_jax.ppo import checkpoint, nn, normalize
 
-__all__ = ["MAPS", "apply_policy", "check_obs", "encode", "init_policy", "load_policy",
-           "num_params", "PolicyConfig", "save_policy"]
+__all__ = [
+    "MAPS",
+    "apply_policy",
+    "check_obs",
+    "encode",
+    "init_policy",
+    "load_policy",
+    "num_params",
+    "PolicyConfig",
+    "save_policy",
+]
 
 MAPS = ("attr", "expl", "obst")
 
@@ -131,8 +140,9 @@ def _encoder_apply(params, x, strides) -> jax.Array:
 def _mlp_init(key, n_in, hidden, n_out, final_scale) -> list:
     sizes = (n_in, *hidden)
     keys = jax.random.split(key, len(hidden) + 1)
-    layers = [nn.dense_init(k, a, b) for k, a, b in zip(keys[:-1], sizes[:-1], sizes[1:],
-                                                         strict=True)]
+    layers = [
+        nn.dense_init(k, a, b) for k, a, b in zip(keys[:-1], sizes[:-1], sizes[1:], strict=True)
+    ]
     layers.append(nn.dense_init(keys[-1], sizes[-1], n_out, scale=final_scale))
     return layers
 
@@ -161,8 +171,7 @@ def _init_policy_jit(key: jax.Array, config: PolicyConfig) -> dict:
         shape, channels, strides, features = config.encoder_spec(name)
         params[name] = _encoder_init(k, shape, channels, strides, features, config.kernel)
     n = config.feature_size
-    params["actor"] = _mlp_init(k_actor, n, config.hidden, config.num_actions,
-                                config.actor_scale)
+    params["actor"] = _mlp_init(k_actor, n, config.hidden, config.num_actions, config.actor_scale)
     params["critic"] = _mlp_init(k_critic, n, config.hidden, 1, config.critic_scale)
     return params
 
@@ -173,8 +182,12 @@ def check_obs(obs: dict, config: PolicyConfig = PolicyConfig()) -> int:
     Expected: attr f32[B, *attr_shape], expl f32[B, *expl_shape], obst f32[B, *obst_shape],
     state f32[B, state_size].
     """
-    expected = {"attr": config.attr_shape, "expl": config.expl_shape,
-                "obst": config.obst_shape, "state": (config.state_size,)}
+    expected = {
+        "attr": config.attr_shape,
+        "expl": config.expl_shape,
+        "obst": config.obst_shape,
+        "state": (config.state_size,),
+    }
     missing = set(expected) - set(obs)
     if missing:
         raise ValueError(f"obs is missing keys {sorted(missing)}; expected {sorted(expected)}")
@@ -182,8 +195,10 @@ def check_obs(obs: dict, config: PolicyConfig = PolicyConfig()) -> int:
     for name, shape in expected.items():
         got = tuple(jnp.shape(obs[name]))
         if len(got) != len(shape) + 1 or got[1:] != tuple(shape):
-            raise ValueError(f"obs[{name!r}] must have shape [B, {', '.join(map(str, shape))}]"
-                             f" (batched), got {got}")
+            raise ValueError(
+                f"obs[{name!r}] must have shape [B, {', '.join(map(str, shape))}]"
+                f" (batched), got {got}"
+            )
         if batch is None:
             batch = got[0]
         elif got[0] != batch:
@@ -208,8 +223,9 @@ def encode(params: dict, obs: dict, config: PolicyConfig = PolicyConfig()) -> di
     return feats
 
 
-def apply_policy(params: dict, obs: dict, config: PolicyConfig = PolicyConfig()
-                 ) -> tuple[jax.Array, jax.Array]:
+def apply_policy(
+    params: dict, obs: dict, config: PolicyConfig = PolicyConfig()
+) -> tuple[jax.Array, jax.Array]:
     """Batched forward pass: obs dict (see `check_obs`) -> (logits f32[B, A], value f32[B]).
 
     Jit with config static: `jax.jit(apply_policy, static_argnames="config")`.
@@ -226,14 +242,15 @@ def num_params(params: dict) -> int:
     return sum(math.prod(x.shape) for x in jax.tree_util.tree_leaves(params))
 
 
-def save_policy(path, params, obs_stats, policy: PolicyConfig, normalize_obs: bool,
-                **meta) -> Path:
+def save_policy(path, params, obs_stats, policy: PolicyConfig, normalize_obs: bool, **meta) -> Path:
     """The deployable part of a run (params + observation statistics, `ppo.checkpoint` format)
     that evaluation loads without rebuilding the training env's state. meta: JSON-able facts
     saved beside them (the run's update and configuration)."""
-    return checkpoint.save(path, (params, obs_stats),
-                           {"policy": dataclasses.asdict(policy), "normalize_obs": normalize_obs,
-                            **meta})
+    return checkpoint.save(
+        path,
+        (params, obs_stats),
+        {"policy": dataclasses.asdict(policy), "normalize_obs": normalize_obs, **meta},
+    )
 
 
 @functools.cache
@@ -257,13 +274,16 @@ def load_policy(run_dir) -> tuple[Callable, dict]:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no trained policy (run train.py --out {run_dir})")
     meta = checkpoint.read_meta(path)
-    fields: dict[str, Any] = {name: tuple(v) if isinstance(v, list) else v
-                              for name, v in meta["policy"].items()}
+    fields: dict[str, Any] = {
+        name: tuple(v) if isinstance(v, list) else v for name, v in meta["policy"].items()
+    }
     policy = PolicyConfig(**fields)
-    example = {"attr": np.zeros(policy.attr_shape, np.float32),
-               "expl": np.zeros(policy.expl_shape, np.float32),
-               "obst": np.zeros(policy.obst_shape, np.float32),
-               "state": np.zeros(policy.state_size, np.float32)}
+    example = {
+        "attr": np.zeros(policy.attr_shape, np.float32),
+        "expl": np.zeros(policy.expl_shape, np.float32),
+        "obst": np.zeros(policy.obst_shape, np.float32),
+        "state": np.zeros(policy.state_size, np.float32),
+    }
     like = (init_policy(jax.random.PRNGKey(0), policy), normalize.stats_init(example))
     (params, obs_stats), meta = checkpoint.load(path, like)
     return Partial(_saved_apply(policy, bool(meta["normalize_obs"])), params, obs_stats), meta

@@ -9,16 +9,33 @@ import numpy as np
 
 from apex_jax.core.geometry import Pose
 
-__all__ = ["as_array", "bad_indices", "check_array", "check_choice", "check_finite", "check_ids",
-           "check_key", "check_pose"]
+__all__ = [
+    "as_array",
+    "bad_indices",
+    "check_array",
+    "check_choice",
+    "check_finite",
+    "check_ids",
+    "check_key",
+    "check_pose",
+]
 
-_KINDS = {"f": "a floating-point", "i": "an integer", "b": "a bool", "u8": "a uint8",
-          "n": "a numeric (integer or floating-point)"}
+_KINDS = {
+    "f": "a floating-point",
+    "i": "an integer",
+    "b": "a bool",
+    "u8": "a uint8",
+    "n": "a numeric (integer or floating-point)",
+}
 
 
 def _shape_text(shape: tuple) -> str:
-    return "(" + ", ".join("N" if size is None else str(size) for size in shape) + \
-        ("," if len(shape) == 1 else "") + ")"
+    return (
+        "("
+        + ", ".join("N" if size is None else str(size) for size in shape)
+        + ("," if len(shape) == 1 else "")
+        + ")"
+    )
 
 
 def check_array(name: str, x, shape: tuple, kind: str) -> None:
@@ -26,15 +43,21 @@ def check_array(name: str, x, shape: tuple, kind: str) -> None:
     whose dtype is of `kind`: "f" floating point, "i" integer, "b" bool, "u8" exactly uint8,
     "n" numeric (integer or floating point, not bool)."""
     if not hasattr(x, "shape") or not hasattr(x, "dtype"):
-        raise ValueError(f"{name} must be an array of shape {_shape_text(shape)}, got "
-                         f"{type(x).__name__}")
-    if len(x.shape) != len(shape) or any(want is not None and got != want
-                                         for got, want in zip(x.shape, shape, strict=True)):
+        raise ValueError(
+            f"{name} must be an array of shape {_shape_text(shape)}, got {type(x).__name__}"
+        )
+    if len(x.shape) != len(shape) or any(
+        want is not None and got != want for got, want in zip(x.shape, shape, strict=True)
+    ):
         raise ValueError(f"{name} must have shape {_shape_text(shape)}, got {tuple(x.shape)}")
-    floating, integer = jnp.issubdtype(x.dtype, jnp.floating), jnp.issubdtype(x.dtype,
-                                                                              jnp.integer)
-    ok = {"f": floating, "i": integer, "b": x.dtype == jnp.bool_, "u8": x.dtype == jnp.uint8,
-          "n": floating or integer}[kind]
+    floating, integer = jnp.issubdtype(x.dtype, jnp.floating), jnp.issubdtype(x.dtype, jnp.integer)
+    ok = {
+        "f": floating,
+        "i": integer,
+        "b": x.dtype == jnp.bool_,
+        "u8": x.dtype == jnp.uint8,
+        "n": floating or integer,
+    }[kind]
     if not ok:
         raise ValueError(f"{name} must be {_KINDS[kind]} array, got dtype {x.dtype}")
 
@@ -57,8 +80,9 @@ def check_finite(name: str, x, low: float | None = None, what: str = "entries") 
         bad = bad.reshape(x.shape[0], -1).any(axis=1)
     if np.any(bad):
         bound = "" if low is None else f" and >= {low:g}"
-        raise ValueError(f"{name} must be finite{bound}; {what} {bad_indices(np.atleast_1d(bad))} "
-                         "are not")
+        raise ValueError(
+            f"{name} must be finite{bound}; {what} {bad_indices(np.atleast_1d(bad))} are not"
+        )
 
 
 def check_choice(name: str, value, allowed) -> None:
@@ -87,15 +111,20 @@ def check_key(name: str, key) -> None:
     if key is None:
         return
     if not hasattr(key, "shape") or not hasattr(key, "dtype"):
-        raise ValueError(f"{name} must be a PRNG key (jax.random.key / PRNGKey) or None, "
-                         f"got {type(key).__name__}")
+        raise ValueError(
+            f"{name} must be a PRNG key (jax.random.key / PRNGKey) or None, "
+            f"got {type(key).__name__}"
+        )
     if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):  # jax.dtypes.issubdtype is not exported
         if tuple(key.shape) != ():
-            raise ValueError(f"{name} must be a single PRNG key (vmap for batches), "
-                             f"got shape {tuple(key.shape)}")
+            raise ValueError(
+                f"{name} must be a single PRNG key (vmap for batches), got shape {tuple(key.shape)}"
+            )
     elif key.dtype != jnp.uint32 or tuple(key.shape) != (2,):
-        raise ValueError(f"{name} must be a PRNG key: a typed key or uint32[2], got "
-                         f"dtype {key.dtype} shape {tuple(key.shape)}")
+        raise ValueError(
+            f"{name} must be a PRNG key: a typed key or uint32[2], got "
+            f"dtype {key.dtype} shape {tuple(key.shape)}"
+        )
 
 
 def check_pose(name: str, pose, batch: tuple = ()) -> None:

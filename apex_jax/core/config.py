@@ -27,8 +27,16 @@ import typing
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-__all__ = ["add_flags", "diff", "field_docs", "flag_name", "from_dict", "from_flags",
-           "get_path", "replace_path"]
+__all__ = [
+    "add_flags",
+    "diff",
+    "field_docs",
+    "flag_name",
+    "from_dict",
+    "from_flags",
+    "get_path",
+    "replace_path",
+]
 
 _DOC_KEY = re.compile(r"(?<![\w.])((?:\w+\s*[/,]\s*)*\w+):\s")
 
@@ -39,14 +47,16 @@ def field_docs(cls: type) -> dict[str, str]:
     (the text runs to the next documented name). Undocumented fields are absent."""
     doc = " ".join((cls.__doc__ or "").split())
     names = {field.name for field in dataclasses.fields(cls)}
-    keys = [(match, [n.strip() for n in re.split("[/,]", match.group(1))])
-            for match in _DOC_KEY.finditer(doc)]
+    keys = [
+        (match, [n.strip() for n in re.split("[/,]", match.group(1))])
+        for match in _DOC_KEY.finditer(doc)
+    ]
     keys = [(match, group) for match, group in keys if all(n in names for n in group)]
     docs = {}
     for (match, group), following in zip(keys, [*keys[1:], (None, None)], strict=True):
         end = following[0].start() if following[0] is not None else len(doc)
         for name in group:
-            docs[name] = doc[match.end():end].strip()
+            docs[name] = doc[match.end() : end].strip()
     return docs
 
 
@@ -70,18 +80,26 @@ def _value(kind, data: Any, where: str):
     if dataclasses.is_dataclass(kind):
         assert isinstance(kind, type)  # an annotation: the class, not an instance
         if not isinstance(data, Mapping):
-            raise ValueError(f"{where}: expected a mapping of {kind.__name__} fields, got "
-                             f"{type(data).__name__}")
+            raise ValueError(
+                f"{where}: expected a mapping of {kind.__name__} fields, got {type(data).__name__}"
+            )
         return from_dict(kind, data, where)
     if isinstance(kind, type) and issubclass(kind, tuple) and hasattr(kind, "_fields"):
         hints = typing.get_type_hints(kind)  # a NamedTuple: JSON wrote its values as a list
-        # pyright narrows neither on hasattr (_fields) nor away the None data of a required
-        # NamedTuple field (a JSON null, which zip refuses with a TypeError)
+        # pyright does not narrow on hasattr (_fields)
         fields: tuple[str, ...] = kind._fields  # pyright: ignore[reportAttributeAccessIssue]
-        values: dict[str, Any] = dict(data) if isinstance(data, Mapping) else dict(
-            zip(fields, data, strict=True))  # pyright: ignore[reportArgumentType]
-        return kind(**{name: _value(hints[name], value, f"{where}.{name}")
-                       for name, value in values.items()})
+        if isinstance(data, Mapping):
+            values = dict(data)
+        elif isinstance(data, Sequence) and not isinstance(data, str):
+            values = dict(zip(fields, data, strict=True))
+        else:
+            raise ValueError(f"{where}: expected a list of {kind.__name__} values, got {data!r}")
+        return kind(
+            **{
+                name: _value(hints[name], value, f"{where}.{name}")
+                for name, value in values.items()
+            }
+        )
     if typing.get_origin(kind) is tuple:
         if not isinstance(data, Sequence) or isinstance(data, str):
             raise ValueError(f"{where}: expected a list, got {data!r}")
@@ -89,8 +107,10 @@ def _value(kind, data: Any, where: str):
         items = args[:1] * len(data) if len(args) == 2 and args[1] is Ellipsis else args
         if len(items) != len(data):
             raise ValueError(f"{where}: expected {len(items)} values, got {len(data)}")
-        return tuple(_value(item, value, f"{where}[{i}]")
-                     for i, (item, value) in enumerate(zip(items, data, strict=True)))
+        return tuple(
+            _value(item, value, f"{where}[{i}]")
+            for i, (item, value) in enumerate(zip(items, data, strict=True))
+        )
     if kind is float and isinstance(data, int) and not isinstance(data, bool):
         return float(data)
     return data
@@ -105,8 +125,9 @@ def from_dict(cls: type, data: Mapping, where: str = "config"):
     unknown = sorted(set(data) - names)
     if unknown:
         raise ValueError(f"{where}: unknown {cls.__name__} fields {unknown}")
-    return cls(**{name: _value(hints[name], value, f"{where}.{name}")
-                  for name, value in data.items()})
+    return cls(
+        **{name: _value(hints[name], value, f"{where}.{name}") for name, value in data.items()}
+    )
 
 
 def get_path(tree, path: str):
@@ -125,8 +146,9 @@ def replace_path(tree, path: str, value):
 def _owner(tree, path: str) -> tuple[type, str]:
     *parents, name = path.split(".")
     owner = get_path(tree, ".".join(parents)) if parents else tree
-    if not dataclasses.is_dataclass(owner) or name not in {f.name for f in
-                                                           dataclasses.fields(owner)}:
+    if not dataclasses.is_dataclass(owner) or name not in {
+        f.name for f in dataclasses.fields(owner)
+    }:
         raise ValueError(f"{path}: not a field of {type(tree).__name__}")
     return type(owner), name
 
@@ -136,8 +158,12 @@ def flag_name(path: str) -> str:
     return "--" + path.rsplit(".", 1)[-1].replace("_", "-")
 
 
-def add_flags(parser: argparse.ArgumentParser, tree, paths: Sequence[str],
-              choices: Mapping[str, Sequence] | None = None) -> None:
+def add_flags(
+    parser: argparse.ArgumentParser,
+    tree,
+    paths: Sequence[str],
+    choices: Mapping[str, Sequence] | None = None,
+) -> None:
     """One flag per dotted field path of `tree` (a dataclass instance), named by `flag_name`,
     typed by the field's annotation (bool: ``--x / --no-x``; tuples: several values; ``X |
     None``: X), defaulting to `tree`'s value, with the field's docstring text as help.
@@ -151,13 +177,15 @@ def add_flags(parser: argparse.ArgumentParser, tree, paths: Sequence[str],
         if not text:
             raise ValueError(f"{cls.__name__}.{name} has no documentation in its docstring")
         text = text.replace("%", "%%")  # argparse formats help with %
-        options: dict[str, Any] = {"dest": path, "default": default,
-                                   "help": f"{text} (default: {_show(default)})"}
+        options: dict[str, Any] = {
+            "dest": path,
+            "default": default,
+            "help": f"{text} (default: {_show(default)})",
+        }
         if kind is bool:  # argparse's action appends the default itself
             options |= {"action": argparse.BooleanOptionalAction, "help": text}
         elif typing.get_origin(kind) is tuple:
-            options |= {"nargs": "+", "type": typing.get_args(kind)[0],
-                        "metavar": name.upper()}
+            options |= {"nargs": "+", "type": typing.get_args(kind)[0], "metavar": name.upper()}
         else:
             options |= {"type": kind, "metavar": name.upper()}
         if path in choices:

@@ -17,11 +17,29 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-__all__ = ["DETECTOR_CAMERA", "EVAL_CAMERA", "TRAIN_CAMERA", "backproject",
-           "body_to_world_rotation", "Camera", "grid_box_interval", "GridSpec", "intrinsics",
-           "make_pose", "pixel_rays", "Pose", "pose_is_finite", "project", "ravel_voxel",
-           "segment_in_grid", "valid_depth", "voxel_center", "voxel_centers", "world_to_grid",
-           "world_to_voxel"]
+__all__ = [
+    "DETECTOR_CAMERA",
+    "EVAL_CAMERA",
+    "TRAIN_CAMERA",
+    "backproject",
+    "body_to_world_rotation",
+    "Camera",
+    "grid_box_interval",
+    "GridSpec",
+    "intrinsics",
+    "make_pose",
+    "pixel_rays",
+    "Pose",
+    "pose_is_finite",
+    "project",
+    "ravel_voxel",
+    "segment_in_grid",
+    "valid_depth",
+    "voxel_center",
+    "voxel_centers",
+    "world_to_grid",
+    "world_to_voxel",
+]
 
 
 class Pose(NamedTuple):
@@ -70,13 +88,13 @@ class Camera:
         return self.width / 2.0, self.height / 2.0
 
 
-
 TRAIN_CAMERA = Camera(width=64, height=64, fov_deg=90.0, max_depth=100.0)
 """APEX's training depth camera: 64 x 64, FOV 90; beyond 100 m no return (UAV-ON's clip)."""
 EVAL_CAMERA = dataclasses.replace(TRAIN_CAMERA, width=256, height=256)
 """APEX's evaluation depth camera (the training one at 256 x 256)."""
 DETECTOR_CAMERA = dataclasses.replace(TRAIN_CAMERA, width=512, height=512)
 """APEX's grounding frame: GroundingDINO reads 512 x 512 RGB (the authors' code)."""
+
 
 @dataclasses.dataclass(frozen=True)
 class GridSpec:

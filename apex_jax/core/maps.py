@@ -28,8 +28,17 @@ from apex_jax.core.checks import as_array, check_array
 from apex_jax.core.geometry import Camera, GridSpec, Pose
 from apex_jax.core.raycast import DEFAULT_BACKEND, mark_voxels, max_traversal_steps, visible_mask
 
-__all__ = ["crop", "Crops", "CropSpec", "init", "MapParams", "MapState", "update", "update_batch",
-           "UpdateInfo"]
+__all__ = [
+    "crop",
+    "Crops",
+    "CropSpec",
+    "init",
+    "MapParams",
+    "MapState",
+    "update",
+    "update_batch",
+    "UpdateInfo",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,8 +131,11 @@ def _min_per_slot(flat: jax.Array, values: jax.Array, size: int) -> jax.Array:
 def _center_distances(position: jax.Array, grid: GridSpec) -> jax.Array:
     """f32[num_voxels]: |voxel centre - position|, summed axis by axis (no [V, 3] centre array)."""
     squares = [
-        jnp.square(grid.origin[a] + (jnp.arange(n, dtype=jnp.float32) + 0.5) * grid.voxel_size
-                   - position[a])
+        jnp.square(
+            grid.origin[a]
+            + (jnp.arange(n, dtype=jnp.float32) + 0.5) * grid.voxel_size
+            - position[a]
+        )
         for a, n in enumerate(grid.shape)
     ]
     total = squares[0][:, None, None] + squares[1][None, :, None] + squares[2][None, None, :]
@@ -325,8 +337,9 @@ def _crop_volume(volume, origin_cells, yaw, side: int, levels: int, pad: float) 
     iy = jnp.floor(y).astype(jnp.int32)[None]
     iz = jnp.floor(z).astype(jnp.int32)[:, None, None]
     inside = (ix >= 0) & (ix < shape[0]) & (iy >= 0) & (iy < shape[1]) & (iz >= 0) & (iz < shape[2])
-    values = volume[jnp.clip(ix, 0, shape[0] - 1), jnp.clip(iy, 0, shape[1] - 1),
-                    jnp.clip(iz, 0, shape[2] - 1)]
+    values = volume[
+        jnp.clip(ix, 0, shape[0] - 1), jnp.clip(iy, 0, shape[1] - 1), jnp.clip(iz, 0, shape[2] - 1)
+    ]
     return jnp.where(inside, values.astype(jnp.float32), pad)
 
 
@@ -346,8 +359,20 @@ def _crop_jit(pose: Pose, state: MapState, grid: GridSpec, spec: CropSpec) -> Cr
     cells = geometry.world_to_grid(jnp.asarray(pose.position, jnp.float32), grid)
     cells = jnp.where(jnp.isfinite(cells), cells, -1e6)
     yaw = jnp.where(jnp.isfinite(pose.yaw), pose.yaw, 0.0)
-    big = functools.partial(_crop_volume, origin_cells=cells, yaw=yaw,
-                            side=spec.attr_side, levels=spec.attr_levels, pad=-1.0)
-    small = functools.partial(_crop_volume, origin_cells=cells, yaw=yaw,
-                              side=spec.obst_side, levels=spec.obst_levels, pad=1.0)
+    big = functools.partial(
+        _crop_volume,
+        origin_cells=cells,
+        yaw=yaw,
+        side=spec.attr_side,
+        levels=spec.attr_levels,
+        pad=-1.0,
+    )
+    small = functools.partial(
+        _crop_volume,
+        origin_cells=cells,
+        yaw=yaw,
+        side=spec.obst_side,
+        levels=spec.obst_levels,
+        pad=1.0,
+    )
     return Crops(attr=big(state.attr), expl=big(state.expl), obst=small(state.obst))

@@ -27,8 +27,18 @@ import jax.numpy as jnp
 
 from apex_jax.core.geometry import GridSpec, grid_box_interval, ravel_voxel, segment_in_grid
 
-__all__ = ["BACKENDS", "DEFAULT_BACKEND", "advance_walk", "mark_voxels", "max_traversal_steps",
-           "start_walk", "traverse", "visible_mask", "Walk", "walk_voxels"]
+__all__ = [
+    "BACKENDS",
+    "DEFAULT_BACKEND",
+    "advance_walk",
+    "mark_voxels",
+    "max_traversal_steps",
+    "start_walk",
+    "traverse",
+    "visible_mask",
+    "Walk",
+    "walk_voxels",
+]
 
 BACKENDS = ("jax", "warp")
 """Kernel backends of every ray-casting function (maps, render): pure XLA, or NVIDIA Warp."""
@@ -162,8 +172,11 @@ def _traverse_jit(origins, ends, grid, max_steps):
 
 
 def visible_mask(
-    origin: jax.Array, ends: jax.Array, grid: GridSpec, max_steps: int,
-    backend: str = DEFAULT_BACKEND
+    origin: jax.Array,
+    ends: jax.Array,
+    grid: GridSpec,
+    max_steps: int,
+    backend: str = DEFAULT_BACKEND,
 ) -> jax.Array:
     """Eq. 1's visible set: bool[num_voxels] (flat, C order), true for every voxel that some
     segment origin f32[3] -> ends[r] f32[..., 3] (world, m) passes through, as `traverse` lists.

@@ -15,8 +15,13 @@ import jax.numpy as jnp
 
 from apex_jax.core.maps import UpdateInfo
 
-__all__ = ["attraction_reward", "exploration_reward", "RewardParams", "sparse_reward",
-           "total_reward"]
+__all__ = [
+    "attraction_reward",
+    "exploration_reward",
+    "RewardParams",
+    "sparse_reward",
+    "total_reward",
+]
 
 
 @dataclasses.dataclass(frozen=True)

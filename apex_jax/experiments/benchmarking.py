@@ -84,8 +84,14 @@ def _version(distribution: str) -> str | None:
 def _git_commit() -> str | None:
     """HEAD of the checkout, or None outside a git checkout or without git."""
     try:
-        run = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True,
-                             text=True, timeout=10, check=True)
+        run = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=REPO_ROOT,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     return run.stdout.strip() or None
@@ -103,14 +109,19 @@ def provenance(config: Any = None, **extra: Any) -> dict:
     """
     device = jax.devices()[0]
     return {
-        "device": device.device_kind, "platform": device.platform,
-        "device_count": jax.device_count(), "jax_version": jax.__version__,
-        "jaxlib_version": _version("jaxlib"), "numpy_version": np.__version__,
-        "warp_version": _version("warp-lang"), "python": platform.python_version(),
+        "device": device.device_kind,
+        "platform": device.platform,
+        "device_count": jax.device_count(),
+        "jax_version": jax.__version__,
+        "jaxlib_version": _version("jaxlib"),
+        "numpy_version": np.__version__,
+        "warp_version": _version("warp-lang"),
+        "python": platform.python_version(),
         # orig_argv keeps `-m module`, which sys.argv replaces by the module's path.
         "command": shlex.join(["python", *sys.orig_argv[1:]]),
         "utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "git_commit": _git_commit(), "config": _jsonable(config),
+        "git_commit": _git_commit(),
+        "config": _jsonable(config),
         **_jsonable(extra),
     }
 

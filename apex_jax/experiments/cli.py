@@ -12,31 +12,54 @@ from apex_jax.experiments.training import DEFAULT_DATASET, TrainConfig
 
 __all__ = ["TRAIN_FLAGS", "parse_train_args", "train_parser"]
 
-TRAIN_FLAGS = ("ppo.num_envs", "ppo.num_steps", "total_steps", "stage1_steps",
-               "env.reward_params.alpha", "env.reward_params.saturate_expl", "ppo.num_epochs",
-               "ppo.num_minibatches", "ppo.lr", "ppo.anneal_lr", "ppo.entropy_coef",
-               "map_strides", "seed", "env.backend", "checkpoint_every")
+TRAIN_FLAGS = (
+    "ppo.num_envs",
+    "ppo.num_steps",
+    "total_steps",
+    "stage1_steps",
+    "env.reward_params.alpha",
+    "env.reward_params.saturate_expl",
+    "ppo.num_epochs",
+    "ppo.num_minibatches",
+    "ppo.lr",
+    "ppo.anneal_lr",
+    "ppo.entropy_coef",
+    "map_strides",
+    "seed",
+    "env.backend",
+    "checkpoint_every",
+)
 """The `TrainConfig` fields the command line sets (dotted paths; the flag is the last name)."""
 
 
-def train_parser(description: str = "Train APEX's action policy with PPO") -> (
-        argparse.ArgumentParser):
+def train_parser(
+    description: str = "Train APEX's action policy with PPO",
+) -> argparse.ArgumentParser:
     """The parser of `train.py`: TRAIN_FLAGS, then --out, --dataset, --resume, --no-progress."""
     parser = argparse.ArgumentParser(description=description)
     add_flags(parser, TrainConfig(), TRAIN_FLAGS, choices={"env.backend": BACKENDS})
-    parser.add_argument("--out", type=Path, default=Path("runs/default"),
-                        help="run directory (default: runs/default)")
-    parser.add_argument("--dataset", type=Path, default=DEFAULT_DATASET,
-                        help=f"dataset directory, built there if missing (default: "
-                             f"{DEFAULT_DATASET})")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue the run in --out from its checkpoint")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("runs/default"),
+        help="run directory (default: runs/default)",
+    )
+    parser.add_argument(
+        "--dataset",
+        type=Path,
+        default=DEFAULT_DATASET,
+        help=f"dataset directory, built there if missing (default: {DEFAULT_DATASET})",
+    )
+    parser.add_argument(
+        "--resume", action="store_true", help="continue the run in --out from its checkpoint"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 
-def parse_train_args(argv=None, description: str | None = None) -> tuple[TrainConfig,
-                                                                          argparse.Namespace]:
+def parse_train_args(
+    argv=None, description: str | None = None
+) -> tuple[TrainConfig, argparse.Namespace]:
     """(the `TrainConfig` the flags describe, the parsed namespace) of `argv` (None: sys.argv)."""
     parser = train_parser(description) if description else train_parser()
     args = parser.parse_args(argv)

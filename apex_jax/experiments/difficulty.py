@@ -48,32 +48,55 @@ def start_pixels(dataset: Dataset, split: str, camera, params: render.RenderPara
     out = np.zeros((tasks.num_tasks, 4), np.int32)
     for i in range(tasks.num_tasks):
         yaws = float(tasks.yaw[i]) + np.arange(4) * math.pi / 2
-        out[i] = np.asarray(visibility.instance_pixels(
-            dataset.labels, accel, dataset.instances, int(tasks.scene[i]),
-            np.tile(tasks.start[i], (4, 1)), yaws, int(tasks.target[i]), int(tasks.instance[i]),
-            camera, grid(dataset.spec), params))
+        out[i] = np.asarray(
+            visibility.instance_pixels(
+                dataset.labels,
+                accel,
+                dataset.instances,
+                int(tasks.scene[i]),
+                np.tile(tasks.start[i], (4, 1)),
+                yaws,
+                int(tasks.target[i]),
+                int(tasks.instance[i]),
+                camera,
+                grid(dataset.spec),
+                params,
+            )
+        )
     return out
 
 
-def report(dataset: Dataset, config: evaluation.EvalConfig = evaluation.EvalConfig(),
-           backend: str = DEFAULT_BACKEND, seeds: int = 1, batch: int = 40,
-           splits: tuple[str, ...] = ("train", "eval")) -> dict:
+def report(
+    dataset: Dataset,
+    config: evaluation.EvalConfig = evaluation.EvalConfig(),
+    backend: str = DEFAULT_BACKEND,
+    seeds: int = 1,
+    batch: int = 40,
+    splits: tuple[str, ...] = ("train", "eval"),
+) -> dict:
     """The report as a JSON-ready dict: {split: {statistics..., "SR": {method: (mean, lo, hi)}}}
     (module docstring) for each of `splits`; SR over `seeds` evaluation seeds with 95 %
     bootstrap intervals."""
-    out = {"eval_config": {"max_steps": config.max_steps,
-                           "camera": dataclasses.asdict(config.camera),
-                           "detector_camera": config.detector_camera
-                           and dataclasses.asdict(config.detector_camera)},
-           "device": jax.devices()[0].device_kind, "jax_version": jax.__version__}
+    out = {
+        "eval_config": {
+            "max_steps": config.max_steps,
+            "camera": dataclasses.asdict(config.camera),
+            "detector_camera": config.detector_camera
+            and dataclasses.asdict(config.detector_camera),
+        },
+        "device": jax.devices()[0].device_kind,
+        "jax_version": jax.__version__,
+    }
     params = render.RenderParams(backend=backend)
     for split in splits:
         tasks = dataset.tasks(split)
         pixels = start_pixels(dataset, split, dataset.config.view_camera, params)
         names, counts = np.unique([CLASSES[t] for t in tasks.target], return_counts=True)
         stats = {
-            "tasks": tasks.num_tasks, "seen": int(tasks.seen.sum()),
-            "euclidean_m": _quantiles(tasks.euclidean), "geodesic_m": _quantiles(tasks.geodesic),
+            "tasks": tasks.num_tasks,
+            "seen": int(tasks.seen.sum()),
+            "euclidean_m": _quantiles(tasks.euclidean),
+            "geodesic_m": _quantiles(tasks.geodesic),
             "route_actions": _quantiles(tasks.route_length),
             "goal_pixels_in_start_frame": int(pixels[:, 0].sum()),
             "tasks_goal_in_start_frame": int((pixels[:, 0] > 0).sum()),
@@ -81,15 +104,18 @@ def report(dataset: Dataset, config: evaluation.EvalConfig = evaluation.EvalConf
             "distractors": _quantiles(tasks.distractors),
             "categories": {str(n): int(c) for n, c in zip(names, counts, strict=True)},
         }
-        env = AerialObjectNav(dataset, split, evaluation.eval_env_config(
-            config, EnvConfig(backend=backend)))
+        env = AerialObjectNav(
+            dataset, split, evaluation.eval_env_config(config, EnvConfig(backend=backend))
+        )
         indices = np.arange(env.num_tasks)
         stats["SR"] = {}
         for name in BASELINES:
             act, grounding = evaluation.method_actor(name, env)
             run = dataclasses.replace(config, grounding=grounding)
-            records = [evaluation.evaluate(env, act, indices, jax.random.PRNGKey(seed), run,
-                                           batch)[0] for seed in range(seeds)]
+            records = [
+                evaluation.evaluate(env, act, indices, jax.random.PRNGKey(seed), run, batch)[0]
+                for seed in range(seeds)
+            ]
             summary = metrics.summarize_seeds(records, np.asarray(tasks.seen))["overall"]
             stats["SR"][name] = summary["SR"]
         out[split] = stats
@@ -100,33 +126,48 @@ def render_text(result: dict) -> str:
     """The report as text: one block per split."""
     cam = result["eval_config"]["camera"]
     det = result["eval_config"]["detector_camera"]
-    lines = [f"cameras: {cam['width']} x {cam['height']} mapping, "
-             + (f"{det['width']} x {det['height']} grounding" if det else "same for grounding")
-             + f"; {result['eval_config']['max_steps']} decisions; {result['device']}, "
-             f"jax {result['jax_version']}"]
+    lines = [
+        f"cameras: {cam['width']} x {cam['height']} mapping, "
+        + (f"{det['width']} x {det['height']} grounding" if det else "same for grounding")
+        + f"; {result['eval_config']['max_steps']} decisions; {result['device']}, "
+        f"jax {result['jax_version']}"
+    ]
     for split in (name for name in ("train", "eval") if name in result):
         s = result[split]
         lines.append(f"\n[{split}] {s['tasks']} tasks ({s['seen']} in training scenes)")
         for key in ("euclidean_m", "geodesic_m", "route_actions", "distractors"):
             q = s[key]
-            lines.append(f"  {key:16s} min {q['min']:6.1f}  p25 {q['p25']:6.1f}  median "
-                         f"{q['median']:6.1f}  p75 {q['p75']:6.1f}  max {q['max']:6.1f}")
-        lines.append(f"  goal visible at the start: {s['tasks_goal_in_start_frame']} tasks in the "
-                     f"start frame, {s['tasks_goal_in_any_start_heading']} in any heading")
-        lines.append("  goal categories: " + ", ".join(f"{k} {v}"
-                                                       for k, v in s["categories"].items()))
+            lines.append(
+                f"  {key:16s} min {q['min']:6.1f}  p25 {q['p25']:6.1f}  median "
+                f"{q['median']:6.1f}  p75 {q['p75']:6.1f}  max {q['max']:6.1f}"
+            )
+        lines.append(
+            f"  goal visible at the start: {s['tasks_goal_in_start_frame']} tasks in the "
+            f"start frame, {s['tasks_goal_in_any_start_heading']} in any heading"
+        )
+        lines.append(
+            "  goal categories: " + ", ".join(f"{k} {v}" for k, v in s["categories"].items())
+        )
         for name, (mean, low, high) in s["SR"].items():
             lines.append(f"  SR {name:7s} {mean:6.2f} %  [{low:.2f}, {high:.2f}]")
     return "\n".join(lines)
 
 
-def main(dataset: Dataset, dataset_dir, out: str | None, backend: str = DEFAULT_BACKEND,
-         config: evaluation.EvalConfig = evaluation.EvalConfig(), seeds: int = 1,
-         splits: tuple[str, ...] = ("train", "eval")) -> str:
+def main(
+    dataset: Dataset,
+    dataset_dir,
+    out: str | None,
+    backend: str = DEFAULT_BACKEND,
+    config: evaluation.EvalConfig = evaluation.EvalConfig(),
+    seeds: int = 1,
+    splits: tuple[str, ...] = ("train", "eval"),
+) -> str:
     """Compute the report of `dataset` (read from dataset_dir), write it to `out` as JSON (with
     the text beside it as .txt) when given, and return the text."""
-    result = {"dataset": str(dataset_dir),
-              **report(dataset, config, backend, seeds, splits=tuple(splits))}
+    result = {
+        "dataset": str(dataset_dir),
+        **report(dataset, config, backend, seeds, splits=tuple(splits)),
+    }
     text = render_text(result)
     if out:
         path = Path(out)

@@ -44,10 +44,27 @@ from apex_jax.experiments.metrics import EpisodeRecord, is_success
 from apex_jax.ppo import losses
 from apex_jax.sim.env import AerialObjectNav, EnvConfig, NavState
 
-__all__ = ["GROUNDING", "HOLD", "METHODS", "POLICY_METHODS", "STOP", "Act", "baseline_actor",
-           "decision_latency", "eval_env_config", "EvalConfig", "evaluate", "hover_actor",
-           "method_actor", "oracle_actor", "policy_actor", "random_stop_actor", "Rollout",
-           "run_episodes", "to_record"]
+__all__ = [
+    "GROUNDING",
+    "HOLD",
+    "METHODS",
+    "POLICY_METHODS",
+    "STOP",
+    "Act",
+    "baseline_actor",
+    "decision_latency",
+    "eval_env_config",
+    "EvalConfig",
+    "evaluate",
+    "hover_actor",
+    "method_actor",
+    "oracle_actor",
+    "policy_actor",
+    "random_stop_actor",
+    "Rollout",
+    "run_episodes",
+    "to_record",
+]
 
 GROUNDING = ("detector", "attraction-peak", "none")
 STOP = -1
@@ -87,9 +104,15 @@ def eval_env_config(config: EvalConfig, base: EnvConfig = EnvConfig()) -> EnvCon
     proximity termination, and one spare step so that the runner, not the env's truncation, ends
     episodes at max_steps decisions (the last frame keeps its maps). The self-state's step input
     keeps base's step_scale, so the policy reads it as in training."""
-    return dataclasses.replace(base, camera=config.camera, detector_camera=config.detector_camera,
-                               attraction="online", expose_frame=True,
-                               success_ends_episode=False, max_steps=config.max_steps + 1)
+    return dataclasses.replace(
+        base,
+        camera=config.camera,
+        detector_camera=config.detector_camera,
+        attraction="online",
+        expose_frame=True,
+        success_ends_episode=False,
+        max_steps=config.max_steps + 1,
+    )
 
 
 class Rollout(NamedTuple):
@@ -171,20 +194,39 @@ def oracle_actor(env: AerialObjectNav) -> Act:
     return act
 
 
-def _ground(env: AerialObjectNav, state: State, last: jax.Array, key: jax.Array,
-            config: EvalConfig):
+def _ground(
+    env: AerialObjectNav, state: State, last: jax.Array, key: jax.Array, config: EvalConfig
+):
     """(accept bool[B], estimate f32[B, 3] scene frame) of the grounding module on `state`."""
     nav: NavState = state.pipeline_state  # pyright: ignore[reportAssignmentType]  # see NavState
     if config.grounding == "detector":
         tasks = env.arrays.tasks
         camera = env.config.detector_camera or env.config.camera
         keys = jax.random.split(key, nav.task.shape[0])
-        found = jax.vmap(lambda labels, inst, depth, task, position, yaw, k, ident: detect(
-            labels, inst, depth, env.arrays.colours[tasks.scene[task]], tasks.target[task],
-            tasks.colour[task], make_pose(position, yaw), camera, k, config.detector,
-            identity_key=ident))(
-            state.info["labels"], state.info["instances"], state.info["depth"], nav.task,
-            nav.position, nav.yaw, keys, nav.episode_key)
+        found = jax.vmap(
+            lambda labels, inst, depth, task, position, yaw, k, ident: detect(
+                labels,
+                inst,
+                depth,
+                env.arrays.colours[tasks.scene[task]],
+                tasks.target[task],
+                tasks.colour[task],
+                make_pose(position, yaw),
+                camera,
+                k,
+                config.detector,
+                identity_key=ident,
+            )
+        )(
+            state.info["labels"],
+            state.info["instances"],
+            state.info["depth"],
+            nav.task,
+            nav.position,
+            nav.yaw,
+            keys,
+            nav.episode_key,
+        )
         return found.found, found.point
     if config.grounding == "attraction-peak":
         peak, score = jax.vmap(lambda m: attraction_peak(m, env.config.grid))(nav.maps)
@@ -204,14 +246,20 @@ def _fly(env: AerialObjectNav, task, start, goal, samples: int):
 
 def _select(mask: jax.Array, new, old):
     """Per env (leading axis), `new` where mask else `old`, for any pytree."""
+
     def pick(a, b):
         return jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
 
     return jax.tree.map(pick, new, old)
 
 
-def run_episodes(env: AerialObjectNav, act: Act, tasks: jax.Array, key: jax.Array,
-                 config: EvalConfig = EvalConfig()) -> tuple[Rollout, jax.Array]:
+def run_episodes(
+    env: AerialObjectNav,
+    act: Act,
+    tasks: jax.Array,
+    key: jax.Array,
+    config: EvalConfig = EvalConfig(),
+) -> tuple[Rollout, jax.Array]:
     """Fly task `tasks[b]` (i32[B], indices into env's split) once per batch entry with `act`.
 
     env must be built with `eval_env_config(config)`. Pure and jittable (env and a `Partial` act
@@ -219,8 +267,11 @@ def run_episodes(env: AerialObjectNav, act: Act, tasks: jax.Array, key: jax.Arra
     f32[B, max_steps, 3] (the UAV's position after each decision; it stays put once the episode
     is over).
     """
-    if not (env.config.expose_frame and not env.config.success_ends_episode
-            and env.config.max_steps > config.max_steps):
+    if not (
+        env.config.expose_frame
+        and not env.config.success_ends_episode
+        and env.config.max_steps > config.max_steps
+    ):
         raise ValueError("run_episodes needs an env built with eval_env_config(config)")
     key_reset, key_first, key_run = jax.random.split(key, 3)
     state = jax.vmap(env.reset_to)(tasks, jax.random.split(key_reset, tasks.shape[0]))
@@ -228,11 +279,17 @@ def run_episodes(env: AerialObjectNav, act: Act, tasks: jax.Array, key: jax.Arra
     zeros = jnp.zeros(batch)
     nav: NavState = state.pipeline_state  # pyright: ignore[reportAssignmentType]  # see NavState
     record = Rollout(
-        detected=jnp.zeros(batch, bool), point=nav.position,
-        position=nav.position, closest=state.metrics["closest_to_target"],
-        path=zeros, safe=zeros, collided=jnp.zeros(batch, bool),
-        out_of_bounds=jnp.zeros(batch, bool), steps=jnp.zeros(batch, jnp.int32),
-        episode_return=zeros)
+        detected=jnp.zeros(batch, bool),
+        point=nav.position,
+        position=nav.position,
+        closest=state.metrics["closest_to_target"],
+        path=zeros,
+        safe=zeros,
+        collided=jnp.zeros(batch, bool),
+        out_of_bounds=jnp.zeros(batch, bool),
+        steps=jnp.zeros(batch, jnp.int32),
+        episode_return=zeros,
+    )
 
     def declare(state, record, active, accept, estimate):
         """Episodes in `accept` end with `estimate`: fly there, score it."""
@@ -240,7 +297,8 @@ def run_episodes(env: AerialObjectNav, act: Act, tasks: jax.Array, key: jax.Arra
         position = state.pipeline_state.position
         task = state.pipeline_state.task
         end, flown = jax.vmap(lambda t, p, g: _fly(env, t, p, g, config.flight_samples))(
-            task, position, estimate)
+            task, position, estimate
+        )
         reached = jax.vmap(env.goal_distance)(end, task)
         record = record._replace(
             detected=record.detected | accept,
@@ -248,7 +306,8 @@ def run_episodes(env: AerialObjectNav, act: Act, tasks: jax.Array, key: jax.Arra
             position=jnp.where(accept[:, None], end, record.position),
             closest=jnp.where(accept, jnp.minimum(record.closest, reached), record.closest),
             path=record.path + jnp.where(accept, flown, 0.0),
-            safe=record.safe + jnp.where(accept, flown, 0.0))
+            safe=record.safe + jnp.where(accept, flown, 0.0),
+        )
         return record, active & ~accept
 
     # The grounding module reads the reset frame before the first decision.
@@ -261,8 +320,13 @@ def run_episodes(env: AerialObjectNav, act: Act, tasks: jax.Array, key: jax.Arra
         action = act(key_act, state)
         stop, still = action == STOP, (action == STOP) | (action == HOLD)
         stepped = jax.vmap(env.step)(state, jnp.maximum(action, 0))
-        state = _select(still, state.replace(pipeline_state=state.pipeline_state._replace(
-            steps=state.pipeline_state.steps + 1)), stepped)
+        state = _select(
+            still,
+            state.replace(
+                pipeline_state=state.pipeline_state._replace(steps=state.pipeline_state.steps + 1)
+            ),
+            stepped,
+        )
         moving = active & ~still
         done = moving & (state.done > 0)
         collision = moving & (state.info["collision"] > 0)
@@ -272,16 +336,21 @@ def run_episodes(env: AerialObjectNav, act: Act, tasks: jax.Array, key: jax.Arra
             position=position,
             closest=jnp.where(moving, state.metrics["closest_to_target"], record.closest),
             safe=jnp.where(active, jnp.where(collision, record.path, path), record.safe),
-            path=path, collided=record.collided | collision,
+            path=path,
+            collided=record.collided | collision,
             out_of_bounds=record.out_of_bounds | (moving & (state.info["out_of_bounds"] > 0)),
-            steps=record.steps + active, episode_return=record.episode_return
-            + jnp.where(moving, state.reward, 0.0))
+            steps=record.steps + active,
+            episode_return=record.episode_return + jnp.where(moving, state.reward, 0.0),
+        )
         record, active = declare(state, record, active, stop, state.pipeline_state.position)
         active = active & ~done
         accept, estimate = _ground(env, state, index == config.max_steps - 1, key_ground, config)
         record, active = declare(state, record, active, accept, estimate)
-        trajectory = jnp.where((jnp.arange(config.max_steps) >= index)[None, :, None],
-                               record.position[:, None], trajectory)
+        trajectory = jnp.where(
+            (jnp.arange(config.max_steps) >= index)[None, :, None],
+            record.position[:, None],
+            trajectory,
+        )
         return state, record, active, index + 1, trajectory
 
     def running(carry):
@@ -290,7 +359,8 @@ def run_episodes(env: AerialObjectNav, act: Act, tasks: jax.Array, key: jax.Arra
     # A while loop, not a scan: the batch stops as soon as every episode has ended.
     trajectory = jnp.broadcast_to(record.position[:, None], (batch, config.max_steps, 3))
     _, record, _, _, trajectory = jax.lax.while_loop(
-        running, body, (state, record, active, jnp.int32(0), trajectory))
+        running, body, (state, record, active, jnp.int32(0), trajectory)
+    )
     return record, trajectory
 
 
@@ -321,10 +391,18 @@ def to_record(env: AerialObjectNav, tasks, rollout: Rollout, latency_s: float) -
     success = is_success(final_point, goal, data.detected, radius)
     oracle = (data.closest <= radius) | success
     return EpisodeRecord(
-        success=success, detected=data.detected, final_point=final_point, targets=goal,
-        oracle=oracle, path_length=data.path, geodesic=np.asarray(env.arrays.tasks.geodesic)[tasks],
-        collided=data.collided, safe_distance=np.minimum(data.safe, data.path),
-        steps=data.steps, latency_s=np.full(tasks.shape, latency_s))
+        success=success,
+        detected=data.detected,
+        final_point=final_point,
+        targets=goal,
+        oracle=oracle,
+        path_length=data.path,
+        geodesic=np.asarray(env.arrays.tasks.geodesic)[tasks],
+        collided=data.collided,
+        safe_distance=np.minimum(data.safe, data.path),
+        steps=data.steps,
+        latency_s=np.full(tasks.shape, latency_s),
+    )
 
 
 # Methods: (actions, grounding). apex, fbe, heuristic and no-tg are the paper's Tables 1 and 4
@@ -343,8 +421,9 @@ METHODS = {
 POLICY_METHODS = tuple(name for name, (actions, _) in METHODS.items() if actions == "policy")
 
 
-def method_actor(name: str, env: AerialObjectNav, policy: Callable | None = None,
-                 greedy: bool = False) -> tuple[Act, str]:
+def method_actor(
+    name: str, env: AerialObjectNav, policy: Callable | None = None, greedy: bool = False
+) -> tuple[Act, str]:
     """(act, grounding mode) of method `name` (see METHODS); policy: `agent.policy.load_policy`'s
     act, needed by the methods that use the trained policy."""
     from apex_jax.agent import baselines
@@ -356,8 +435,11 @@ def method_actor(name: str, env: AerialObjectNav, policy: Callable | None = None
         if policy is None:
             raise ValueError(f"method {name!r} needs a trained policy (--checkpoint)")
         return policy_actor(policy, greedy), grounding
-    makers = {"random-stop": lambda: random_stop_actor(env), "hover": hover_actor,
-              "oracle": lambda: oracle_actor(env)}
+    makers = {
+        "random-stop": lambda: random_stop_actor(env),
+        "hover": hover_actor,
+        "oracle": lambda: oracle_actor(env),
+    }
     if actions in makers:
         return makers[actions](), grounding
     return baseline_actor(env, baselines.make(actions)), grounding
@@ -366,8 +448,15 @@ def method_actor(name: str, env: AerialObjectNav, policy: Callable | None = None
 _run_jit = jax.jit(run_episodes, static_argnames=("config",))
 
 
-def evaluate(env: AerialObjectNav, act: Act, tasks, key: jax.Array, config: EvalConfig,
-             batch_size: int | None = None, on_chunk: Callable[[int], None] | None = None):
+def evaluate(
+    env: AerialObjectNav,
+    act: Act,
+    tasks,
+    key: jax.Array,
+    config: EvalConfig,
+    batch_size: int | None = None,
+    on_chunk: Callable[[int], None] | None = None,
+):
     """Run `run_episodes` over `tasks` (host ints) in chunks of `batch_size` (the last one padded,
     so each method compiles once; a `Partial` act with array leaves, e.g. `policy_actor`, is an
     argument of the compiled runner, so another policy of the same network reuses it); returns
@@ -378,10 +467,11 @@ def evaluate(env: AerialObjectNav, act: Act, tasks, key: jax.Array, config: Eval
     act = act if isinstance(act, Partial) else Partial(act)
     parts, paths = [], []
     for start in range(0, len(tasks), batch_size):
-        chunk = tasks[start:start + batch_size]
+        chunk = tasks[start : start + batch_size]
         padded = np.resize(chunk, batch_size)
-        rollout, trajectory = _run_jit(env, act, jnp.asarray(padded),
-                                       jax.random.fold_in(key, start), config)
+        rollout, trajectory = _run_jit(
+            env, act, jnp.asarray(padded), jax.random.fold_in(key, start), config
+        )
         count = len(chunk)
         parts.append(jax.tree.map(lambda x, n=count: np.asarray(x)[:n], rollout))
         paths.append(np.asarray(trajectory)[:count])

@@ -36,9 +36,22 @@ import numpy as np
 from apex_jax.core.checks import bad_indices, check_array, check_finite
 from apex_jax.sim.geodesic import SUCCESS_RADIUS
 
-__all__ = ["GROUPS", "TABLE1_METRICS", "check_record", "episode_values", "EpisodeRecord",
-           "interval", "is_success", "markdown_safety_table", "markdown_table", "navigation_error",
-           "spl", "summarize", "summarize_groups", "summarize_seeds"]
+__all__ = [
+    "GROUPS",
+    "TABLE1_METRICS",
+    "check_record",
+    "episode_values",
+    "EpisodeRecord",
+    "interval",
+    "is_success",
+    "markdown_safety_table",
+    "markdown_table",
+    "navigation_error",
+    "spl",
+    "summarize",
+    "summarize_groups",
+    "summarize_seeds",
+]
 
 GROUPS: tuple[str, ...] = ("seen", "unseen", "overall")
 TABLE1_METRICS: tuple[str, ...] = ("SR", "NE", "OSR", "SPL")
@@ -106,8 +119,9 @@ def navigation_error(final_point, targets) -> np.ndarray:
     final_point = _points("final_point", final_point)
     targets = _targets(targets, final_point.shape[0])
     real = np.all(np.isfinite(targets), axis=2)
-    distance = np.linalg.norm(np.where(real[..., None], targets, 0.0) - final_point[:, None],
-                              axis=2)
+    distance = np.linalg.norm(
+        np.where(real[..., None], targets, 0.0) - final_point[:, None], axis=2
+    )
     return np.min(np.where(real, distance, np.inf), axis=1)
 
 
@@ -160,8 +174,7 @@ def check_record(record: EpisodeRecord) -> EpisodeRecord:
         ("success without detected", out.success & ~out.detected),
         ("success without oracle (OSR must be >= SR)", out.success & ~out.oracle),
         # Relative slack: the two distances are summed along the path in different orders.
-        ("safe_distance > path_length",
-         out.safe_distance > out.path_length * (1 + 1e-9) + 1e-9),
+        ("safe_distance > path_length", out.safe_distance > out.path_length * (1 + 1e-9) + 1e-9),
     ):
         if bad.any():
             raise ValueError(f"inconsistent record, {name}: episodes {bad_indices(bad)}")
@@ -181,8 +194,10 @@ def summarize(record: EpisodeRecord, mask=None) -> dict[str, float]:
     r = EpisodeRecord(*(field[mask] for field in record))
     count = int(mask.sum())
     if count == 0:
-        empty = dict.fromkeys(TABLE1_METRICS + ("collision_rate", "path_length",
-                                                "safe_distance", "latency_s"), math.nan)
+        empty = dict.fromkeys(
+            TABLE1_METRICS + ("collision_rate", "path_length", "safe_distance", "latency_s"),
+            math.nan,
+        )
         return {**empty, "episodes": 0}
     decisions = int(r.steps.sum())
     return {
@@ -203,8 +218,11 @@ def summarize_groups(record: EpisodeRecord, seen_mask) -> dict[str, dict[str, fl
     {"seen": ..., "unseen": ..., "overall": ...} (Table 1's column groups)."""
     record = check_record(record)
     seen = _vector("seen_mask", seen_mask, record.success.shape[0], "b")
-    return {"seen": summarize(record, seen), "unseen": summarize(record, ~seen),
-            "overall": summarize(record)}
+    return {
+        "seen": summarize(record, seen),
+        "unseen": summarize(record, ~seen),
+        "overall": summarize(record),
+    }
 
 
 def episode_values(record: EpisodeRecord) -> dict[str, np.ndarray]:
@@ -213,15 +231,19 @@ def episode_values(record: EpisodeRecord) -> dict[str, np.ndarray]:
     safe_distance in metres."""
     r = check_record(record)
     return {
-        "SR": 100.0 * r.success, "NE": navigation_error(r.final_point, r.targets),
-        "OSR": 100.0 * r.oracle, "SPL": 100.0 * spl(r.success, r.geodesic, r.path_length),
-        "collision_rate": 100.0 * r.collided, "path_length": r.path_length,
+        "SR": 100.0 * r.success,
+        "NE": navigation_error(r.final_point, r.targets),
+        "OSR": 100.0 * r.oracle,
+        "SPL": 100.0 * spl(r.success, r.geodesic, r.path_length),
+        "collision_rate": 100.0 * r.collided,
+        "path_length": r.path_length,
         "safe_distance": r.safe_distance,
     }
 
 
-def interval(values, level: float = 0.95, reps: int = 4000,
-             seed: int = 0) -> tuple[float, float, float]:
+def interval(
+    values, level: float = 0.95, reps: int = 4000, seed: int = 0
+) -> tuple[float, float, float]:
     """(mean, low, high) of values f[S, N] (S seeds x N tasks, e.g. per-episode SR) with a
     two-level bootstrap interval: each replicate resamples the seeds with replacement and,
     independently, the tasks, and takes the mean of the resampled [S, N] block; low and high are
@@ -241,8 +263,9 @@ def interval(values, level: float = 0.95, reps: int = 4000,
     return float(values.mean()), float(low), float(high)
 
 
-def summarize_seeds(records: list[EpisodeRecord], seen_mask,
-                    level: float = 0.95) -> dict[str, dict[str, object]]:
+def summarize_seeds(
+    records: list[EpisodeRecord], seen_mask, level: float = 0.95
+) -> dict[str, dict[str, object]]:
     """Table 1's groups over several runs of the same tasks (one `EpisodeRecord` per seed, the
     same N tasks in the same order): {group: {metric: (mean, low, high)}} with `interval`'s
     bootstrap over seeds and tasks, plus "latency_s" (the seeds' mean), "episodes" (tasks x
@@ -256,8 +279,10 @@ def summarize_seeds(records: list[EpisodeRecord], seen_mask,
     seen = _vector("seen_mask", seen_mask, n, "b")
     out = {}
     for group, mask in (("seen", seen), ("unseen", ~seen), ("overall", np.ones(n, bool))):
-        stats: dict[str, object] = {"episodes": int(mask.sum()) * len(records),
-                                    "seeds": len(records)}
+        stats: dict[str, object] = {
+            "episodes": int(mask.sum()) * len(records),
+            "seeds": len(records),
+        }
         for name in values[0]:
             block = np.stack([v[name][mask] for v in values])
             stats[name] = interval(block, level) if mask.any() else (math.nan,) * 3
@@ -295,8 +320,10 @@ def markdown_table(results: dict[str, dict[str, dict]], groups: tuple[str, ...] 
     `summarize_seeds`, whose (mean, low, high) cells print as "mean [low, high]").
     """
     header = ["Method"] + [f"{g.capitalize()} {m}" for g in groups for m in TABLE1_METRICS]
-    rows = [[method] + [_cell(_group(results, method, g)[m]) for g in groups
-                        for m in TABLE1_METRICS] for method in results]
+    rows = [
+        [method] + [_cell(_group(results, method, g)[m]) for g in groups for m in TABLE1_METRICS]
+        for method in results
+    ]
     return _table(header, rows)
 
 
@@ -307,6 +334,13 @@ def markdown_safety_table(results: dict[str, dict[str, dict]], group: str = "ove
     rows = []
     for method in results:
         s = _group(results, method, group)
-        rows.append([method, _cell(s["collision_rate"]), _cell(s["safe_distance"]),
-                     _cell(s["latency_s"]), str(s["episodes"])])
+        rows.append(
+            [
+                method,
+                _cell(s["collision_rate"]),
+                _cell(s["safe_distance"]),
+                _cell(s["latency_s"]),
+                str(s["episodes"]),
+            ]
+        )
     return _table(header, rows)

@@ -40,8 +40,16 @@ from apex_jax.ppo.ppo import PPOConfig, TrainState, make_train
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.splits import open_env
 
-__all__ = ["DEFAULT_DATASET", "compile_stage", "MetricsLog", "policy_config", "ProgressBar",
-           "resumed_config", "train", "TrainConfig"]
+__all__ = [
+    "DEFAULT_DATASET",
+    "compile_stage",
+    "MetricsLog",
+    "policy_config",
+    "ProgressBar",
+    "resumed_config",
+    "train",
+    "TrainConfig",
+]
 
 DEFAULT_DATASET = Path("data/apex")
 
@@ -80,8 +88,9 @@ class TrainConfig:
             raise ValueError("checkpoint_every must be >= 1")
         PolicyConfig(map_strides=tuple(self.map_strides))  # one stride per conv, or an error
         # The learner's horizon (LR annealing) is this run's length, whatever ppo says.
-        object.__setattr__(self, "ppo", dataclasses.replace(self.ppo,
-                                                            num_updates=self.total_updates))
+        object.__setattr__(
+            self, "ppo", dataclasses.replace(self.ppo, num_updates=self.total_updates)
+        )
 
     @property
     def steps_per_update(self) -> int:
@@ -103,8 +112,11 @@ class TrainConfig:
     def to_json(self) -> dict:
         """The config as JSON values (tuples as lists, so it compares equal to a loaded one),
         with the derived update counts beside the fields."""
-        return json.loads(json.dumps({**dataclasses.asdict(self),
-                                      **{key: getattr(self, key) for key in _DERIVED}}))
+        return json.loads(
+            json.dumps(
+                {**dataclasses.asdict(self), **{key: getattr(self, key) for key in _DERIVED}}
+            )
+        )
 
     @classmethod
     def from_json(cls, data: dict, where: str = "config") -> TrainConfig:
@@ -115,15 +127,20 @@ class TrainConfig:
 _DERIVED = ("stage1_updates", "total_updates")
 
 
-def policy_config(env: AerialObjectNav,
-                  map_strides: tuple[int, ...] = PolicyConfig().map_strides) -> PolicyConfig:
+def policy_config(
+    env: AerialObjectNav, map_strides: tuple[int, ...] = PolicyConfig().map_strides
+) -> PolicyConfig:
     """The paper's CNN policy sized for `env`'s observations and actions, with map encoder
     strides `map_strides`."""
     shapes = env.observation_size
-    return PolicyConfig(attr_shape=shapes["attr"], expl_shape=shapes["expl"],
-                        obst_shape=shapes["obst"], state_size=shapes["state"][0],
-                        num_actions=env.action_size,
-                        map_strides=tuple(map_strides))
+    return PolicyConfig(
+        attr_shape=shapes["attr"],
+        expl_shape=shapes["expl"],
+        obst_shape=shapes["obst"],
+        state_size=shapes["state"][0],
+        num_actions=env.action_size,
+        map_strides=tuple(map_strides),
+    )
 
 
 @functools.lru_cache(maxsize=8)
@@ -157,10 +174,14 @@ class MetricsLog:
         if not resume:
             self.jsonl.unlink(missing_ok=True)
             self.csv.unlink(missing_ok=True)
-        self.rows = ([json.loads(line) for line in self.jsonl.read_text().splitlines()]
-                     if self.jsonl.is_file() else [])
+        self.rows = (
+            [json.loads(line) for line in self.jsonl.read_text().splitlines()]
+            if self.jsonl.is_file()
+            else []
+        )
         try:
             from tensorboardX import SummaryWriter
+
             self.tb = SummaryWriter(str(out_dir / "tb"))
         except ImportError:
             self.tb = None
@@ -195,9 +216,11 @@ class ProgressBar:
             return
         done = min(steps / self.total, 1.0)
         bar = "#" * round(done * self.width)
-        sys.stderr.write(f"\r[{bar:<{self.width}}] {done:4.0%} {steps}/{self.total} steps | "
-                         f"{row['sps']:8.0f} SPS | return {row['episode_return']:8.2f} | "
-                         f"success {row['success_rate']:.2f} | stage {row['stage']}")
+        sys.stderr.write(
+            f"\r[{bar:<{self.width}}] {done:4.0%} {steps}/{self.total} steps | "
+            f"{row['sps']:8.0f} SPS | return {row['episode_return']:8.2f} | "
+            f"success {row['success_rate']:.2f} | stage {row['stage']}"
+        )
         sys.stderr.flush()
 
     def close(self) -> None:
@@ -205,19 +228,32 @@ class ProgressBar:
             sys.stderr.write("\n")
 
 
-def _row(metrics: dict, update: int, stage: int, config: TrainConfig, wall: float,
-         seconds: float) -> dict:
+def _row(
+    metrics: dict, update: int, stage: int, config: TrainConfig, wall: float, seconds: float
+) -> dict:
     values = {name: float(np.asarray(value)[-1]) for name, value in metrics.items()}
-    return {"update": update, "stage": stage, "env_steps": update * config.steps_per_update,
-            "wall_s": wall, "sps": config.steps_per_update / seconds, **values}
+    return {
+        "update": update,
+        "stage": stage,
+        "env_steps": update * config.steps_per_update,
+        "wall_s": wall,
+        "sps": config.steps_per_update / seconds,
+        **values,
+    }
 
 
-_SCHEDULE_KEYS = ("total_steps", "stage1_steps", "stage1_updates", "total_updates",
-                  "ppo.num_updates")  # the run's length, and what follows from it
+_SCHEDULE_KEYS = (
+    "total_steps",
+    "stage1_steps",
+    "stage1_updates",
+    "total_updates",
+    "ppo.num_updates",
+)  # the run's length, and what follows from it
 
 
-def resumed_config(saved: dict, config: TrainConfig,
-                   where: str | Path = "checkpoint") -> TrainConfig:
+def resumed_config(
+    saved: dict, config: TrainConfig, where: str | Path = "checkpoint"
+) -> TrainConfig:
     """The config a resumed run continues under. `config` itself when it is the saved one; with
     a larger total_steps and nothing else changed, the saved run extended (SB3's
     `reset_num_timesteps=False`): its stage-1 length is kept, stage 2 runs on to the new total.
@@ -228,22 +264,36 @@ def resumed_config(saved: dict, config: TrainConfig,
     others = [change for change in diff(saved, new) if change[0] not in _SCHEDULE_KEYS]
     if others or "stage1_updates" not in saved:
         fields = ", ".join(f"{path} (saved {a!r}, now {b!r})" for path, a, b in others)
-        raise ValueError(f"{where}: saved with another config; resume needs the same flags "
-                         f"except a larger total_steps; changed: {fields or 'the saved config'}")
+        raise ValueError(
+            f"{where}: saved with another config; resume needs the same flags "
+            f"except a larger total_steps; changed: {fields or 'the saved config'}"
+        )
     if config.total_steps < saved["total_steps"]:
-        raise ValueError(f"{where}: total_steps {config.total_steps} is below the saved run's "
-                         f"{saved['total_steps']}; resume can only extend a run")
+        raise ValueError(
+            f"{where}: total_steps {config.total_steps} is below the saved run's "
+            f"{saved['total_steps']}; resume can only extend a run"
+        )
     stage1_steps = saved["stage1_updates"] * config.steps_per_update
-    if config.stage1_steps is not None and math.ceil(
-            config.stage1_steps / config.steps_per_update) != saved["stage1_updates"]:
-        raise ValueError(f"{where}: stage1_steps {config.stage1_steps} moves the saved run's "
-                         f"stage switch ({stage1_steps} steps)")
+    if (
+        config.stage1_steps is not None
+        and math.ceil(config.stage1_steps / config.steps_per_update) != saved["stage1_updates"]
+    ):
+        raise ValueError(
+            f"{where}: stage1_steps {config.stage1_steps} moves the saved run's "
+            f"stage switch ({stage1_steps} steps)"
+        )
     return dataclasses.replace(config, stage1_steps=min(stage1_steps, config.total_steps))
 
 
-def train(config: TrainConfig, out_dir, dataset_dir=DEFAULT_DATASET, resume: bool = False,
-          progress: bool = True, log: Callable = print,
-          until_update: int | None = None) -> tuple[TrainState, list[dict]]:
+def train(
+    config: TrainConfig,
+    out_dir,
+    dataset_dir=DEFAULT_DATASET,
+    resume: bool = False,
+    progress: bool = True,
+    log: Callable = print,
+    until_update: int | None = None,
+) -> tuple[TrainState, list[dict]]:
     """Run (or with `resume`, continue) the two-stage schedule; returns (final state, rows).
 
     The env is `config.env` on the train split of `dataset_dir` (built there first when
@@ -259,8 +309,9 @@ def train(config: TrainConfig, out_dir, dataset_dir=DEFAULT_DATASET, resume: boo
     if resume and not ckpt_path.is_file():
         raise FileNotFoundError(f"{ckpt_path}: nothing to resume")
     if resume:
-        config = resumed_config(checkpoint.read_meta(ckpt_path).get("config") or {}, config,
-                                ckpt_path)
+        config = resumed_config(
+            checkpoint.read_meta(ckpt_path).get("config") or {}, config, ckpt_path
+        )
     full_env = open_env(dataset_dir, "train", config.env, build=True, log=log)
     full_reward = config.env.reward_params
     envs = {stage: curriculum.stage_env(full_env, stage, full_reward) for stage in (1, 2)}
@@ -279,8 +330,11 @@ def train(config: TrainConfig, out_dir, dataset_dir=DEFAULT_DATASET, resume: boo
     bar = ProgressBar(config.total_updates * config.steps_per_update, progress)
     wall = metrics_log.rows[-1]["wall_s"] if metrics_log.rows else 0.0
     try:
-        last = config.total_updates if until_update is None else min(until_update,
-                                                                     config.total_updates)
+        last = (
+            config.total_updates
+            if until_update is None
+            else min(until_update, config.total_updates)
+        )
         while (update := int(state.update)) < last:
             if config.stage_of(update) == 2 and stage == 1:
                 state, stage = curriculum.begin_stage_two(state), 2
@@ -292,16 +346,30 @@ def train(config: TrainConfig, out_dir, dataset_dir=DEFAULT_DATASET, resume: boo
             metrics_log.write(row)
             bar.show(row["env_steps"], row)
             if (update + 1) % config.checkpoint_every == 0 or update + 1 == last:
-                checkpoint.save(ckpt_path, state, {"stage": stage, "update": update + 1,
-                                                   "env_steps": row["env_steps"],
-                                                   "config": config.to_json()})
-                save_policy(out_dir / "policy.npz", state.params, state.obs_stats, policy,
-                            config.ppo.normalize_obs, update=int(state.update),
-                            config=config.to_json())
+                checkpoint.save(
+                    ckpt_path,
+                    state,
+                    {
+                        "stage": stage,
+                        "update": update + 1,
+                        "env_steps": row["env_steps"],
+                        "config": config.to_json(),
+                    },
+                )
+                save_policy(
+                    out_dir / "policy.npz",
+                    state.params,
+                    state.obs_stats,
+                    policy,
+                    config.ppo.normalize_obs,
+                    update=int(state.update),
+                    config=config.to_json(),
+                )
     finally:
         bar.close()
         metrics_log.close()
     if metrics_log.rows:
         from apex_jax.experiments.viz import plot_learning_curve
+
         plot_learning_curve(metrics_log.rows, out_dir / "learning_curve.png")
     return state, metrics_log.rows

@@ -20,15 +20,31 @@ from matplotlib.patches import Rectangle  # noqa: E402
 
 from apex_jax.sim import scenes  # noqa: E402
 
-__all__ = ["class_colors", "main", "plot_learning_curve", "plot_map_slices", "plot_task",
-           "top_down"]
+__all__ = [
+    "class_colors",
+    "main",
+    "plot_learning_curve",
+    "plot_map_slices",
+    "plot_task",
+    "top_down",
+]
 
 _PALETTE = {
-    "air": (1, 1, 1), "grass": (0.55, 0.78, 0.45), "road": (0.35, 0.35, 0.38),
-    "sidewalk": (0.7, 0.7, 0.7), "sand": (0.93, 0.85, 0.6), "water": (0.35, 0.6, 0.9),
-    "plaza": (0.8, 0.75, 0.7), "dirt": (0.6, 0.48, 0.33), "driveway": (0.5, 0.5, 0.5),
-    "building": (0.55, 0.45, 0.5), "house": (0.8, 0.5, 0.4), "roof": (0.65, 0.3, 0.25),
-    "fence": (0.45, 0.35, 0.25), "pier": (0.5, 0.4, 0.3), "tree": (0.15, 0.45, 0.15),
+    "air": (1, 1, 1),
+    "grass": (0.55, 0.78, 0.45),
+    "road": (0.35, 0.35, 0.38),
+    "sidewalk": (0.7, 0.7, 0.7),
+    "sand": (0.93, 0.85, 0.6),
+    "water": (0.35, 0.6, 0.9),
+    "plaza": (0.8, 0.75, 0.7),
+    "dirt": (0.6, 0.48, 0.33),
+    "driveway": (0.5, 0.5, 0.5),
+    "building": (0.55, 0.45, 0.5),
+    "house": (0.8, 0.5, 0.4),
+    "roof": (0.65, 0.3, 0.25),
+    "fence": (0.45, 0.35, 0.25),
+    "pier": (0.5, 0.4, 0.3),
+    "tree": (0.15, 0.45, 0.15),
 }
 
 
@@ -58,8 +74,9 @@ def top_down(labels: np.ndarray) -> np.ndarray:
     return np.transpose(rgb, (1, 0, 2))[::-1]
 
 
-def plot_task(dataset, scene: int, start, goal, target: int, trajectory=None, title: str = "",
-              ax=None):
+def plot_task(
+    dataset, scene: int, start, goal, target: int, trajectory=None, title: str = "", ax=None
+):
     """Draw scene `scene` of a `sim.tasks.Dataset` from above with the start (triangle), the goal
     instance (star), the other instances of its category `target` (distractors, small
     crosses), the episode's map region (dashed) and an optional trajectory f32[T, 3] (metres,
@@ -71,22 +88,39 @@ def plot_task(dataset, scene: int, start, goal, target: int, trajectory=None, ti
     ax.imshow(top_down(labels), extent=(0, size_x, 0, size_y))
     start = np.asarray(start)
     map_extent = dataset.config.map_extent[:2]
-    ax.add_patch(Rectangle((start[0] - map_extent[0] / 2, start[1] - map_extent[1] / 2),
-                           *map_extent, fill=False, ls="--", color="k", lw=1))
+    ax.add_patch(
+        Rectangle(
+            (start[0] - map_extent[0] / 2, start[1] - map_extent[1] / 2),
+            *map_extent,
+            fill=False,
+            ls="--",
+            color="k",
+            lw=1,
+        )
+    )
     goal = np.asarray(goal).reshape(3)
     same = dataset.objects[scene].get(scenes.CLASSES[target], np.zeros((0, 3)))
     others = same[np.linalg.norm(same - goal, axis=1) > 1e-3]
-    ax.scatter(others[:, 0], others[:, 1], marker="x", s=25, c="k", label="distractors",
-               zorder=3)
-    ax.scatter([goal[0]], [goal[1]], marker="*", s=220, c="gold", edgecolors="k", label="goal",
-               zorder=4)
+    ax.scatter(others[:, 0], others[:, 1], marker="x", s=25, c="k", label="distractors", zorder=3)
+    ax.scatter(
+        [goal[0]], [goal[1]], marker="*", s=220, c="gold", edgecolors="k", label="goal", zorder=4
+    )
     if trajectory is not None:
         path = np.asarray(trajectory)
         ax.plot(path[:, 0], path[:, 1], "-o", color="crimson", ms=3, lw=1.5, label="trajectory")
-    ax.scatter([start[0]], [start[1]], marker="^", s=120, c="white", edgecolors="k",
-               label="start", zorder=4)
-    ax.set(xlim=(0, size_x), ylim=(0, size_y), xlabel="x east (m)", ylabel="y north (m)",
-           title=title)
+    ax.scatter(
+        [start[0]],
+        [start[1]],
+        marker="^",
+        s=120,
+        c="white",
+        edgecolors="k",
+        label="start",
+        zorder=4,
+    )
+    ax.set(
+        xlim=(0, size_x), ylim=(0, size_y), xlabel="x east (m)", ylabel="y north (m)", title=title
+    )
     ax.legend(loc="lower right", fontsize=8)
     return ax
 
@@ -95,8 +129,9 @@ def plot_map_slices(map_state, levels=(None, None, None), axes=None):
     """Top views (north up) of the three maps (attraction, exploration, obstacle), each at its z
     level in `levels`, or the max over z where that is None. map_state: one env's `MapState`."""
     axes = axes if axes is not None else plt.subplots(1, 3, figsize=(12, 4))[1]
-    for ax, name, cmap, level in zip(axes, ("attr", "expl", "obst"),
-                                     ("magma", "viridis", "gray_r"), levels, strict=True):
+    for ax, name, cmap, level in zip(
+        axes, ("attr", "expl", "obst"), ("magma", "viridis", "gray_r"), levels, strict=True
+    ):
         volume = np.asarray(getattr(map_state, name), np.float32)
         view = volume.max(axis=2) if level is None else volume[:, :, level]
         image = ax.imshow(view.T[::-1], cmap=cmap)
@@ -170,13 +205,23 @@ def main(argv=None) -> None:
     description = dataset.descriptions(args.split)[args.task]
     figure = plt.figure(figsize=(16, 5.5))
     grid = figure.add_gridspec(1, 4, width_ratios=(1.3, 1, 1, 1))
-    plot_task(dataset, scene, tasks.start[args.task], tasks.goal[args.task],
-              int(tasks.target[args.task]), np.asarray(path),
-              f"{dataset.scene_styles[scene]}: {description}", ax=figure.add_subplot(grid[0]))
+    plot_task(
+        dataset,
+        scene,
+        tasks.start[args.task],
+        tasks.goal[args.task],
+        int(tasks.target[args.task]),
+        np.asarray(path),
+        f"{dataset.scene_styles[scene]}: {description}",
+        ax=figure.add_subplot(grid[0]),
+    )
     nav = state.pipeline_state  # pyright: ignore[reportAssignmentType]  # see NavState
     uav_level = int(np.floor(world_to_grid(nav.position - nav.origin, env.config.grid)[2]))
-    plot_map_slices(nav.maps, levels=(None, None, uav_level),
-                    axes=[figure.add_subplot(grid[i]) for i in (1, 2, 3)])
+    plot_map_slices(
+        nav.maps,
+        levels=(None, None, uav_level),
+        axes=[figure.add_subplot(grid[i]) for i in (1, 2, 3)],
+    )
     figure.tight_layout()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(args.out, dpi=80)

@@ -12,8 +12,15 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-__all__ = ["adam_init", "adam_update", "AdamState", "clip_by_global_norm", "global_norm",
-           "linear_schedule", "PyTree"]
+__all__ = [
+    "adam_init",
+    "adam_update",
+    "AdamState",
+    "clip_by_global_norm",
+    "global_norm",
+    "linear_schedule",
+    "PyTree",
+]
 
 PyTree = Any
 
@@ -33,9 +40,11 @@ class AdamState(NamedTuple):
 
 def adam_init(params: PyTree) -> AdamState:
     """Zero moments, step 0."""
-    return AdamState(step=jnp.zeros((), jnp.int32),
-                     mu=jax.tree_util.tree_map(jnp.zeros_like, params),
-                     nu=jax.tree_util.tree_map(jnp.zeros_like, params))
+    return AdamState(
+        step=jnp.zeros((), jnp.int32),
+        mu=jax.tree_util.tree_map(jnp.zeros_like, params),
+        nu=jax.tree_util.tree_map(jnp.zeros_like, params),
+    )
 
 
 def global_norm(tree: PyTree) -> jax.Array:
@@ -57,10 +66,15 @@ def clip_by_global_norm(grads: PyTree, max_norm: float) -> tuple[PyTree, jax.Arr
     return clipped, norm
 
 
-def adam_update(grads: PyTree, state: AdamState, params: PyTree,
-                lr: float | jax.Array | Callable[[jax.Array], jax.Array],
-                b1: float = 0.9, b2: float = 0.999, eps: float = 1e-8
-                ) -> tuple[PyTree, AdamState]:
+def adam_update(
+    grads: PyTree,
+    state: AdamState,
+    params: PyTree,
+    lr: float | jax.Array | Callable[[jax.Array], jax.Array],
+    b1: float = 0.9,
+    b2: float = 0.999,
+    eps: float = 1e-8,
+) -> tuple[PyTree, AdamState]:
     """One Adam step with bias correction exactly as Kingma & Ba:
 
         t = step + 1
@@ -76,8 +90,8 @@ def adam_update(grads: PyTree, state: AdamState, params: PyTree,
     t = (state.step + 1).astype(jnp.float32)
     mu = jax.tree_util.tree_map(lambda m, g: b1 * m + (1.0 - b1) * g, state.mu, grads)
     nu = jax.tree_util.tree_map(lambda v, g: b2 * v + (1.0 - b2) * jnp.square(g), state.nu, grads)
-    c1 = 1.0 - b1 ** t
-    c2 = 1.0 - b2 ** t
+    c1 = 1.0 - b1**t
+    c2 = 1.0 - b2**t
 
     def step(p, m, v):
         return (p - lr * (m / c1) / (jnp.sqrt(v / c2) + eps)).astype(p.dtype)

@@ -28,8 +28,12 @@ def save(path, state: Any, meta: dict | None = None) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     leaves, treedef = jax.tree.flatten(state)
     arrays = {f"leaf_{i:05d}": np.asarray(leaf) for i, leaf in enumerate(leaves)}
-    header = {"version": FORMAT_VERSION, "treedef": str(treedef), "num_leaves": len(leaves),
-              "meta": meta or {}}
+    header = {
+        "version": FORMAT_VERSION,
+        "treedef": str(treedef),
+        "num_leaves": len(leaves),
+        "meta": meta or {},
+    }
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as handle:
@@ -66,14 +70,19 @@ def load(path, like: Any) -> tuple[Any, dict]:
     except Exception as error:
         raise ValueError(f"{path}: corrupt or unreadable checkpoint ({error})") from error
     if header.get("version") != FORMAT_VERSION:
-        raise ValueError(f"{path}: checkpoint format {header.get('version')}, "
-                         f"expected {FORMAT_VERSION}")
+        raise ValueError(
+            f"{path}: checkpoint format {header.get('version')}, expected {FORMAT_VERSION}"
+        )
     leaves, treedef = jax.tree.flatten(like)
     if header["treedef"] != str(treedef) or len(arrays) != len(leaves):
-        raise ValueError(f"{path}: checkpoint structure differs from this run's training state "
-                         "(another config or code version?)")
+        raise ValueError(
+            f"{path}: checkpoint structure differs from this run's training state "
+            "(another config or code version?)"
+        )
     for i, (saved, current) in enumerate(zip(arrays, leaves, strict=True)):
         if saved.shape != np.shape(current) or saved.dtype != np.asarray(current).dtype:
-            raise ValueError(f"{path}: leaf {i} is {saved.dtype}{list(saved.shape)}, this run "
-                             f"expects {np.asarray(current).dtype}{list(np.shape(current))}")
+            raise ValueError(
+                f"{path}: leaf {i} is {saved.dtype}{list(saved.shape)}, this run "
+                f"expects {np.asarray(current).dtype}{list(np.shape(current))}"
+            )
     return jax.tree.unflatten(treedef, [jax.numpy.asarray(a) for a in arrays]), header["meta"]

@@ -50,9 +50,15 @@ def entropy(logits: jax.Array) -> jax.Array:
 # Generalised advantage estimation (Schulman et al. 2016).
 
 
-def gae(rewards: jax.Array, values: jax.Array, next_values: jax.Array, terminated: jax.Array,
-        truncated: jax.Array, gamma: float = 0.99, lam: float = 0.95
-        ) -> tuple[jax.Array, jax.Array]:
+def gae(
+    rewards: jax.Array,
+    values: jax.Array,
+    next_values: jax.Array,
+    terminated: jax.Array,
+    truncated: jax.Array,
+    gamma: float = 0.99,
+    lam: float = 0.95,
+) -> tuple[jax.Array, jax.Array]:
     """Advantages and returns f32[T, N] of a time-major rollout.
 
     rewards[t]     r_t, reward of step t;
@@ -93,11 +99,20 @@ def normalize(x: jax.Array, eps: float = 1e-8) -> jax.Array:
     return (x - jnp.mean(x)) / (jnp.std(x) + eps)
 
 
-def ppo_loss(logits: jax.Array, values: jax.Array, actions: jax.Array, old_log_probs: jax.Array,
-             old_values: jax.Array, advantages: jax.Array, returns: jax.Array,
-             clip: float = 0.2, value_coef: float = 0.5, entropy_coef: float = 0.0,
-             normalize_advantages: bool = True, clip_value: bool = False
-             ) -> tuple[jax.Array, dict]:
+def ppo_loss(
+    logits: jax.Array,
+    values: jax.Array,
+    actions: jax.Array,
+    old_log_probs: jax.Array,
+    old_values: jax.Array,
+    advantages: jax.Array,
+    returns: jax.Array,
+    clip: float = 0.2,
+    value_coef: float = 0.5,
+    entropy_coef: float = 0.0,
+    normalize_advantages: bool = True,
+    clip_value: bool = False,
+) -> tuple[jax.Array, dict]:
     """PPO loss of a minibatch (scalar, to minimise) and its metrics.
 
     logits f32[B, A] and values f32[B]: the current policy's outputs on the minibatch;
@@ -141,6 +156,7 @@ def ppo_loss(logits: jax.Array, values: jax.Array, actions: jax.Array, old_log_p
         "entropy": ent,
         "approx_kl": jax.lax.stop_gradient(jnp.mean((ratio - 1.0) - log_ratio)),
         "clip_fraction": jax.lax.stop_gradient(
-            jnp.mean((jnp.abs(ratio - 1.0) > clip).astype(jnp.float32))),
+            jnp.mean((jnp.abs(ratio - 1.0) > clip).astype(jnp.float32))
+        ),
     }
     return loss, metrics

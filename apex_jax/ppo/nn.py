@@ -15,14 +15,25 @@ from collections.abc import Sequence
 import jax
 import jax.numpy as jnp
 
-__all__ = ["CONV_IMPLS", "SQRT2", "conv", "conv_init", "conv_out_size", "dense", "dense_init",
-           "orthogonal", "relu", "tanh"]
+__all__ = [
+    "CONV_IMPLS",
+    "SQRT2",
+    "conv",
+    "conv_init",
+    "conv_out_size",
+    "dense",
+    "dense_init",
+    "orthogonal",
+    "relu",
+    "tanh",
+]
 
 SQRT2 = math.sqrt(2.0)
 
 
-def orthogonal(key: jax.Array, shape: Sequence[int], scale: float = 1.0,
-               dtype=jnp.float32) -> jax.Array:
+def orthogonal(
+    key: jax.Array, shape: Sequence[int], scale: float = 1.0, dtype=jnp.float32
+) -> jax.Array:
     """Orthogonal initialiser (QR of a Gaussian matrix, sign-corrected; Saxe et al. 2014).
 
     The kernel is viewed as a matrix f32[prod(shape[:-1]), shape[-1]] (dense [in, out]; conv
@@ -53,21 +64,23 @@ def dense(params: dict, x: jax.Array) -> jax.Array:
     return x @ params["w"] + params["b"]
 
 
-def conv_init(key: jax.Array, c_in: int, c_out: int, kernel: int = 3,
-              scale: float = SQRT2) -> dict:
+def conv_init(key: jax.Array, c_in: int, c_out: int, kernel: int = 3, scale: float = SQRT2) -> dict:
     """Conv parameters {"w": f32[kernel, kernel, c_in, c_out] (HWIO), "b": f32[c_out] zeros}.
 
     The kernel is orthogonal as the matrix [kernel*kernel*c_in, c_out].
     """
-    return {"w": orthogonal(key, (kernel, kernel, c_in, c_out), scale),
-            "b": jnp.zeros((c_out,), jnp.float32)}
+    return {
+        "w": orthogonal(key, (kernel, kernel, c_in, c_out), scale),
+        "b": jnp.zeros((c_out,), jnp.float32),
+    }
 
 
 CONV_IMPLS = ("auto", "xla", "im2col")
 
 
-def conv(params: dict, x: jax.Array, stride: int = 1, padding: str = "SAME",
-         impl: str = "auto") -> jax.Array:
+def conv(
+    params: dict, x: jax.Array, stride: int = 1, padding: str = "SAME", impl: str = "auto"
+) -> jax.Array:
     """2-D cross-correlation (no kernel flip) plus bias on NCHW inputs.
 
     x: f32[B, C_in, H, W] or unbatched f32[C_in, H, W].
@@ -91,8 +104,12 @@ def conv(params: dict, x: jax.Array, stride: int = 1, padding: str = "SAME",
         impl = "im2col" if jax.default_backend() == "cpu" else "xla"
     if impl == "xla":
         y = jax.lax.conv_general_dilated(
-            x, params["w"], window_strides=(stride, stride), padding=padding,
-            dimension_numbers=("NCHW", "HWIO", "NCHW"))
+            x,
+            params["w"],
+            window_strides=(stride, stride),
+            padding=padding,
+            dimension_numbers=("NCHW", "HWIO", "NCHW"),
+        )
     else:
         y = _conv_im2col(x, params["w"], stride, padding)
     y = y + params["b"][None, :, None, None]
@@ -103,13 +120,26 @@ def _conv_im2col(x: jax.Array, w: jax.Array, stride: int, padding: str) -> jax.A
     kernel = w.shape[0]
     out_h, out_w = (conv_out_size(n, kernel, stride, padding) for n in x.shape[2:])
     if padding == "SAME":  # XLA's split: the odd extra pad goes after
-        pad_h, pad_w = (max((o - 1) * stride + kernel - n, 0) for o, n in
-                        zip((out_h, out_w), x.shape[2:], strict=True))
-        x = jnp.pad(x, ((0, 0), (0, 0), (pad_h // 2, pad_h - pad_h // 2),
-                        (pad_w // 2, pad_w - pad_w // 2)))
-    patches = jnp.stack([x[:, :, i:i + (out_h - 1) * stride + 1:stride,
-                           j:j + (out_w - 1) * stride + 1:stride]
-                         for i in range(kernel) for j in range(kernel)], axis=2)
+        pad_h, pad_w = (
+            max((o - 1) * stride + kernel - n, 0)
+            for o, n in zip((out_h, out_w), x.shape[2:], strict=True)
+        )
+        x = jnp.pad(
+            x, ((0, 0), (0, 0), (pad_h // 2, pad_h - pad_h // 2), (pad_w // 2, pad_w - pad_w // 2))
+        )
+    patches = jnp.stack(
+        [
+            x[
+                :,
+                :,
+                i : i + (out_h - 1) * stride + 1 : stride,
+                j : j + (out_w - 1) * stride + 1 : stride,
+            ]
+            for i in range(kernel)
+            for j in range(kernel)
+        ],
+        axis=2,
+    )
     return jnp.einsum("bckhw,kco->bohw", patches, w.reshape(kernel * kernel, *w.shape[2:]))
 
 

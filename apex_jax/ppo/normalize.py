@@ -13,8 +13,15 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-__all__ = ["normalize", "RewardScaler", "RunningStats", "scale_rewards", "scaler_init",
-           "stats_init", "stats_update"]
+__all__ = [
+    "normalize",
+    "RewardScaler",
+    "RunningStats",
+    "scale_rewards",
+    "scaler_init",
+    "stats_init",
+    "stats_update",
+]
 
 
 class RunningStats(NamedTuple):
@@ -57,8 +64,9 @@ def stats_update(stats: RunningStats, batch: Any, axes: int = 1) -> RunningStats
 
 def normalize(stats: RunningStats, x: Any, clip: float = 10.0, eps: float = 1e-8) -> Any:
     """(x - mean) / sqrt(var + eps), clipped to [-clip, clip]; x may carry leading batch axes."""
-    return jax.tree.map(lambda v, m, s: jnp.clip((v - m) / jnp.sqrt(s + eps), -clip, clip),
-                        x, stats.mean, stats.var)
+    return jax.tree.map(
+        lambda v, m, s: jnp.clip((v - m) / jnp.sqrt(s + eps), -clip, clip), x, stats.mean, stats.var
+    )
 
 
 class RewardScaler(NamedTuple):
@@ -72,8 +80,14 @@ def scaler_init(num_envs: int) -> RewardScaler:
     return RewardScaler(jnp.zeros(num_envs), stats_init(jnp.zeros(())))
 
 
-def scale_rewards(scaler: RewardScaler, rewards: jax.Array, dones: jax.Array, gamma: float,
-                  clip: float = 10.0, eps: float = 1e-8) -> tuple[RewardScaler, jax.Array]:
+def scale_rewards(
+    scaler: RewardScaler,
+    rewards: jax.Array,
+    dones: jax.Array,
+    gamma: float,
+    clip: float = 10.0,
+    eps: float = 1e-8,
+) -> tuple[RewardScaler, jax.Array]:
     """One step of all envs: update the discounted return with `rewards` f32[N], merge it into
     the statistics, return rewards / sqrt(var + eps) clipped; the return restarts where done."""
     discounted = scaler.discounted * gamma + rewards

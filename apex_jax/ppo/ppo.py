@@ -24,8 +24,15 @@ import jax.numpy as jnp
 from apex_jax.ppo import losses, normalize
 from apex_jax.ppo.adam import AdamState, adam_init, adam_update, clip_by_global_norm
 
-__all__ = ["EPISODE_OUTCOMES", "Learner", "make_train", "PPOConfig", "TrainState", "Transition",
-           "truncated_values"]
+__all__ = [
+    "EPISODE_OUTCOMES",
+    "Learner",
+    "make_train",
+    "PPOConfig",
+    "TrainState",
+    "Transition",
+    "truncated_values",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,8 +90,9 @@ class TrainState(NamedTuple):
     update: jax.Array  # i32[]: updates done
 
 
-def truncated_values(apply_fn: Callable, params, final_obs, truncated: jax.Array,
-                     capacity: int) -> jax.Array:
+def truncated_values(
+    apply_fn: Callable, params, final_obs, truncated: jax.Array, capacity: int
+) -> jax.Array:
     """V(final_obs) f32[N] of the envs whose episode was truncated this step, 0 elsewhere.
 
     Only truncated steps bootstrap through the finished episode's last observation (`losses.gae`:
@@ -105,8 +113,11 @@ def truncated_values(apply_fn: Callable, params, final_obs, truncated: jax.Array
     def every():
         return apply_fn(params, final_obs)[1]
 
-    values = (every() if capacity >= num_envs else
-              jax.lax.cond(jnp.sum(is_truncated) <= capacity, some, every))
+    values = (
+        every()
+        if capacity >= num_envs
+        else jax.lax.cond(jnp.sum(is_truncated) <= capacity, some, every)
+    )
     return jnp.where(is_truncated, values, 0.0)
 
 
@@ -151,9 +162,17 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable) ->
         env_state = jax.vmap(env.reset)(jax.random.split(key_env, config.num_envs))
         obs_stats = normalize.stats_init(jax.tree.map(lambda x: x[0], env_state.obs))
         zeros = jnp.zeros(config.num_envs)
-        return TrainState(params, adam_init(params), env_state, zeros, zeros, obs_stats,
-                          normalize.scaler_init(config.num_envs), key_next,
-                          jnp.zeros((), jnp.int32))
+        return TrainState(
+            params,
+            adam_init(params),
+            env_state,
+            zeros,
+            zeros,
+            obs_stats,
+            normalize.scaler_init(config.num_envs),
+            key_next,
+            jnp.zeros((), jnp.int32),
+        )
 
     def prepare(obs_stats, obs):
         return normalize.normalize(obs_stats, obs) if config.normalize_obs else obs
@@ -162,45 +181,73 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable) ->
         # The policy's output on the current observation comes from the previous step's
         # forward pass on the next observation; V(final_obs) is needed for truncations only.
         params, obs_stats, env_state, (logits, value), episode_return, episode_length, scaler = (
-            carry)
+            carry
+        )
         action = losses.sample(key, logits)
         next_state = jax.vmap(env.step)(env_state, action)
         truncated = next_state.info["truncation"]
         done = next_state.done
         # Normalised after the gather: only the envs whose value is needed are touched.
-        final_value = truncated_values(lambda p, obs: apply_fn(p, prepare(obs_stats, obs)),
-                                       params, next_state.info["final_obs"], truncated,
-                                       truncation_capacity)
+        final_value = truncated_values(
+            lambda p, obs: apply_fn(p, prepare(obs_stats, obs)),
+            params,
+            next_state.info["final_obs"],
+            truncated,
+            truncation_capacity,
+        )
         next_output = apply_fn(params, prepare(obs_stats, next_state.obs))
         next_value = jnp.where(truncated > 0, final_value, next_output[1])
         reward = next_state.reward
         if config.normalize_reward:
             scaler, reward = normalize.scale_rewards(scaler, reward, done, config.gamma)
-        transition = Transition(env_state.obs, action, losses.log_prob(logits, action), value,
-                                next_value, reward, done * (1.0 - truncated), truncated)
+        transition = Transition(
+            env_state.obs,
+            action,
+            losses.log_prob(logits, action),
+            value,
+            next_value,
+            reward,
+            done * (1.0 - truncated),
+            truncated,
+        )
         episode_return = episode_return + next_state.reward
         episode_length = episode_length + 1.0
-        outcomes = {name: jnp.sum(next_state.info[name] * done) for name in EPISODE_OUTCOMES
-                    if name in next_state.info}
-        finished = (jnp.sum(done), jnp.sum(episode_return * done),
-                    jnp.sum(episode_length * done), outcomes, next_state.metrics)
+        outcomes = {
+            name: jnp.sum(next_state.info[name] * done)
+            for name in EPISODE_OUTCOMES
+            if name in next_state.info
+        }
+        finished = (
+            jnp.sum(done),
+            jnp.sum(episode_return * done),
+            jnp.sum(episode_length * done),
+            outcomes,
+            next_state.metrics,
+        )
         episode_return = episode_return * (1.0 - done)
         episode_length = episode_length * (1.0 - done)
-        carry = (params, obs_stats, next_state, next_output, episode_return, episode_length,
-                 scaler)
+        carry = (params, obs_stats, next_state, next_output, episode_return, episode_length, scaler)
         return carry, (transition, finished)
 
     def loss_fn(params, data: Transition, advantages, returns):
         logits, values = apply_fn(params, data.obs)  # obs stored already normalised
-        return losses.ppo_loss(logits, values, data.action, data.log_prob, data.value,
-                               advantages, returns, clip=config.clip,
-                               value_coef=config.value_coef, entropy_coef=config.entropy_coef)
+        return losses.ppo_loss(
+            logits,
+            values,
+            data.action,
+            data.log_prob,
+            data.value,
+            advantages,
+            returns,
+            clip=config.clip,
+            value_coef=config.value_coef,
+            entropy_coef=config.entropy_coef,
+        )
 
     def minibatch_step(carry, data):
         params, opt = carry
         transitions, advantages, returns = data
-        grads, metrics = jax.grad(loss_fn, has_aux=True)(params, transitions, advantages,
-                                                         returns)
+        grads, metrics = jax.grad(loss_fn, has_aux=True)(params, transitions, advantages, returns)
         grads, grad_norm = clip_by_global_norm(grads, config.max_grad_norm)
         params, opt = adam_update(grads, opt, params, learning_rate)
         return (params, opt), {**metrics, "grad_norm": grad_norm}
@@ -208,16 +255,29 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable) ->
     def update_step(state: TrainState, _):
         key, key_roll, key_shuffle = jax.random.split(state.key, 3)
         first_output = apply_fn(state.params, prepare(state.obs_stats, state.env_state.obs))
-        carry = (state.params, state.obs_stats, state.env_state, first_output,
-                 state.episode_return, state.episode_length, state.reward_scaler)
+        carry = (
+            state.params,
+            state.obs_stats,
+            state.env_state,
+            first_output,
+            state.episode_return,
+            state.episode_length,
+            state.reward_scaler,
+        )
         (params, _, env_state, _, episode_return, episode_length, scaler), (traj, finished) = (
-            jax.lax.scan(
-            env_step, carry, jax.random.split(key_roll, config.num_steps)))
+            jax.lax.scan(env_step, carry, jax.random.split(key_roll, config.num_steps))
+        )
         raw_obs = traj.obs
         traj = traj._replace(obs=prepare(state.obs_stats, raw_obs))
-        advantages, returns = losses.gae(traj.reward, traj.value, traj.next_value,
-                                         traj.terminated, traj.truncated, config.gamma,
-                                         config.gae_lambda)
+        advantages, returns = losses.gae(
+            traj.reward,
+            traj.value,
+            traj.next_value,
+            traj.terminated,
+            traj.truncated,
+            config.gamma,
+            config.gae_lambda,
+        )
 
         def epoch(carry, epoch_key):
             order = jax.random.permutation(epoch_key, batch)
@@ -229,8 +289,9 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable) ->
             data = jax.tree.map(split, (traj, advantages, returns))
             return jax.lax.scan(minibatch_step, carry, data)
 
-        (params, opt), learn = jax.lax.scan(epoch, (params, state.opt),
-                                            jax.random.split(key_shuffle, config.num_epochs))
+        (params, opt), learn = jax.lax.scan(
+            epoch, (params, state.opt), jax.random.split(key_shuffle, config.num_epochs)
+        )
         count, return_sum, length_sum, outcomes, env_metrics = finished
         episodes = jnp.sum(count)
         per_episode = lambda total: jnp.sum(total) / jnp.maximum(episodes, 1.0)  # noqa: E731
@@ -243,10 +304,22 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable) ->
             **{name: jnp.mean(v) for name, v in learn.items()},
             **{f"env/{name}": jnp.mean(v) for name, v in env_metrics.items()},
         }
-        obs_stats = (normalize.stats_update(state.obs_stats, raw_obs, axes=2)
-                     if config.normalize_obs else state.obs_stats)
-        new_state = TrainState(params, opt, env_state, episode_return, episode_length,
-                               obs_stats, scaler, key, state.update + 1)
+        obs_stats = (
+            normalize.stats_update(state.obs_stats, raw_obs, axes=2)
+            if config.normalize_obs
+            else state.obs_stats
+        )
+        new_state = TrainState(
+            params,
+            opt,
+            env_state,
+            episode_return,
+            episode_length,
+            obs_stats,
+            scaler,
+            key,
+            state.update + 1,
+        )
         return new_state, metrics
 
     def update_many(state: TrainState, num_updates: int):

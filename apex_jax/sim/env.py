@@ -42,8 +42,14 @@ from apex_jax.sim.geodesic import SUCCESS_RADIUS
 from apex_jax.sim.motion import ACTION_SETS
 from apex_jax.sim.tasks import Dataset, TaskBatch
 
-__all__ = ["SELF_STATE_SIZE", "TRAIN_STEPS", "AerialObjectNav", "EnvConfig", "NavState",
-           "SceneArrays"]
+__all__ = [
+    "SELF_STATE_SIZE",
+    "TRAIN_STEPS",
+    "AerialObjectNav",
+    "EnvConfig",
+    "NavState",
+    "SceneArrays",
+]
 
 SELF_STATE_SIZE = 6
 TRAIN_STEPS = 100
@@ -105,10 +111,12 @@ class EnvConfig:
         check_choice("action_set", self.action_set, ACTION_SETS)
         check_choice("attraction", self.attraction, ("offline", "online"))
         # One backend for both kernels: the nested params follow this field.
-        object.__setattr__(self, "render_params",
-                           dataclasses.replace(self.render_params, backend=self.backend))
-        object.__setattr__(self, "map_params",
-                           dataclasses.replace(self.map_params, backend=self.backend))
+        object.__setattr__(
+            self, "render_params", dataclasses.replace(self.render_params, backend=self.backend)
+        )
+        object.__setattr__(
+            self, "map_params", dataclasses.replace(self.map_params, backend=self.backend)
+        )
         if self.map_period < 1 or self.max_steps < 1 or self.step_scale < 1:
             raise ValueError("map_period, max_steps and step_scale must be >= 1")
 
@@ -166,8 +174,14 @@ class AerialObjectNav(Env):
     allow_empty_attraction=True).
     """
 
-    def __init__(self, dataset: Dataset, split: str = "train", config: EnvConfig = EnvConfig(),
-                 offline_attr=None, allow_empty_attraction: bool = False):
+    def __init__(
+        self,
+        dataset: Dataset,
+        split: str = "train",
+        config: EnvConfig = EnvConfig(),
+        offline_attr=None,
+        allow_empty_attraction: bool = False,
+    ):
         if split not in ("train", "eval"):
             raise ValueError(f"split must be 'train' or 'eval', got {split!r}")
         tasks = dataset.tasks(split)
@@ -177,8 +191,10 @@ class AerialObjectNav(Env):
             offline_attr = np.zeros((tasks.num_tasks, *config.grid.shape), np.float32)
         offline_attr = np.asarray(offline_attr, np.float32)
         if offline_attr.shape != (tasks.num_tasks, *config.grid.shape):
-            raise ValueError(f"offline_attr must have shape {(tasks.num_tasks, *config.grid.shape)}"
-                             f", got {offline_attr.shape}")
+            raise ValueError(
+                f"offline_attr must have shape {(tasks.num_tasks, *config.grid.shape)}"
+                f", got {offline_attr.shape}"
+            )
         self.config = config
         self.split = split
         self.scene_grid = scenes.grid(dataset.spec)
@@ -209,18 +225,24 @@ class AerialObjectNav(Env):
         the curriculum's stage-1 reward. Shape-changing fields (camera, grid) are not allowed."""
         if {"camera", "grid", "crop_spec"} & set(changes):
             raise ValueError("with_config cannot change camera, grid or crop_spec")
-        static = (dataclasses.replace(self.config, **changes), self.split, self.scene_grid,
-                  self.descriptions)
+        static = (
+            dataclasses.replace(self.config, **changes),
+            self.split,
+            self.scene_grid,
+            self.descriptions,
+        )
         return AerialObjectNav.tree_unflatten(static, (self.arrays,))
 
     # --- brax Env interface -------------------------------------------------------------------
     @property
     def observation_size(self):
         spec = self.config.crop_spec
-        return {"attr": (spec.attr_levels, spec.attr_side, spec.attr_side),
-                "expl": (spec.attr_levels, spec.attr_side, spec.attr_side),
-                "obst": (spec.obst_levels, spec.obst_side, spec.obst_side),
-                "state": (SELF_STATE_SIZE,)}
+        return {
+            "attr": (spec.attr_levels, spec.attr_side, spec.attr_side),
+            "expl": (spec.attr_levels, spec.attr_side, spec.attr_side),
+            "obst": (spec.obst_levels, spec.obst_side, spec.obst_side),
+            "state": (SELF_STATE_SIZE,),
+        }
 
     @property
     def action_size(self) -> int:
@@ -244,12 +266,24 @@ class AerialObjectNav(Env):
         nav, observed, frame = self._observe(self._fresh(task, key), refresh=jnp.bool_(True))
         zero = jnp.zeros(())
         obs = self._obs(nav)
-        info = {"truncation": zero, "success": zero, "collision": zero, "out_of_bounds": zero,
-                "task": nav.task, "final_obs": obs, "position": nav.position,
-                **self._frame_info(frame)}
-        return State(pipeline_state=nav,  # pyright: ignore[reportArgumentType]  # see NavState
-                     obs=obs, reward=zero, done=zero,
-                     metrics=self._metrics(nav, observed, zero, zero, zero), info=info)
+        info = {
+            "truncation": zero,
+            "success": zero,
+            "collision": zero,
+            "out_of_bounds": zero,
+            "task": nav.task,
+            "final_obs": obs,
+            "position": nav.position,
+            **self._frame_info(frame),
+        }
+        return State(
+            pipeline_state=nav,  # pyright: ignore[reportArgumentType]  # see NavState
+            obs=obs,
+            reward=zero,
+            done=zero,
+            metrics=self._metrics(nav, observed, zero, zero, zero),
+            info=info,
+        )
 
     def _fresh(self, task: jax.Array, key: jax.Array) -> NavState:
         """A new episode of task `task` at its start, maps empty, no frame folded in yet."""
@@ -257,10 +291,18 @@ class AerialObjectNav(Env):
         task = jnp.asarray(task, jnp.int32)
         start = tasks.start[task]
         key, episode_key = jax.random.split(key)
-        return NavState(maps=maps.init(self.config.grid), position=start, yaw=tasks.yaw[task],
-                        origin=start, task=task, steps=jnp.zeros((), jnp.int32),
-                        path=jnp.zeros(()), closest=self.goal_distance(start, task), key=key,
-                        episode_key=episode_key)
+        return NavState(
+            maps=maps.init(self.config.grid),
+            position=start,
+            yaw=tasks.yaw[task],
+            origin=start,
+            task=task,
+            steps=jnp.zeros((), jnp.int32),
+            path=jnp.zeros(()),
+            closest=self.goal_distance(start, task),
+            key=key,
+            episode_key=episode_key,
+        )
 
     def step(self, state: State, action: jax.Array) -> State:
         """Apply `action` (i32[], in [0, action_size)); a finished episode restarts on a new task.
@@ -285,12 +327,18 @@ class AerialObjectNav(Env):
         truncated = ~terminated & (steps >= cfg.max_steps)
         done = terminated | truncated
 
-        moved_nav = nav._replace(position=position, yaw=yaw, steps=steps, path=nav.path + moved,
-                                 closest=jnp.minimum(nav.closest, distance))
+        moved_nav = nav._replace(
+            position=position,
+            yaw=yaw,
+            steps=steps,
+            path=nav.path + moved,
+            closest=jnp.minimum(nav.closest, distance),
+        )
         key_task, key_fresh, key_keep = jax.random.split(nav.key, 3)
         fresh = self._fresh(jax.random.randint(key_task, (), 0, self.num_tasks), key_fresh)
-        next_nav = jax.tree.map(lambda new, old: jnp.where(done, new, old), fresh,
-                                moved_nav._replace(key=key_keep))
+        next_nav = jax.tree.map(
+            lambda new, old: jnp.where(done, new, old), fresh, moved_nav._replace(key=key_keep)
+        )
         refresh = done | (steps % cfg.map_period == 0)
         next_nav, observed, frame = self._observe(next_nav, refresh)
 
@@ -301,16 +349,27 @@ class AerialObjectNav(Env):
         dense = jnp.where(refresh & ~done, dense, 0.0)
         reward = dense + rewards.sparse_reward(success, failure, params)
         flag = lambda x: x.astype(jnp.float32)  # noqa: E731
-        info = {"truncation": flag(truncated), "success": flag(success),
-                "collision": flag(collided), "out_of_bounds": flag(out),
-                "task": nav.task, "final_obs": self._obs(moved_nav), "position": position,
-                **self._frame_info(frame)}
+        info = {
+            "truncation": flag(truncated),
+            "success": flag(success),
+            "collision": flag(collided),
+            "out_of_bounds": flag(out),
+            "task": nav.task,
+            "final_obs": self._obs(moved_nav),
+            "position": position,
+            **self._frame_info(frame),
+        }
         metrics = self._metrics(moved_nav, observed, flag(success), flag(collided), flag(out))
         # this step's frame belongs to the next episode when one just finished
         metrics["visible_voxels"] = jnp.where(done, 0.0, metrics["visible_voxels"])
-        return State(pipeline_state=next_nav,  # pyright: ignore[reportArgumentType]  # see NavState
-                     obs=self._obs(next_nav), reward=reward,
-                     done=flag(done), metrics=metrics, info=info)
+        return State(
+            pipeline_state=next_nav,  # pyright: ignore[reportArgumentType]  # see NavState
+            obs=self._obs(next_nav),
+            reward=reward,
+            done=flag(done),
+            metrics=metrics,
+            info=info,
+        )
 
     # --- pieces -------------------------------------------------------------------------------
     def check_action(self, action) -> None:
@@ -343,8 +402,15 @@ class AerialObjectNav(Env):
         """bool[count]: `motion.swept_clear` of the segment start -> end (scene frame, m) in task
         `task`'s scene with the config's drone radius. A move collides when any sample of its
         sweep (every sweep_step metres of the longest move) is blocked."""
-        return motion.swept_clear(self.arrays.accel, self.arrays.tasks.scene[task],
-                                  self.scene_grid, start, end, count, self.config.drone_radius)
+        return motion.swept_clear(
+            self.arrays.accel,
+            self.arrays.tasks.scene[task],
+            self.scene_grid,
+            start,
+            end,
+            count,
+            self.config.drone_radius,
+        )
 
     def goal_distance(self, position, task) -> jax.Array:
         """f32[]: metres from `position` (scene frame) to the centre of task `task`'s goal
@@ -354,10 +420,16 @@ class AerialObjectNav(Env):
     def _render(self, nav: NavState, camera: Camera, instances: bool):
         """(depth, labels[, instances]) of the UAV's level camera `camera` at its pose."""
         scene_instances = self.arrays.instances if instances else None
-        return render.render_indexed(self.arrays.labels, self.arrays.accel,
-                                     self.arrays.tasks.scene[nav.task],
-                                     make_pose(nav.position, nav.yaw), camera, self.scene_grid,
-                                     self.config.render_params, scene_instances)
+        return render.render_indexed(
+            self.arrays.labels,
+            self.arrays.accel,
+            self.arrays.tasks.scene[nav.task],
+            make_pose(nav.position, nav.yaw),
+            camera,
+            self.scene_grid,
+            self.config.render_params,
+            scene_instances,
+        )
 
     def _observe(self, nav: NavState, refresh: jax.Array):
         """Render at the pose and update the maps (attraction and exploration only if refresh).
@@ -371,14 +443,23 @@ class AerialObjectNav(Env):
         if online:
             task = nav.task
             masks, scores = relevance.perceive(
-                frame[1], frame[2], depth, self.arrays.colours[tasks.scene[task]],
-                tasks.target[task], tasks.colour[task], jax.random.fold_in(nav.key, 1),
-                cfg.num_masks, cfg.perception, identity_key=nav.episode_key)
+                frame[1],
+                frame[2],
+                depth,
+                self.arrays.colours[tasks.scene[task]],
+                tasks.target[task],
+                tasks.colour[task],
+                jax.random.fold_in(nav.key, 1),
+                cfg.num_masks,
+                cfg.perception,
+                identity_key=nav.episode_key,
+            )
             kwargs = {"masks": masks, "scores": scores}
         else:
             kwargs = {"offline_attr": self.arrays.offline_attr[nav.task]}
-        updated, observed = maps.update(nav.maps, depth, map_pose, cfg.camera, cfg.grid,
-                                        cfg.map_params, **kwargs)
+        updated, observed = maps.update(
+            nav.maps, depth, map_pose, cfg.camera, cfg.grid, cfg.map_params, **kwargs
+        )
         merged = maps.MapState(
             attr=jnp.where(refresh, updated.attr, nav.maps.attr),
             attr_depth=jnp.where(refresh, updated.attr_depth, nav.maps.attr_depth),
@@ -396,15 +477,22 @@ class AerialObjectNav(Env):
         map_pose = make_pose(nav.position - nav.origin, nav.yaw)
         crops = maps.crop(nav.maps, map_pose, cfg.grid, cfg.crop_spec)
         half = 0.5 * jnp.asarray(cfg.grid.extent)
-        self_state = jnp.concatenate([
-            (nav.position - nav.origin) / half,
-            jnp.stack([jnp.cos(nav.yaw), jnp.sin(nav.yaw), nav.steps / cfg.step_scale]),
-        ]).astype(jnp.float32)
+        self_state = jnp.concatenate(
+            [
+                (nav.position - nav.origin) / half,
+                jnp.stack([jnp.cos(nav.yaw), jnp.sin(nav.yaw), nav.steps / cfg.step_scale]),
+            ]
+        ).astype(jnp.float32)
         return {"attr": crops.attr, "expl": crops.expl, "obst": crops.obst, "state": self_state}
 
     def _metrics(self, nav, observed, success, collided, out) -> dict:
         distance = self.goal_distance(nav.position, nav.task)
-        return {"distance_to_target": distance, "closest_to_target": nav.closest,
-                "success": success, "collided": collided, "out_of_bounds": out,
-                "visible_voxels": jnp.sum(observed.visible).astype(jnp.float32),
-                "path_length": nav.path}
+        return {
+            "distance_to_target": distance,
+            "closest_to_target": nav.closest,
+            "success": success,
+            "collided": collided,
+            "out_of_bounds": out,
+            "visible_voxels": jnp.sum(observed.visible).astype(jnp.float32),
+            "path_length": nav.path,
+        }

@@ -19,8 +19,14 @@ import math
 
 import numpy as np
 
-__all__ = ["SUCCESS_RADIUS", "coarse_free_space", "distance_field", "geodesic_distance",
-           "GeodesicOracle", "goal_cells"]
+__all__ = [
+    "SUCCESS_RADIUS",
+    "coarse_free_space",
+    "distance_field",
+    "geodesic_distance",
+    "GeodesicOracle",
+    "goal_cells",
+]
 
 SUCCESS_RADIUS = 10.0
 """APEX's success radius (m): within this distance of the goal instance."""
@@ -38,8 +44,9 @@ def _cell_factor(voxel_size: float, cell_size: float) -> int:
     return int(round(f))
 
 
-def coarse_free_space(labels: np.ndarray, voxel_size: float, cell_size: float = 2.0,
-                      ceiling: float | None = None) -> np.ndarray:
+def coarse_free_space(
+    labels: np.ndarray, voxel_size: float, cell_size: float = 2.0, ceiling: float | None = None
+) -> np.ndarray:
     """bool[CX, CY, CZ]: cell (a, b, c) (cube of cell_size metres from the origin) is free iff
     no occupied (non-zero) voxel lies inside it. Only cells below `ceiling` metres (rounded up to
     whole cells; default the grid's top) are returned; partial cells at the grid's edge are
@@ -62,13 +69,16 @@ def coarse_free_space(labels: np.ndarray, voxel_size: float, cell_size: float = 
 def _edge_slices(shape, offset):
     """Slices (sa, sb) with b = a + offset for every pair inside the grid, and the slices of
     every cell in the move's bounding box (the sub-offsets)."""
+
     def sl(d, e, n):
         return slice(max(0, -d) + e, n - max(0, d) + e)
 
     sa = tuple(sl(d, 0, n) for d, n in zip(offset, shape, strict=True))
     sb = tuple(sl(d, d, n) for d, n in zip(offset, shape, strict=True))
-    boxes = [tuple(sl(d, e, n) for d, e, n in zip(offset, sub, shape, strict=True))
-             for sub in itertools.product(*[(0, d) if d else (0,) for d in offset])]
+    boxes = [
+        tuple(sl(d, e, n) for d, e, n in zip(offset, sub, shape, strict=True))
+        for sub in itertools.product(*[(0, d) if d else (0,) for d in offset])
+    ]
     return sa, sb, boxes
 
 
@@ -122,8 +132,9 @@ def _have_scipy() -> bool:
     return True
 
 
-def distance_field(free: np.ndarray, goal: np.ndarray, cell_size: float,
-                   method: str = "auto", graph=None) -> np.ndarray:
+def distance_field(
+    free: np.ndarray, goal: np.ndarray, cell_size: float, method: str = "auto", graph=None
+) -> np.ndarray:
     """f64[CX, CY, CZ]: metres of the shortest 26-connected, no-corner-cutting path over free
     cells from each cell to the nearest goal cell (0 on free goal cells, inf where unreachable
     or not free). method: "scipy" (Dijkstra), "numpy" (relaxation) or "auto"."""
@@ -146,8 +157,9 @@ def distance_field(free: np.ndarray, goal: np.ndarray, cell_size: float,
     return np.where(free.ravel(), dist, np.inf).reshape(free.shape)
 
 
-def goal_cells(free: np.ndarray, targets: np.ndarray, cell_size: float,
-               radius: float) -> np.ndarray:
+def goal_cells(
+    free: np.ndarray, targets: np.ndarray, cell_size: float, radius: float
+) -> np.ndarray:
     """bool[CX, CY, CZ]: free cells whose centre lies within `radius` m of some target centre
     (targets f32[N, 3] metres in the grid's frame; NaN rows are ignored)."""
     goal = np.zeros(free.shape, bool)
@@ -161,7 +173,7 @@ def goal_cells(free: np.ndarray, targets: np.ndarray, cell_size: float,
             continue
         axes = [(np.arange(a, b) + 0.5) * cell_size - c for a, b, c in zip(lo, hi, t, strict=True)]
         d2 = axes[0][:, None, None] ** 2 + axes[1][None, :, None] ** 2 + axes[2][None, None] ** 2
-        goal[lo[0]: hi[0], lo[1]: hi[1], lo[2]: hi[2]] |= d2 <= radius * radius
+        goal[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] |= d2 <= radius * radius
     return goal & free
 
 
@@ -169,13 +181,22 @@ class GeodesicOracle:
     """Geodesic distances in one scene (see the module docstring), caching the coarse free
     space, the search graph and one distance field per goal key (e.g. target class)."""
 
-    def __init__(self, labels: np.ndarray, voxel_size: float, cell_size: float = 2.0,
-                 ceiling: float | None = None, radius: float = SUCCESS_RADIUS,
-                 method: str = "auto"):
+    def __init__(
+        self,
+        labels: np.ndarray,
+        voxel_size: float,
+        cell_size: float = 2.0,
+        ceiling: float | None = None,
+        radius: float = SUCCESS_RADIUS,
+        method: str = "auto",
+    ):
         self.cell_size = float(cell_size)
         self.radius = float(radius)
-        self.method = "scipy" if method == "auto" and _have_scipy() else (
-            "numpy" if method == "auto" else method)
+        self.method = (
+            "scipy"
+            if method == "auto" and _have_scipy()
+            else ("numpy" if method == "auto" else method)
+        )
         self.free = coarse_free_space(labels, voxel_size, cell_size, ceiling)
         self._graph = None
         self._fields: dict = {}
@@ -204,9 +225,16 @@ class GeodesicOracle:
         return float(np.linalg.norm(start - (cell + 0.5) * self.cell_size) + d)
 
 
-def geodesic_distance(labels: np.ndarray, voxel_size: float, start, targets,
-                      radius: float = SUCCESS_RADIUS, cell_size: float = 2.0,
-                      ceiling: float | None = None, method: str = "auto") -> float:
+def geodesic_distance(
+    labels: np.ndarray,
+    voxel_size: float,
+    start,
+    targets,
+    radius: float = SUCCESS_RADIUS,
+    cell_size: float = 2.0,
+    ceiling: float | None = None,
+    method: str = "auto",
+) -> float:
     """Geodesic metres from `start` (f[3], scene frame) to within `radius` of the nearest of
     `targets` (f[N, 3]) over the free space of a label grid (module docstring); inf if none is
     reachable. Always >= (Euclidean distance to the nearest target) - radius."""

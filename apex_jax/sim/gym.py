@@ -59,8 +59,7 @@ from apex_jax.sim.env import SELF_STATE_SIZE, AerialObjectNav, EnvConfig
 from apex_jax.sim.splits import open_env
 from apex_jax.sim.tasks import Dataset, load_dataset
 
-__all__ = ["ENV_ID", "ApexEnv", "ApexVectorEnv", "make_env", "make_vector_env",
-           "observation_space"]
+__all__ = ["ENV_ID", "ApexEnv", "ApexVectorEnv", "make_env", "make_vector_env", "observation_space"]
 
 _FLAGS = ("success", "collision", "out_of_bounds")
 
@@ -77,8 +76,10 @@ _step_batch = jax.jit(lambda env, state, action: jax.vmap(env.step)(state, actio
 @jax.jit
 def _select(mask, new, old):
     """Per environment (leading axis), `new` where mask else `old`."""
+
     def pick(a, b):
         return jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
+
     return jax.tree.map(pick, new, old)
 
 
@@ -92,9 +93,14 @@ def observation_space(env: AerialObjectNav) -> spaces.Dict:
     """
     size = env.observation_size
     box = lambda low, high, key: spaces.Box(low, high, size[key], np.float32)  # noqa: E731
-    return spaces.Dict({"attr": box(-1.0, 1.0, "attr"), "expl": box(-1.0, np.inf, "expl"),
-                        "obst": box(0.0, 1.0, "obst"),
-                        "state": spaces.Box(-np.inf, np.inf, (SELF_STATE_SIZE,), np.float32)})
+    return spaces.Dict(
+        {
+            "attr": box(-1.0, 1.0, "attr"),
+            "expl": box(-1.0, np.inf, "expl"),
+            "obst": box(0.0, 1.0, "obst"),
+            "state": spaces.Box(-np.inf, np.inf, (SELF_STATE_SIZE,), np.float32),
+        }
+    )
 
 
 def _key_from_seed(seed: int | np.integer) -> jax.Array:
@@ -129,8 +135,13 @@ def _check_render_mode(render_mode: str | None) -> None:
 
 def _info_arrays(state) -> dict:
     """The step info of a (batched) state as host arrays (bool flags, int task, float metrics)."""
-    raw = jax.device_get({"flags": {name: state.info[name] for name in _FLAGS},
-                          "task": state.info["task"], "metrics": state.metrics})
+    raw = jax.device_get(
+        {
+            "flags": {name: state.info[name] for name in _FLAGS},
+            "task": state.info["task"],
+            "metrics": state.metrics,
+        }
+    )
     info: dict[str, Any] = {name: np.asarray(value) > 0 for name, value in raw["flags"].items()}
     info["task"] = np.asarray(raw["task"]).astype(np.int64)
     info["metrics"] = {k: np.asarray(v).astype(np.float64) for k, v in raw["metrics"].items()}
@@ -191,13 +202,19 @@ class ApexVectorEnv(gymnasium.vector.VectorEnv):
             return jax.random.split(_key_from_seed(seed), self.num_envs)
         seed = list(seed)
         if len(seed) != self.num_envs:
-            raise ValueError(f"a list of seeds needs num_envs={self.num_envs} entries, "
-                             f"got {len(seed)}")
-        return jnp.stack([_draw_key(self.np_random) if s is None else _key_from_seed(s)
-                          for s in seed])
+            raise ValueError(
+                f"a list of seeds needs num_envs={self.num_envs} entries, got {len(seed)}"
+            )
+        return jnp.stack(
+            [_draw_key(self.np_random) if s is None else _key_from_seed(s) for s in seed]
+        )
 
-    def reset(self, *, seed: int | Sequence[int | None] | None = None,
-              options: dict[str, Any] | None = None):
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ):
         """Start new episodes (all, or those in `options["reset_mask"]`); returns (obs, infos)."""
         if isinstance(seed, (int, np.integer)):
             super().reset(seed=int(seed))  # seeds self.np_random
@@ -206,8 +223,10 @@ class ApexVectorEnv(gymnasium.vector.VectorEnv):
         if mask is not None:
             mask = np.asarray(mask)
             if mask.shape != (self.num_envs,) or mask.dtype != np.bool_ or not mask.any():
-                raise ValueError(f"options['reset_mask'] must be a bool array of shape "
-                                 f"({self.num_envs},) with a True entry, got {mask!r}")
+                raise ValueError(
+                    f"options['reset_mask'] must be a bool array of shape "
+                    f"({self.num_envs},) with a True entry, got {mask!r}"
+                )
             if self.state is None:
                 raise gymnasium.error.ResetNeeded("reset_mask needs a full reset() first")
         keys = self._keys(seed)
@@ -230,15 +249,22 @@ class ApexVectorEnv(gymnasium.vector.VectorEnv):
             raise gymnasium.error.ResetNeeded("call reset() before step()")
         actions = np.asarray(actions)
         if actions.shape != self.action_space.shape:
-            raise ValueError(f"actions must have shape {self.action_space.shape}, "
-                             f"got {actions.shape}")
+            raise ValueError(
+                f"actions must have shape {self.action_space.shape}, got {actions.shape}"
+            )
         self.env.check_action(actions)  # integer ids in [0, action_size)
         if not self.action_space.contains(actions.astype(self.action_space.dtype)):
             raise ValueError(f"actions {actions} are not in {self.action_space}")
         self.state = state = _step_batch(self.env, self.state, jnp.asarray(actions, jnp.int32))
         reward, done, truncated, new_task, obs = _to_numpy(
-            (state.reward, state.done, state.info["truncation"], state.pipeline_state.task,
-             state.obs))
+            (
+                state.reward,
+                state.done,
+                state.info["truncation"],
+                state.pipeline_state.task,
+                state.obs,
+            )
+        )
         done, truncated = done > 0, truncated > 0
         step_info = _info_arrays(state)
         infos: dict[str, Any] = {}
@@ -305,8 +331,9 @@ class ApexEnv(gymnasium.Env):
     def step(self, action):
         """Apply one action id; returns (obs, reward, terminated, truncated, info)."""
         if self._needs_reset or self.state is None:
-            raise gymnasium.error.ResetNeeded("the episode is over (or never started): "
-                                              "call reset() before step()")
+            raise gymnasium.error.ResetNeeded(
+                "the episode is over (or never started): call reset() before step()"
+            )
         array = np.asarray(action)
         if array.shape != ():
             raise ValueError(f"action must be a single id, got shape {array.shape}")
@@ -314,8 +341,9 @@ class ApexEnv(gymnasium.Env):
         if not self.action_space.contains(int(array)):
             raise ValueError(f"action {action} is not in {self.action_space}")
         self.state = state = _step_one(self.env, self.state, jnp.int32(int(array)))
-        reward, done, truncated = (float(x) for x in jax.device_get(
-            (state.reward, state.done, state.info["truncation"])))
+        reward, done, truncated = (
+            float(x) for x in jax.device_get((state.reward, state.done, state.info["truncation"]))
+        )
         done, truncated = done > 0, truncated > 0
         obs = _to_numpy(state.info["final_obs"] if done else state.obs)
         arrays = _info_arrays(state)
@@ -335,8 +363,15 @@ class ApexEnv(gymnasium.Env):
         self._needs_reset = True
 
 
-def _build(dataset: Dataset | None, dataset_dir, split: str, config, offline_attr,
-           allow_empty_attraction: bool, config_kwargs: dict) -> AerialObjectNav:
+def _build(
+    dataset: Dataset | None,
+    dataset_dir,
+    split: str,
+    config,
+    offline_attr,
+    allow_empty_attraction: bool,
+    config_kwargs: dict,
+) -> AerialObjectNav:
     if (dataset is None) == (dataset_dir is None):
         raise ValueError("give exactly one of dataset= or dataset_dir=")
     if config is None:
@@ -346,22 +381,33 @@ def _build(dataset: Dataset | None, dataset_dir, split: str, config, offline_att
     fields = {f.name for f in dataclasses.fields(EnvConfig)}
     unknown = set(config_kwargs) - fields
     if unknown:
-        raise TypeError(f"unknown keyword arguments {sorted(unknown)}; EnvConfig fields are "
-                        f"{sorted(fields)}")
+        raise TypeError(
+            f"unknown keyword arguments {sorted(unknown)}; EnvConfig fields are {sorted(fields)}"
+        )
     config = dataclasses.replace(config, **config_kwargs)
     if dataset is None and offline_attr is None:
-        return open_env(dataset_dir, split, config,
-                        allow_empty_attraction=allow_empty_attraction)
+        return open_env(dataset_dir, split, config, allow_empty_attraction=allow_empty_attraction)
     if dataset is None:
         dataset = load_dataset(dataset_dir)
-    return AerialObjectNav(dataset, split, config, offline_attr=offline_attr,
-                           allow_empty_attraction=allow_empty_attraction)
+    return AerialObjectNav(
+        dataset,
+        split,
+        config,
+        offline_attr=offline_attr,
+        allow_empty_attraction=allow_empty_attraction,
+    )
 
 
-def make_env(dataset: Dataset | None = None, dataset_dir=None, split: str = "train",
-             config: EnvConfig | Mapping | None = None, offline_attr=None,
-             render_mode: str | None = None, allow_empty_attraction: bool = False,
-             **kwargs) -> ApexEnv:
+def make_env(
+    dataset: Dataset | None = None,
+    dataset_dir=None,
+    split: str = "train",
+    config: EnvConfig | Mapping | None = None,
+    offline_attr=None,
+    render_mode: str | None = None,
+    allow_empty_attraction: bool = False,
+    **kwargs,
+) -> ApexEnv:
     """Build an `ApexEnv` (the `ApexAerialNav-v0` entry point).
 
     dataset: a `sim.tasks.Dataset`, or dataset_dir: a directory written by
@@ -374,10 +420,17 @@ def make_env(dataset: Dataset | None = None, dataset_dir=None, split: str = "tra
     return ApexEnv(env, render_mode=render_mode)
 
 
-def make_vector_env(num_envs: int = 1, dataset: Dataset | None = None, dataset_dir=None,
-                    split: str = "train", config: EnvConfig | Mapping | None = None,
-                    offline_attr=None, render_mode: str | None = None,
-                    allow_empty_attraction: bool = False, **kwargs) -> ApexVectorEnv:
+def make_vector_env(
+    num_envs: int = 1,
+    dataset: Dataset | None = None,
+    dataset_dir=None,
+    split: str = "train",
+    config: EnvConfig | Mapping | None = None,
+    offline_attr=None,
+    render_mode: str | None = None,
+    allow_empty_attraction: bool = False,
+    **kwargs,
+) -> ApexVectorEnv:
     """Build an `ApexVectorEnv` of `num_envs` (the `ApexAerialNav-v0` vector entry point).
 
     Arguments as in `make_env`; `gymnasium.make_vec("ApexAerialNav-v0", num_envs=n, ...)` calls

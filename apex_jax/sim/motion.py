@@ -26,13 +26,34 @@ import jax.numpy as jnp
 from apex_jax.core.geometry import GridSpec, world_to_grid
 
 APEX_ACTIONS = ("forward", "turn_left", "turn_right", "turn_around", "ascend", "descend")
-_APEX_MOVES = ((10.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, math.pi / 2), (0.0, 0.0, 0.0, -math.pi / 2),
-               (0.0, 0.0, 0.0, math.pi), (0.0, 0.0, 5.0, 0.0), (0.0, 0.0, -5.0, 0.0))
-UAV_ON_ACTIONS = ("forward", "left", "right", "ascend", "descend", "rotate_left", "rotate_right",
-                  "stop")
-_UAV_ON_MOVES = ((5.0, 0.0, 0.0, 0.0), (0.0, 5.0, 0.0, 0.0), (0.0, -5.0, 0.0, 0.0),
-                 (0.0, 0.0, 2.0, 0.0), (0.0, 0.0, -2.0, 0.0), (0.0, 0.0, 0.0, math.pi / 12),
-                 (0.0, 0.0, 0.0, -math.pi / 12), (0.0, 0.0, 0.0, 0.0))
+_APEX_MOVES = (
+    (10.0, 0.0, 0.0, 0.0),
+    (0.0, 0.0, 0.0, math.pi / 2),
+    (0.0, 0.0, 0.0, -math.pi / 2),
+    (0.0, 0.0, 0.0, math.pi),
+    (0.0, 0.0, 5.0, 0.0),
+    (0.0, 0.0, -5.0, 0.0),
+)
+UAV_ON_ACTIONS = (
+    "forward",
+    "left",
+    "right",
+    "ascend",
+    "descend",
+    "rotate_left",
+    "rotate_right",
+    "stop",
+)
+_UAV_ON_MOVES = (
+    (5.0, 0.0, 0.0, 0.0),
+    (0.0, 5.0, 0.0, 0.0),
+    (0.0, -5.0, 0.0, 0.0),
+    (0.0, 0.0, 2.0, 0.0),
+    (0.0, 0.0, -2.0, 0.0),
+    (0.0, 0.0, 0.0, math.pi / 12),
+    (0.0, 0.0, 0.0, -math.pi / 12),
+    (0.0, 0.0, 0.0, 0.0),
+)
 DRONE_RADIUS = 1.0
 """Half-size (m) of the cube the UAV occupies in the swept collision check."""
 
@@ -40,7 +61,9 @@ SWEEP_STEP = 0.25
 """Metres between samples of the swept collision check along the longest move."""
 
 ACTION_SETS: dict[str, tuple[tuple[str, ...], tuple[tuple[float, float, float, float], ...]]] = {
-    "apex": (APEX_ACTIONS, _APEX_MOVES), "uav-on": (UAV_ON_ACTIONS, _UAV_ON_MOVES)}
+    "apex": (APEX_ACTIONS, _APEX_MOVES),
+    "uav-on": (UAV_ON_ACTIONS, _UAV_ON_MOVES),
+}
 """name -> (action names, (forward m, left m, up m, turn rad) per action)."""
 
 
@@ -64,8 +87,15 @@ def apply_move(move: jax.Array, position: jax.Array, yaw: jax.Array):
     return position + delta, new_yaw, jnp.linalg.norm(delta)
 
 
-def swept_clear(accel: jax.Array, scene: jax.typing.ArrayLike, grid: GridSpec,
-                start: jax.Array, end: jax.Array, count: int, drone_radius: float) -> jax.Array:
+def swept_clear(
+    accel: jax.Array,
+    scene: jax.typing.ArrayLike,
+    grid: GridSpec,
+    start: jax.Array,
+    end: jax.Array,
+    count: int,
+    drone_radius: float,
+) -> jax.Array:
     """bool[count]: is the drone cube clear of solid voxels at each of `count` evenly spaced
     samples of the segment start -> end (f32[3], scene frame, m)?
 
@@ -84,5 +114,14 @@ def swept_clear(accel: jax.Array, scene: jax.typing.ArrayLike, grid: GridSpec,
     return ~(inside & (clearance <= reach))
 
 
-__all__ = ["ACTION_SETS", "APEX_ACTIONS", "DRONE_RADIUS", "SWEEP_STEP", "UAV_ON_ACTIONS",
-           "apply_move", "longest_move", "swept_clear", "sweep_samples"]
+__all__ = [
+    "ACTION_SETS",
+    "APEX_ACTIONS",
+    "DRONE_RADIUS",
+    "SWEEP_STEP",
+    "UAV_ON_ACTIONS",
+    "apply_move",
+    "longest_move",
+    "swept_clear",
+    "sweep_samples",
+]

@@ -31,8 +31,16 @@ from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 from apex_jax.sim import relevance, render, scenes
 from apex_jax.sim.tasks import Dataset, load_dataset
 
-__all__ = ["FORMAT_VERSION", "build_offline_maps", "coverage_poses", "CoverageConfig",
-           "load_offline_maps", "main", "offline_path", "save_offline_maps"]
+__all__ = [
+    "FORMAT_VERSION",
+    "build_offline_maps",
+    "coverage_poses",
+    "CoverageConfig",
+    "load_offline_maps",
+    "main",
+    "offline_path",
+    "save_offline_maps",
+]
 
 FORMAT_VERSION = 2
 
@@ -74,10 +82,13 @@ def coverage_poses(config: CoverageConfig = CoverageConfig()) -> Pose:
     return Pose(jnp.asarray(poses[:, :3]), jnp.asarray(poses[:, 3]), jnp.asarray(pitch))
 
 
-def build_offline_maps(dataset: Dataset, split: str = "train",
-                       config: CoverageConfig = CoverageConfig(),
-                       render_params: render.RenderParams = render.RenderParams(),
-                       map_params: maps.MapParams = maps.MapParams()) -> np.ndarray:
+def build_offline_maps(
+    dataset: Dataset,
+    split: str = "train",
+    config: CoverageConfig = CoverageConfig(),
+    render_params: render.RenderParams = render.RenderParams(),
+    map_params: maps.MapParams = maps.MapParams(),
+) -> np.ndarray:
     """Attraction maps f32[T, X, Y, Z] for the split's T tasks (map frame centred on each start).
 
     Voxels never observed on the coverage flight stay 0.
@@ -93,28 +104,43 @@ def build_offline_maps(dataset: Dataset, split: str = "train",
 
     def fly(index, scene, start, target, colour):
         task_key, identity = jax.random.split(
-            jax.random.fold_in(jax.random.PRNGKey(config.seed), index))
+            jax.random.fold_in(jax.random.PRNGKey(config.seed), index)
+        )
 
         def frame(state, inputs):
             pose, number = inputs
             world = Pose(pose.position + start, pose.yaw, pose.pitch)
             depth, image, instance = render.render_indexed(
-                labels, accel, scene, world, camera, scene_grid, render_params, instances)
+                labels, accel, scene, world, camera, scene_grid, render_params, instances
+            )
             masks, scores = relevance.perceive(
-                image, instance, depth, colours[scene], target, colour,
-                jax.random.fold_in(task_key, number), config.num_masks, config.perception,
-                identity_key=identity)
-            state, _ = maps.update(state, depth, pose, camera, grid, map_params, masks=masks,
-                                   scores=scores)
+                image,
+                instance,
+                depth,
+                colours[scene],
+                target,
+                colour,
+                jax.random.fold_in(task_key, number),
+                config.num_masks,
+                config.perception,
+                identity_key=identity,
+            )
+            state, _ = maps.update(
+                state, depth, pose, camera, grid, map_params, masks=masks, scores=scores
+            )
             return state, None
 
         steps = jnp.arange(path.yaw.shape[0])
         return jax.lax.scan(frame, maps.init(grid), (path, steps))[0].attr
 
     fly_all = jax.jit(jax.vmap(fly))
-    out = fly_all(jnp.arange(tasks.num_tasks), jnp.asarray(tasks.scene),
-                  jnp.asarray(tasks.start), jnp.asarray(tasks.target),
-                  jnp.asarray(tasks.colour))
+    out = fly_all(
+        jnp.arange(tasks.num_tasks),
+        jnp.asarray(tasks.scene),
+        jnp.asarray(tasks.start),
+        jnp.asarray(tasks.target),
+        jnp.asarray(tasks.colour),
+    )
     return np.asarray(out)
 
 
@@ -126,8 +152,9 @@ def save_offline_maps(dataset_dir, split: str, attr: np.ndarray, config: Coverag
     """Write offline_{split}.npz beside the dataset (temp file, then rename)."""
     path = offline_path(dataset_dir, split)
     tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, attr=attr.astype(np.float32), version=FORMAT_VERSION,
-                        config=repr(config))
+    np.savez_compressed(
+        tmp, attr=attr.astype(np.float32), version=FORMAT_VERSION, config=repr(config)
+    )
     tmp.replace(path)
     return path
 
@@ -136,8 +163,10 @@ def load_offline_maps(dataset_dir, split: str, num_tasks: int, grid: GridSpec):
     """f32[T, X, Y, Z] from offline_{split}.npz; clear errors if missing, corrupt or mismatched."""
     path = offline_path(dataset_dir, split)
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: no offline attraction maps; build them with "
-                                f"`python -m apex_jax.sim.offline {dataset_dir}`")
+        raise FileNotFoundError(
+            f"{path}: no offline attraction maps; build them with "
+            f"`python -m apex_jax.sim.offline {dataset_dir}`"
+        )
     try:
         with np.load(path) as data:
             attr, version = data["attr"], int(data["version"])
@@ -146,8 +175,10 @@ def load_offline_maps(dataset_dir, split: str, num_tasks: int, grid: GridSpec):
     if version != FORMAT_VERSION:
         raise ValueError(f"{path}: format version {version}, expected {FORMAT_VERSION}")
     if attr.shape != (num_tasks, *grid.shape) or not np.all(np.isfinite(attr)):
-        raise ValueError(f"{path}: maps of shape {attr.shape} (finite: "
-                         f"{bool(np.all(np.isfinite(attr)))}), expected {(num_tasks, *grid.shape)}")
+        raise ValueError(
+            f"{path}: maps of shape {attr.shape} (finite: "
+            f"{bool(np.all(np.isfinite(attr)))}), expected {(num_tasks, *grid.shape)}"
+        )
     return attr
 
 
@@ -161,12 +192,18 @@ def main(argv=None) -> None:
     config = CoverageConfig()
     for split in args.splits:
         start = time.perf_counter()
-        attr = build_offline_maps(dataset, split, config,
-                                  render.RenderParams(backend=args.backend),
-                                  maps.MapParams(backend=args.backend))
+        attr = build_offline_maps(
+            dataset,
+            split,
+            config,
+            render.RenderParams(backend=args.backend),
+            maps.MapParams(backend=args.backend),
+        )
         path = save_offline_maps(args.dataset, split, attr, config)
-        print(f"{split}: {attr.shape[0]} maps, {np.mean(attr > 0):.1%} voxels scored, "
-              f"{time.perf_counter() - start:.1f} s -> {path}")
+        print(
+            f"{split}: {attr.shape[0]} maps, {np.mean(attr > 0):.1%} voxels scored, "
+            f"{time.perf_counter() - start:.1f} s -> {path}"
+        )
 
 
 if __name__ == "__main__":

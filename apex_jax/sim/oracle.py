@@ -64,13 +64,21 @@ def _directions(yaw0: float) -> np.ndarray:
 
 @functools.partial(jax.jit, static_argnames=("grid", "count", "drone_radius"))
 def _segments_clear(accel, scene, starts, ends, grid, count, drone_radius):
-    return jax.vmap(lambda a, b: jnp.all(motion.swept_clear(accel, scene, grid, a, b, count,
-                                                            drone_radius)))(starts, ends)
+    return jax.vmap(
+        lambda a, b: jnp.all(motion.swept_clear(accel, scene, grid, a, b, count, drone_radius))
+    )(starts, ends)
 
 
-def lattice_routes(accel, scene: int, scene_grid: GridSpec, start, yaw: float,
-                   map_grid: GridSpec, drone_radius: float = motion.DRONE_RADIUS,
-                   sweep_step: float = motion.SWEEP_STEP) -> Routes:
+def lattice_routes(
+    accel,
+    scene: int,
+    scene_grid: GridSpec,
+    start,
+    yaw: float,
+    map_grid: GridSpec,
+    drone_radius: float = motion.DRONE_RADIUS,
+    sweep_step: float = motion.SWEEP_STEP,
+) -> Routes:
     """Breadth-first search over the APEX action lattice of one start (module docstring).
 
     accel: u8[S, X, Y, Z, 4] render acceleration stack (`render.build_accel`); scene: index into
@@ -80,23 +88,33 @@ def lattice_routes(accel, scene: int, scene_grid: GridSpec, start, yaw: float,
     model (`EnvConfig`).
     """
     start = np.asarray(start, np.float64)
-    ranges = [_node_range(map_grid.origin[a], map_grid.extent[a], step)
-              for a, step in enumerate((_STEP_XY, _STEP_XY, _STEP_Z))]
-    offsets = np.stack(np.meshgrid(*[np.arange(r.start, r.stop) for r in ranges], indexing="ij"),
-                       axis=-1)
+    ranges = [
+        _node_range(map_grid.origin[a], map_grid.extent[a], step)
+        for a, step in enumerate((_STEP_XY, _STEP_XY, _STEP_Z))
+    ]
+    offsets = np.stack(
+        np.meshgrid(*[np.arange(r.start, r.stop) for r in ranges], indexing="ij"), axis=-1
+    )
     positions = start + offsets * np.array([_STEP_XY, _STEP_XY, _STEP_Z])
     shape = positions.shape[:3]
     origin = (-ranges[0].start, -ranges[1].start, -ranges[2].start)
     directions = _directions(yaw)
     moves = [np.array([*d * _STEP_XY, 0.0]) for d in directions] + [
-        np.array([0.0, 0.0, _STEP_Z]), np.array([0.0, 0.0, -_STEP_Z])]
+        np.array([0.0, 0.0, _STEP_Z]),
+        np.array([0.0, 0.0, -_STEP_Z]),
+    ]
     count = motion.sweep_samples("apex", sweep_step)
     ends = np.stack([positions + m for m in moves], axis=3)  # [I, J, K, 6, 3]
     starts = np.broadcast_to(positions[:, :, :, None], ends.shape).reshape(-1, 3)
-    clear = _segments_clear(jnp.asarray(accel), jnp.int32(scene),
-                            jnp.asarray(starts, jnp.float32),
-                            jnp.asarray(ends.reshape(-1, 3), jnp.float32),
-                            grid=scene_grid, count=count, drone_radius=drone_radius)
+    clear = _segments_clear(
+        jnp.asarray(accel),
+        jnp.int32(scene),
+        jnp.asarray(starts, jnp.float32),
+        jnp.asarray(ends.reshape(-1, 3), jnp.float32),
+        grid=scene_grid,
+        count=count,
+        drone_radius=drone_radius,
+    )
     clear = np.array(clear).reshape(*shape, 6)
     steps = [(*d, 0) for d in directions] + [(0, 0, 1), (0, 0, -1)]
     for m, step in enumerate(steps):  # a move must end on a node of the lattice
@@ -108,8 +126,15 @@ def lattice_routes(accel, scene: int, scene_grid: GridSpec, start, yaw: float,
         clear[..., m] &= inside
     forward_ok, up_ok, down_ok = clear[..., :4], clear[..., 4], clear[..., 5]
     actions = _search(forward_ok, up_ok, down_ok, directions, origin)
-    return Routes(positions=positions, headings=yaw + np.arange(4) * math.pi / 2, start=origin,
-                  actions=actions, forward_ok=forward_ok, up_ok=up_ok, down_ok=down_ok)
+    return Routes(
+        positions=positions,
+        headings=yaw + np.arange(4) * math.pi / 2,
+        start=origin,
+        actions=actions,
+        forward_ok=forward_ok,
+        up_ok=up_ok,
+        down_ok=down_ok,
+    )
 
 
 def _shift(x: np.ndarray, step) -> np.ndarray:

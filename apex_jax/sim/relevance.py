@@ -43,35 +43,108 @@ DEFAULT_RELEVANCE = 0.1
 
 RELEVANCE: dict[str, dict[str, float]] = {
     # Vehicles live on roads and driveways, next to sidewalks, lamp posts and buildings.
-    "car": {"road": 0.7, "driveway": 0.7, "bus": 0.5, "sidewalk": 0.4, "lamp post": 0.3,
-            "house": 0.4, "building": 0.3, "roof": 0.3, "plaza": 0.2},
-    "bus": {"road": 0.8, "car": 0.6, "sidewalk": 0.4, "lamp post": 0.4, "building": 0.4,
-            "bench": 0.3, "plaza": 0.2},
+    "car": {
+        "road": 0.7,
+        "driveway": 0.7,
+        "bus": 0.5,
+        "sidewalk": 0.4,
+        "lamp post": 0.3,
+        "house": 0.4,
+        "building": 0.3,
+        "roof": 0.3,
+        "plaza": 0.2,
+    },
+    "bus": {
+        "road": 0.8,
+        "car": 0.6,
+        "sidewalk": 0.4,
+        "lamp post": 0.4,
+        "building": 0.4,
+        "bench": 0.3,
+        "plaza": 0.2,
+    },
     # Camping: tents are pitched under trees on grass, by a campfire and picnic tables.
-    "tent": {"tree": 0.6, "campfire": 0.7, "picnic table": 0.5, "grass": 0.4, "dirt": 0.4,
-             "bench": 0.2},
+    "tent": {
+        "tree": 0.6,
+        "campfire": 0.7,
+        "picnic table": 0.5,
+        "grass": 0.4,
+        "dirt": 0.4,
+        "bench": 0.2,
+    },
     # The beach: umbrellas and beach chairs on sand by the water.
     "umbrella": {"sand": 0.8, "beach chair": 0.7, "water": 0.4, "boat": 0.3, "pier": 0.3},
     "beach chair": {"sand": 0.8, "umbrella": 0.8, "water": 0.4, "pier": 0.2, "boat": 0.2},
     # Children's play: playgrounds and sandboxes together, on sand or grass, near benches/homes.
-    "playground": {"sandbox": 0.8, "sand": 0.5, "bench": 0.5, "grass": 0.4, "tree": 0.3,
-                   "picnic table": 0.3, "house": 0.2},
-    "sandbox": {"playground": 0.8, "sand": 0.5, "grass": 0.4, "bench": 0.4, "house": 0.3,
-                "pool": 0.3, "fence": 0.3, "tree": 0.2},
+    "playground": {
+        "sandbox": 0.8,
+        "sand": 0.5,
+        "bench": 0.5,
+        "grass": 0.4,
+        "tree": 0.3,
+        "picnic table": 0.3,
+        "house": 0.2,
+    },
+    "sandbox": {
+        "playground": 0.8,
+        "sand": 0.5,
+        "grass": 0.4,
+        "bench": 0.4,
+        "house": 0.3,
+        "pool": 0.3,
+        "fence": 0.3,
+        "tree": 0.2,
+    },
     # Street and park furniture.
-    "bench": {"lamp post": 0.6, "sidewalk": 0.5, "plaza": 0.5, "fountain": 0.5, "tree": 0.4,
-              "dirt": 0.4, "playground": 0.4, "picnic table": 0.4, "grass": 0.3, "water": 0.2},
-    "lamp post": {"sidewalk": 0.7, "road": 0.6, "plaza": 0.5, "bench": 0.4, "car": 0.3,
-                  "dirt": 0.3},
-    "fountain": {"plaza": 0.8, "bench": 0.6, "lamp post": 0.4, "tree": 0.3, "sidewalk": 0.3,
-                 "building": 0.3},
+    "bench": {
+        "lamp post": 0.6,
+        "sidewalk": 0.5,
+        "plaza": 0.5,
+        "fountain": 0.5,
+        "tree": 0.4,
+        "dirt": 0.4,
+        "playground": 0.4,
+        "picnic table": 0.4,
+        "grass": 0.3,
+        "water": 0.2,
+    },
+    "lamp post": {
+        "sidewalk": 0.7,
+        "road": 0.6,
+        "plaza": 0.5,
+        "bench": 0.4,
+        "car": 0.3,
+        "dirt": 0.3,
+    },
+    "fountain": {
+        "plaza": 0.8,
+        "bench": 0.6,
+        "lamp post": 0.4,
+        "tree": 0.3,
+        "sidewalk": 0.3,
+        "building": 0.3,
+    },
     # On the water.
     "boat": {"water": 0.8, "pier": 0.7, "sand": 0.3, "umbrella": 0.2},
     # Gardens.
-    "pool": {"house": 0.6, "roof": 0.5, "fence": 0.5, "grass": 0.4, "sandbox": 0.3,
-             "driveway": 0.2, "tree": 0.2},
-    "picnic table": {"campfire": 0.6, "grass": 0.5, "tree": 0.5, "bench": 0.5, "tent": 0.5,
-                     "playground": 0.3, "dirt": 0.3},
+    "pool": {
+        "house": 0.6,
+        "roof": 0.5,
+        "fence": 0.5,
+        "grass": 0.4,
+        "sandbox": 0.3,
+        "driveway": 0.2,
+        "tree": 0.2,
+    },
+    "picnic table": {
+        "campfire": 0.6,
+        "grass": 0.5,
+        "tree": 0.5,
+        "bench": 0.5,
+        "tent": 0.5,
+        "playground": 0.3,
+        "dirt": 0.3,
+    },
     "campfire": {"tent": 0.8, "picnic table": 0.6, "dirt": 0.5, "tree": 0.5, "grass": 0.3},
 }
 """relevance[target][context class] in [0.1, 1.0]; unlisted classes score DEFAULT_RELEVANCE."""
@@ -190,9 +263,19 @@ class PerceptionParams:
     boundary_bleed: float = 0.10
 
     def __post_init__(self):
-        for name in ("goal_mean", "spurious_prob", "spurious_frame_prob", "spurious_min",
-                     "distractor_score", "confusion_prob", "confusion_frame_prob",
-                     "mask_size_max", "mask_far_max", "boundary_drop", "boundary_bleed"):
+        for name in (
+            "goal_mean",
+            "spurious_prob",
+            "spurious_frame_prob",
+            "spurious_min",
+            "distractor_score",
+            "confusion_prob",
+            "confusion_frame_prob",
+            "mask_size_max",
+            "mask_far_max",
+            "boundary_drop",
+            "boundary_bleed",
+        ):
             _probability(name, getattr(self, name))
         for name in ("identity_std", "frame_std"):
             value = getattr(self, name)
@@ -213,9 +296,19 @@ class PerceptionParams:
     def exact(cls) -> PerceptionParams:
         """Every random effect off: the noise-free model whatever the keys (the table's scores,
         `distractor_score` for contradicting colours, exact masks)."""
-        return cls(goal_mean=1.0, identity_std=0.0, frame_std=0.0, spurious_prob=0.0,
-                   spurious_frame_prob=0.0, confusion_prob=0.0, confusion_frame_prob=0.0,
-                   mask_size_max=0.0, mask_far_max=0.0, boundary_drop=0.0, boundary_bleed=0.0)
+        return cls(
+            goal_mean=1.0,
+            identity_std=0.0,
+            frame_std=0.0,
+            spurious_prob=0.0,
+            spurious_frame_prob=0.0,
+            confusion_prob=0.0,
+            confusion_frame_prob=0.0,
+            mask_size_max=0.0,
+            mask_far_max=0.0,
+            boundary_drop=0.0,
+            boundary_bleed=0.0,
+        )
 
 
 # Named default: a call in the signature would trip ruff's B008 (pyproject lists immutable calls).
@@ -230,7 +323,7 @@ def uniform_blocks(key: jax.Array, tag: int, shapes: list[tuple[int, ...]]) -> l
     flat = jax.random.uniform(jax.random.fold_in(key, tag), (sum(sizes),))
     out, start = [], 0
     for shape, size in zip(shapes, sizes, strict=True):
-        out.append(flat[start:start + size].reshape(shape))
+        out.append(flat[start : start + size].reshape(shape))
         start += size
     return out
 
@@ -274,8 +367,9 @@ def box_muller(u1: jax.Array, u2: jax.Array) -> jax.Array:
     return jnp.sqrt(-2.0 * jnp.log1p(-u1)) * jnp.cos(2.0 * math.pi * u2)
 
 
-def instance_colours(labels: jax.Array, instances: jax.Array,
-                     colour_table: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+def instance_colours(
+    labels: jax.Array, instances: jax.Array, colour_table: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Per-pixel (class id, instance value, colour id), each i32[H, W], sanitised.
 
     Labels outside [1, C) become class 0 (air: never an object); instance values outside
@@ -307,8 +401,9 @@ def _groups_relation(goal_class, goal_colour):
     g = jnp.arange(NUM_GROUPS, dtype=jnp.int32)
     cls, col = g // NUM_COLOURS, g % NUM_COLOURS
     same = cls == goal_class
-    relation = jnp.where(same, jnp.where(colour_compatible(col, goal_colour), GOAL, DISTRACTOR),
-                         OTHER)
+    relation = jnp.where(
+        same, jnp.where(colour_compatible(col, goal_colour), GOAL, DISTRACTOR), OTHER
+    )
     # An out-of-table goal relates to nothing: row 0 (air) is 0.1 for every class.
     row = jnp.where((goal_class >= 0) & (goal_class < NUM_CLASSES), goal_class, 0)
     centre = jnp.asarray(_matrix())[row][cls]
@@ -341,21 +436,25 @@ def _scores(goal_class, goal_colour, persistent, frame, params: PerceptionParams
         spurious = spurious | fires
         confused = confused | (u[4] < p_confusion)
     goal_like = (relation == GOAL) | ((relation == DISTRACTOR) & confused)
-    base = jnp.where(goal_like, params.goal_mean,
-                     jnp.where(relation == DISTRACTOR, params.distractor_score, centre))
+    base = jnp.where(
+        goal_like,
+        params.goal_mean,
+        jnp.where(relation == DISTRACTOR, params.distractor_score, centre),
+    )
     score = base + offset
     score = jnp.where(spurious & (relation == OTHER), jnp.maximum(score, spurious_value), score)
     return jnp.clip(score, DEFAULT_RELEVANCE, 1.0)
 
 
-def mask_drop_probability(fraction: jax.Array, mean_depth: jax.Array,
-                          params: PerceptionParams) -> jax.Array:
+def mask_drop_probability(
+    fraction: jax.Array, mean_depth: jax.Array, params: PerceptionParams
+) -> jax.Array:
     """SEG's chance f32[...] of losing a whole instance: 1 - (1 - p_size)(1 - p_far) with
     p_size from the instance's share `fraction` of the image (pixels / (H W)) and p_far from its
     mean depth in metres (`PerceptionParams`). Zero-pixel instances get p_size = mask_size_max.
     """
     ratio = jnp.asarray(fraction, jnp.float32) / params.mask_half_fraction
-    p_size = params.mask_size_max / (1.0 + ratio ** params.mask_size_slope)
+    p_size = params.mask_size_max / (1.0 + ratio**params.mask_size_slope)
     span = params.mask_far_end - params.mask_far_start
     far = jnp.clip((jnp.asarray(mean_depth, jnp.float32) - params.mask_far_start) / span, 0, 1)
     p_far = params.mask_far_max * far
@@ -368,7 +467,7 @@ def _shift(x, dr: int, dc: int, fill):
     pad = [(0, 0)] * (x.ndim - 2) + [(max(-dr, 0), max(dr, 0)), (max(-dc, 0), max(dc, 0))]
     padded = jnp.pad(x, pad, constant_values=fill)
     r0, c0 = max(dr, 0), max(dc, 0)
-    return padded[..., r0:r0 + h, c0:c0 + w]
+    return padded[..., r0 : r0 + h, c0 : c0 + w]
 
 
 _NEIGHBOURS = ((-1, 0), (1, 0), (0, -1), (0, 1))
@@ -388,8 +487,18 @@ def boundary_pixels(labels: jax.Array, instances: jax.Array) -> jax.Array:
     return out
 
 
-def _perceive_impl(labels, instances, depth, colour_table, goal_class, goal_colour, key,
-                   identity_key, num_masks: int, params: PerceptionParams):
+def _perceive_impl(
+    labels,
+    instances,
+    depth,
+    colour_table,
+    goal_class,
+    goal_colour,
+    key,
+    identity_key,
+    num_masks: int,
+    params: PerceptionParams,
+):
     h, w = labels.shape
     lab, inst, colour = instance_colours(labels, instances, colour_table)
     known = lab > 0
@@ -434,8 +543,7 @@ def _perceive_impl(labels, instances, depth, colour_table, goal_class, goal_colo
     far = params.mask_far_end
     decimetres = jnp.round(jnp.where(good, jnp.minimum(depth, far), far) * 10.0)
     inst_count = jnp.zeros(n_inst, jnp.int32).at[obj].add(1, mode="drop")
-    inst_depth = jnp.zeros(n_inst, jnp.int32).at[obj].add(decimetres.astype(jnp.int32),
-                                                          mode="drop")
+    inst_depth = jnp.zeros(n_inst, jnp.int32).at[obj].add(decimetres.astype(jnp.int32), mode="drop")
     mean_depth = inst_depth / (10.0 * jnp.maximum(inst_count, 1))
     p_drop = mask_drop_probability(inst_count / (h * w), mean_depth, params)
     # One draw per instance and frame, evaluated per pixel from a hash of the instance id; the
@@ -444,8 +552,7 @@ def _perceive_impl(labels, instances, depth, colour_table, goal_class, goal_colo
     lost = (inst > 0) & (hashed_uniform(seeds[0], pixel_obj) < p_drop[pixel_obj])
     core = jnp.where(lost, -1, slot)
     pixel = jnp.arange(h * w, dtype=jnp.int32).reshape(h, w)
-    edge = boundary_pixels(lab, inst) & (hashed_uniform(seeds[1], 2 * pixel)
-                                         < params.boundary_drop)
+    edge = boundary_pixels(lab, inst) & (hashed_uniform(seeds[1], 2 * pixel) < params.boundary_drop)
     bleed = known & (hashed_uniform(seeds[1], 2 * pixel + 1) < params.boundary_bleed)
     # The [H, W] inputs of the [K, H, W] masks, computed once (see `_materialise`).
     one = _runtime_one(counts)
@@ -453,8 +560,9 @@ def _perceive_impl(labels, instances, depth, colour_table, goal_class, goal_colo
     flags = _materialise(2 * edge.astype(jnp.int32) + bleed.astype(jnp.int32), one)
     edge, bleed = flags >= 2, (flags & 1) > 0
     inside = core[None] == slots
-    near = functools.reduce(jnp.logical_or, [_shift(core, dr, dc, -1)[None] == slots
-                                             for dr, dc in _NEIGHBOURS])
+    near = functools.reduce(
+        jnp.logical_or, [_shift(core, dr, dc, -1)[None] == slots for dr, dc in _NEIGHBOURS]
+    )
     # A pixel keeps its caption unless it is a dropped boundary pixel, and joins a caption a
     # kept 4-neighbour belongs to when its bleed draw fires (not its own caption).
     masks = (inside & ~edge[None]) | (near & bleed[None] & (slot[None] != slots))
@@ -494,8 +602,7 @@ def perceive(
     checked eagerly (ValueError naming the argument); the work is jitted once per (shapes,
     num_masks, params, which keys are given) and works under jax.vmap / jax.jit.
     """
-    if not isinstance(num_masks, int | np.integer) or isinstance(num_masks, bool) \
-            or num_masks < 1:
+    if not isinstance(num_masks, int | np.integer) or isinstance(num_masks, bool) or num_masks < 1:
         raise ValueError(f"num_masks must be a positive int (static), got {num_masks!r}")
     if not isinstance(params, PerceptionParams):
         raise ValueError(f"params must be a PerceptionParams, got {type(params).__name__}")
@@ -503,8 +610,10 @@ def perceive(
     colour_table = as_array(colour_table)
     goal_class, goal_colour = as_array(goal_class), as_array(goal_colour)
     if len(np.shape(labels)) != 2:
-        raise ValueError(f"labels must be [H, W] integer labels (vmap for batches), "
-                         f"got shape {tuple(np.shape(labels))}")
+        raise ValueError(
+            f"labels must be [H, W] integer labels (vmap for batches), "
+            f"got shape {tuple(np.shape(labels))}"
+        )
     image = tuple(labels.shape)
     check_array("labels", labels, image, "i")
     check_array("instances", instances, image, "i")
@@ -515,17 +624,40 @@ def perceive(
     check_key("key", key)
     check_key("identity_key", identity_key)
     return _perceive_jit(
-        jnp.asarray(labels), jnp.asarray(instances), jnp.asarray(depth, jnp.float32),
-        jnp.asarray(colour_table), jnp.asarray(goal_class, jnp.int32),
-        jnp.asarray(goal_colour, jnp.int32), key, identity_key,
-        num_masks=int(num_masks), params=params,
+        jnp.asarray(labels),
+        jnp.asarray(instances),
+        jnp.asarray(depth, jnp.float32),
+        jnp.asarray(colour_table),
+        jnp.asarray(goal_class, jnp.int32),
+        jnp.asarray(goal_colour, jnp.int32),
+        key,
+        identity_key,
+        num_masks=int(num_masks),
+        params=params,
     )
 
 
 __all__ = [
-    "DEFAULT_PERCEPTION", "DEFAULT_RELEVANCE", "DISTRACTOR", "GOAL", "NUM_CLASSES", "NUM_COLOURS",
-    "NUM_GROUPS", "NUM_INSTANCE_VALUES", "OTHER", "PerceptionParams", "RELEVANCE", "TARGETS",
-    "boundary_pixels", "box_muller", "colour_compatible", "hashed_uniform",
-    "instance_colours", "mask_drop_probability", "perceive", "relevance", "relevance_matrix",
+    "DEFAULT_PERCEPTION",
+    "DEFAULT_RELEVANCE",
+    "DISTRACTOR",
+    "GOAL",
+    "NUM_CLASSES",
+    "NUM_COLOURS",
+    "NUM_GROUPS",
+    "NUM_INSTANCE_VALUES",
+    "OTHER",
+    "PerceptionParams",
+    "RELEVANCE",
+    "TARGETS",
+    "boundary_pixels",
+    "box_muller",
+    "colour_compatible",
+    "hashed_uniform",
+    "instance_colours",
+    "mask_drop_probability",
+    "perceive",
+    "relevance",
+    "relevance_matrix",
     "uniform_blocks",
 ]

@@ -66,9 +66,19 @@ from apex_jax.core.geometry import (
 )
 from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 
-__all__ = ["ACCEL_CHANNELS", "DEFAULT_MAX_ITERATIONS", "build_accel", "march_jax", "RayStart",
-           "render", "render_batch", "render_counted", "render_indexed", "RenderParams",
-           "start_rays"]
+__all__ = [
+    "ACCEL_CHANNELS",
+    "DEFAULT_MAX_ITERATIONS",
+    "build_accel",
+    "march_jax",
+    "RayStart",
+    "render",
+    "render_batch",
+    "render_counted",
+    "render_indexed",
+    "RenderParams",
+    "start_rays",
+]
 
 # Chosen by measurement (RenderParams' docstring): no ray of the measured scenes needed more.
 DEFAULT_MAX_ITERATIONS = 48
@@ -148,7 +158,8 @@ def build_accel(labels, max_distance: int = 255) -> np.ndarray:
         # (scipy is unannotated: pyright types metric by its default, a str, and the result
         # by every return form)
         dist = ndimage.distance_transform_cdt(
-            empty, metric=footprint  # pyright: ignore[reportArgumentType]
+            empty,
+            metric=footprint,  # pyright: ignore[reportArgumentType]
         ).astype(np.int64)  # pyright: ignore[reportAttributeAccessIssue, reportOptionalMemberAccess]
         dist = np.where(dist < 0, max_distance, np.minimum(dist, max_distance))
         out[..., channel] = np.where(empty, dist, 0)
@@ -266,9 +277,10 @@ def march_jax(
         raise ValueError(f"grid.shape {grid.shape} is too large to pack voxel coordinates")
 
     def pack(v):
-        # (a sum of three arrays, never the int start: pyright types it Array | Literal[0])
-        return sum((jnp.clip(v[a], -1, grid.shape[a]) + 1) << shifts[a]
-                   for a in range(3)).astype(jnp.int32)  # pyright: ignore[reportAttributeAccessIssue]
+        packed = (jnp.clip(v[0], -1, grid.shape[0]) + 1) << shifts[0]
+        for a in (1, 2):
+            packed = packed + ((jnp.clip(v[a], -1, grid.shape[a]) + 1) << shifts[a])
+        return packed.astype(jnp.int32)
 
     def unpack(packed):
         return tuple(((packed >> shifts[a]) & ((1 << bits[a]) - 1)) - 1 for a in range(3))
@@ -369,8 +381,9 @@ def march_jax(
 # Public functions
 
 
-def _render_indexed_impl(scene_labels, scene_accel, scene_instances, scene_index, pose, camera,
-                         grid, params, count):
+def _render_indexed_impl(
+    scene_labels, scene_accel, scene_instances, scene_index, pose, camera, grid, params, count
+):
     start = start_rays(pose, camera, grid)
     if params.backend == "warp":
         from apex_jax.core.backends import warp_render
@@ -397,8 +410,9 @@ _STATIC = ("camera", "grid", "params", "count")
 _render_indexed_jit = jax.jit(_render_indexed_impl, static_argnames=_STATIC)
 
 
-def _render_batch_impl(scene_labels, scene_accel, scene_instances, scene_index, poses, camera,
-                       grid, params, count):
+def _render_batch_impl(
+    scene_labels, scene_accel, scene_instances, scene_index, poses, camera, grid, params, count
+):
     def one(index, pose):
         return _render_indexed_impl(
             scene_labels, scene_accel, scene_instances, index, pose, camera, grid, params, count
@@ -426,8 +440,10 @@ def _as_pose(pose):
 
 
 def _check_scenes(scene_labels, scene_accel, grid, scene_instances=None):
-    arrays = [("scene_labels", scene_labels, tuple(grid.shape)),
-              ("scene_accel", scene_accel, (*grid.shape, ACCEL_CHANNELS))]
+    arrays = [
+        ("scene_labels", scene_labels, tuple(grid.shape)),
+        ("scene_accel", scene_accel, (*grid.shape, ACCEL_CHANNELS)),
+    ]
     if scene_instances is not None:
         arrays.append(("scene_instances", scene_instances, tuple(grid.shape)))
     for name, x, tail in arrays:
@@ -448,13 +464,32 @@ def _check_scenes(scene_labels, scene_accel, grid, scene_instances=None):
         )
 
 
-def _launch(jitted, scene_labels, scene_accel, scene_instances, scene_index, pose, camera, grid,
-            params, count):
+def _launch(
+    jitted,
+    scene_labels,
+    scene_accel,
+    scene_instances,
+    scene_index,
+    pose,
+    camera,
+    grid,
+    params,
+    count,
+):
     """Call a jitted renderer on checked arguments; out-of-range scene indices are clamped."""
     index = jnp.clip(jnp.asarray(scene_index, jnp.int32), 0, scene_labels.shape[0] - 1)
     instances = None if scene_instances is None else jnp.asarray(scene_instances)
-    return jitted(jnp.asarray(scene_labels), jnp.asarray(scene_accel), instances, index,
-                  _as_pose(pose), camera=camera, grid=grid, params=params, count=count)
+    return jitted(
+        jnp.asarray(scene_labels),
+        jnp.asarray(scene_accel),
+        instances,
+        index,
+        _as_pose(pose),
+        camera=camera,
+        grid=grid,
+        params=params,
+        count=count,
+    )
 
 
 def render(
@@ -478,8 +513,16 @@ def render(
     if instances is not None:
         check_array("instances", instances, grid.shape, "u8")
         instances = jnp.asarray(instances)[None]
-    return render_indexed(jnp.asarray(labels)[None], jnp.asarray(accel)[None], jnp.int32(0),
-                          pose, camera, grid, params, instances)
+    return render_indexed(
+        jnp.asarray(labels)[None],
+        jnp.asarray(accel)[None],
+        jnp.int32(0),
+        pose,
+        camera,
+        grid,
+        params,
+        instances,
+    )
 
 
 def render_indexed(
@@ -502,8 +545,18 @@ def render_indexed(
     _check_scenes(scene_labels, scene_accel, grid, scene_instances)
     check_array("scene_index", as_array(scene_index), (), "i")
     check_pose("pose", pose)
-    return _launch(_render_indexed_jit, scene_labels, scene_accel, scene_instances, scene_index,
-                   pose, camera, grid, params, count=False)
+    return _launch(
+        _render_indexed_jit,
+        scene_labels,
+        scene_accel,
+        scene_instances,
+        scene_index,
+        pose,
+        camera,
+        grid,
+        params,
+        count=False,
+    )
 
 
 def render_batch(
@@ -526,8 +579,18 @@ def render_batch(
         raise ValueError(f"scene_index must have shape [B], got {tuple(jnp.shape(scene_index))}")
     check_array("scene_index", as_array(scene_index), tuple(jnp.shape(scene_index)), "i")
     check_pose("poses", poses, tuple(jnp.shape(scene_index)))
-    return _launch(_render_batch_jit, scene_labels, scene_accel, scene_instances, scene_index,
-                   poses, camera, grid, params, count=False)
+    return _launch(
+        _render_batch_jit,
+        scene_labels,
+        scene_accel,
+        scene_instances,
+        scene_index,
+        poses,
+        camera,
+        grid,
+        params,
+        count=False,
+    )
 
 
 def render_counted(
@@ -545,5 +608,15 @@ def render_counted(
     check_array("labels", labels, grid.shape, "u8")
     check_array("accel", accel, (*grid.shape, ACCEL_CHANNELS), "u8")
     check_pose("pose", pose)
-    return _launch(_render_indexed_jit, jnp.asarray(labels)[None], jnp.asarray(accel)[None],
-                   None, jnp.int32(0), pose, camera, grid, params, count=True)
+    return _launch(
+        _render_indexed_jit,
+        jnp.asarray(labels)[None],
+        jnp.asarray(accel)[None],
+        None,
+        jnp.int32(0),
+        pose,
+        camera,
+        grid,
+        params,
+        count=True,
+    )

@@ -46,10 +46,29 @@ import numpy as np
 
 from apex_jax.core.geometry import GridSpec
 
-__all__ = ["AIR", "CLASSES", "COLOUR_PALETTES", "COLOURS", "GROUND_CLASSES", "MAX_INSTANCES",
-           "MIN_EXTENT", "STYLE_CLASSES", "STYLES", "TARGETS", "build_scene", "class_id",
-           "class_name", "colour_table", "generate_scene", "grid", "instances", "paint_colours",
-           "Scene", "scene_summary", "SceneSpec"]
+__all__ = [
+    "AIR",
+    "CLASSES",
+    "COLOUR_PALETTES",
+    "COLOURS",
+    "GROUND_CLASSES",
+    "MAX_INSTANCES",
+    "MIN_EXTENT",
+    "STYLE_CLASSES",
+    "STYLES",
+    "TARGETS",
+    "build_scene",
+    "class_id",
+    "class_name",
+    "colour_table",
+    "generate_scene",
+    "grid",
+    "instances",
+    "paint_colours",
+    "Scene",
+    "scene_summary",
+    "SceneSpec",
+]
 
 # --------------------------------------------------------------------------------------------
 # Class table
@@ -92,18 +111,38 @@ CLASSES: tuple[str, ...] = (
 )
 """Every class of the project; a class's id is its index (uint8). Id 0 is air."""
 
-TARGETS: tuple[str, ...] = CLASSES[CLASSES.index("car"):]
+TARGETS: tuple[str, ...] = CLASSES[CLASSES.index("car") :]
 """The categories a task may ask for."""
 
 GROUND_CLASSES: tuple[str, ...] = (
-    "grass", "road", "sidewalk", "sand", "water", "plaza", "dirt", "driveway", "pool",
+    "grass",
+    "road",
+    "sidewalk",
+    "sand",
+    "water",
+    "plaza",
+    "dirt",
+    "driveway",
+    "pool",
 )
 """Classes that occur as ground surface (a pool is flush with the ground)."""
 
 STYLES: tuple[str, ...] = ("downtown", "residential", "park", "waterfront")
 
-COLOURS: tuple[str, ...] = ("none", "white", "black", "grey", "red", "blue", "green", "yellow",
-                            "orange", "purple", "pink", "brown")
+COLOURS: tuple[str, ...] = (
+    "none",
+    "white",
+    "black",
+    "grey",
+    "red",
+    "blue",
+    "green",
+    "yellow",
+    "orange",
+    "purple",
+    "pink",
+    "brown",
+)
 """Colour ids of object instances (u8): 0 "none" (the class has no colour attribute), 1.. the
 colours an instance of a coloured target class is painted in (`COLOUR_PALETTES`)."""
 
@@ -115,15 +154,21 @@ MAX_INSTANCES = 255
 instance value (1 + its index within its class) fits the uint8 instance grid."""
 
 COLOUR_PALETTES: dict[str, tuple[dict[str, float], tuple[str, ...]]] = {
-    "car": ({"white": 0.3, "black": 0.25, "grey": 0.25, "blue": 0.2},
-            ("red", "green", "yellow", "orange", "purple", "pink", "brown")),
+    "car": (
+        {"white": 0.3, "black": 0.25, "grey": 0.25, "blue": 0.2},
+        ("red", "green", "yellow", "orange", "purple", "pink", "brown"),
+    ),
     "bus": ({"white": 0.5, "blue": 0.5}, ("red", "yellow", "green", "orange", "purple")),
     "tent": ({"green": 0.5, "grey": 0.5}, ("orange", "red", "blue", "yellow", "purple", "pink")),
-    "umbrella": ({"white": 0.5, "blue": 0.5}, ("red", "yellow", "green", "orange", "purple",
-                                              "pink")),
+    "umbrella": (
+        {"white": 0.5, "blue": 0.5},
+        ("red", "yellow", "green", "orange", "purple", "pink"),
+    ),
     "beach chair": ({"white": 0.5, "blue": 0.5}, ("red", "green", "yellow", "orange", "pink")),
-    "bench": ({"green": 0.4, "black": 0.3, "grey": 0.3}, ("red", "white", "blue", "yellow",
-                                                       "brown")),
+    "bench": (
+        {"green": 0.4, "black": 0.3, "grey": 0.3},
+        ("red", "white", "blue", "yellow", "brown"),
+    ),
     "boat": ({"white": 0.6, "blue": 0.4}, ("red", "yellow", "green", "orange", "black")),
     "playground": ({"blue": 1.0}, ("red", "yellow", "green", "orange")),
     "picnic table": ({"grey": 0.5, "green": 0.5}, ("red", "blue", "black")),
@@ -140,20 +185,62 @@ accepts it only from under 4 m, so a task could not ask for it fairly.)"""
 
 STYLE_CLASSES: dict[str, tuple[str, ...]] = {
     "downtown": (
-        "road", "sidewalk", "plaza", "building", "tree", "car", "bus", "bench", "fountain",
+        "road",
+        "sidewalk",
+        "plaza",
+        "building",
+        "tree",
+        "car",
+        "bus",
+        "bench",
+        "fountain",
         "lamp post",
     ),
     "residential": (
-        "grass", "road", "sidewalk", "driveway", "house", "roof", "fence", "tree", "car", "pool",
-        "playground", "sandbox", "bench",
+        "grass",
+        "road",
+        "sidewalk",
+        "driveway",
+        "house",
+        "roof",
+        "fence",
+        "tree",
+        "car",
+        "pool",
+        "playground",
+        "sandbox",
+        "bench",
     ),
     "park": (
-        "grass", "dirt", "water", "road", "tree", "tent", "campfire", "picnic table", "bench",
-        "boat", "playground", "sandbox", "lamp post", "car",
+        "grass",
+        "dirt",
+        "water",
+        "road",
+        "tree",
+        "tent",
+        "campfire",
+        "picnic table",
+        "bench",
+        "boat",
+        "playground",
+        "sandbox",
+        "lamp post",
+        "car",
     ),
     "waterfront": (
-        "sand", "water", "road", "sidewalk", "pier", "building", "tree", "umbrella",
-        "beach chair", "boat", "car", "bench", "lamp post",
+        "sand",
+        "water",
+        "road",
+        "sidewalk",
+        "pier",
+        "building",
+        "tree",
+        "umbrella",
+        "beach chair",
+        "boat",
+        "car",
+        "bench",
+        "lamp post",
     ),
 }
 """Classes each style always places (on the default `SceneSpec`; tiny scenes may lack some)."""
@@ -268,8 +355,9 @@ def scene_summary(labels: np.ndarray) -> dict[str, int]:
     return {CLASSES[i]: int(c) for i, c in enumerate(counts[: len(CLASSES)]) if c > 0}
 
 
-def instances(scene_or_labels: Scene | np.ndarray, name: str,
-              voxel_size: float = 1.0) -> np.ndarray:
+def instances(
+    scene_or_labels: Scene | np.ndarray, name: str, voxel_size: float = 1.0
+) -> np.ndarray:
     """f32[N, 3] centres (metres, scene frame) of the objects of class `name`.
 
     For a `Scene`, the generator's record (exact, one entry per placed object). For a bare label
@@ -386,7 +474,7 @@ class _Builder:
     def paint_rect(self, x0, y0, x1, y1, name):
         i0, i1 = self.span(x0, x1)
         j0, j1 = self.span(y0, y1)
-        self.ground[max(i0, 0): max(i1, 0), max(j0, 0): max(j1, 0)] = _C[name]
+        self.ground[max(i0, 0) : max(i1, 0), max(j0, 0) : max(j1, 0)] = _C[name]
 
     def paint_mask(self, mask: np.ndarray, name: str, where: tuple[str, ...] | None = None):
         if where is not None:
@@ -401,7 +489,7 @@ class _Builder:
         px, py = self.xc[:, None], self.yc[None, :]
         dx, dy = x1 - x0, y1 - y0
         t = np.clip(((px - x0) * dx + (py - y0) * dy) / max(dx * dx + dy * dy, 1e-9), 0.0, 1.0)
-        return (px - (x0 + t * dx)) ** 2 + (py - (y0 + t * dy)) ** 2 <= half_width ** 2
+        return (px - (x0 + t * dx)) ** 2 + (py - (y0 + t * dy)) ** 2 <= half_width**2
 
     # -- objects --------------------------------------------------------------------------------
     def record(self, name, centre):
@@ -411,8 +499,19 @@ class _Builder:
         """Instance value (1 + index within the class) the next recorded `name` object gets."""
         return len(self.objects.get(name, ())) + 1
 
-    def place(self, name, cx, cy, axis=0, ground_ok=None, margin=0.0, parts=None, z0=0.0,
-              record=True, instance=0) -> bool:
+    def place(
+        self,
+        name,
+        cx,
+        cy,
+        axis=0,
+        ground_ok=None,
+        margin=0.0,
+        parts=None,
+        z0=0.0,
+        record=True,
+        instance=0,
+    ) -> bool:
         """Place a template (or explicit `parts`) centred on (cx, cy), length along x (axis 0)
         or y (axis 1). Refuses (returns False) unless the object lies inside the scene, its
         bounding box grown by `margin` metres is air, and the ground under its footprint is one
@@ -427,19 +526,21 @@ class _Builder:
                 x0, x1, y0, y1 = cx + u0, cx + u1, cy + v0, cy + v1
             else:
                 x0, x1, y0, y1 = cx + v0, cx + v1, cy + u0, cy + u1
-            boxes.append((_C[cls], *self.span(x0, x1), *self.span(y0, y1),
-                          *self.zspan(z0 + pz0, z0 + pz1)))
+            boxes.append(
+                (_C[cls], *self.span(x0, x1), *self.span(y0, y1), *self.zspan(z0 + pz0, z0 + pz1))
+            )
         arr = np.array([b[1:] for b in boxes])
         i0, i1, j0, j1 = arr[:, 0].min(), arr[:, 1].max(), arr[:, 2].min(), arr[:, 3].max()
         k0, k1 = arr[:, 4].min(), arr[:, 5].max()
         if i0 < 0 or j0 < 0 or i1 > self.X or j1 > self.Y or k1 > self.Z or k0 < self.g:
             return False
         m = _round(margin / self.s)
-        if self.vol[max(i0 - m, 0): i1 + m, max(j0 - m, 0): j1 + m, k0: k1].any():
+        if self.vol[max(i0 - m, 0) : i1 + m, max(j0 - m, 0) : j1 + m, k0:k1].any():
             return False
-        if ground_ok is not None and not np.isin(
-            self.ground[i0:i1, j0:j1], self.ground_ids(ground_ok)
-        ).all():
+        if (
+            ground_ok is not None
+            and not np.isin(self.ground[i0:i1, j0:j1], self.ground_ids(ground_ok)).all()
+        ):
             return False
         value = self.next_instance(name) if record else instance
         for cls, a0, a1, b0, b1, c0, c1 in boxes:
@@ -463,7 +564,7 @@ class _Builder:
             return False
         if not np.isin(self.ground[a0:a1, b0:b1], self.ground_ids(ground_ok)).all():
             return False
-        if self.vol[a0:a1, b0:b1, self.g: self.g + 1].any():
+        if self.vol[a0:a1, b0:b1, self.g : self.g + 1].any():
             return False
         self.ground[i0:i1, j0:j1] = _C[name]
         self.ground_inst[i0:i1, j0:j1] = self.next_instance(name)
@@ -475,11 +576,18 @@ class _Builder:
         """An axis-aligned solid of height h (m) over the footprint [x0, x1) x [y0, y1)."""
         cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
         hx, hy = (x1 - x0) / 2, (y1 - y0) / 2
-        return self.place(name, cx, cy, 0, ground_ok, margin,
-                          parts=[(name, -hx, -hy, 0.0, hx, hy, h)], z0=z0)
+        return self.place(
+            name, cx, cy, 0, ground_ok, margin, parts=[(name, -hx, -hy, 0.0, hx, hy, h)], z0=z0
+        )
 
-    def tree(self, cx, cy, ground_ok=("grass", "dirt", "sidewalk", "plaza", "sand"),
-             canopy=None, scale=1.0) -> bool:
+    def tree(
+        self,
+        cx,
+        cy,
+        ground_ok=("grass", "dirt", "sidewalk", "plaza", "sand"),
+        canopy=None,
+        scale=1.0,
+    ) -> bool:
         """A tree: a one-voxel trunk of 2-4 m and an ellipsoidal canopy 4-8 m wide on top; the
         trunk's column must be free and on `ground_ok`; the canopy fills air only."""
         rng = self.rng
@@ -490,9 +598,17 @@ class _Builder:
             return False
         cx, cy = self.snap(cx), self.snap(cy)
         value = self.next_instance("tree")
-        if not self.place("tree", cx, cy, 0, ground_ok, margin=1.0,
-                          parts=[("tree", -0.1, -0.1, 0.0, 0.1, 0.1, trunk)], record=False,
-                          instance=value):
+        if not self.place(
+            "tree",
+            cx,
+            cy,
+            0,
+            ground_ok,
+            margin=1.0,
+            parts=[("tree", -0.1, -0.1, 0.0, 0.1, 0.1, trunk)],
+            record=False,
+            instance=value,
+        ):
             return False
         r = d / 2
         i0, i1 = self.span(cx - r, cx + r)
@@ -608,8 +724,11 @@ def _street_grid(b: _Builder, pitch: tuple[float, float], road_w: float, side_w:
 
     def intervals(cs, length):
         edges = [0.0] + [e for c in cs for e in (c - half, c + half)] + [length]
-        return [(edges[i], edges[i + 1]) for i in range(0, len(edges), 2)
-                if edges[i + 1] - edges[i] >= 12.0]
+        return [
+            (edges[i], edges[i + 1])
+            for i in range(0, len(edges), 2)
+            if edges[i + 1] - edges[i] >= 12.0
+        ]
 
     blocks = [(x0, y0, x1, y1) for x0, x1 in intervals(xs, b.W) for y0, y1 in intervals(ys, b.D)]
     return xs, ys, blocks
@@ -645,8 +764,9 @@ def _road_traffic(b: _Builder, xs, ys, road_w, p_parked, n_buses, p_moving=0.08)
             b.place("bus", x, y, axis, ("road",), margin=1.0)
 
 
-def _sidewalk_furniture(b: _Builder, xs, ys, road_w, side_w, lamp_every=(18.0, 25.0),
-                        p_bench=0.25, p_tree=0.25):
+def _sidewalk_furniture(
+    b: _Builder, xs, ys, road_w, side_w, lamp_every=(18.0, 25.0), p_bench=0.25, p_tree=0.25
+):
     """Lamp posts at the kerb, benches at the back of the sidewalk, street trees."""
     rng = b.rng
     roads = [(c, 1, b.D) for c in xs] + [(c, 0, b.W) for c in ys]
@@ -657,6 +777,7 @@ def _sidewalk_furniture(b: _Builder, xs, ys, road_w, side_w, lamp_every=(18.0, 2
                 lamp = c + side * (road_w / 2 + 0.5)
                 back = c + side * (road_w / 2 + side_w - 0.6)
                 mid = c + side * (road_w / 2 + side_w / 2)
+
                 def xy(o, tt=t, a=axis):
                     return (o, tt) if a == 1 else (tt, o)
 
@@ -678,16 +799,32 @@ def _plaza(b: _Builder, x0, y0, x1, y1, trees=True):
     r = min(7.0, min(x1 - x0, y1 - y0) / 2 - 1.5)
     for k in range(4):
         ang = k * math.pi / 2 + rng.uniform(-0.3, 0.3)
-        b.place("bench", cx + r * math.cos(ang), cy + r * math.sin(ang), 1 if k % 2 == 0 else 0,
-                ("plaza",), margin=0.5)
-    for px, py in ((x0 + 1.5, y0 + 1.5), (x1 - 1.5, y0 + 1.5), (x0 + 1.5, y1 - 1.5),
-                   (x1 - 1.5, y1 - 1.5)):
+        b.place(
+            "bench",
+            cx + r * math.cos(ang),
+            cy + r * math.sin(ang),
+            1 if k % 2 == 0 else 0,
+            ("plaza",),
+            margin=0.5,
+        )
+    for px, py in (
+        (x0 + 1.5, y0 + 1.5),
+        (x1 - 1.5, y0 + 1.5),
+        (x0 + 1.5, y1 - 1.5),
+        (x1 - 1.5, y1 - 1.5),
+    ):
         b.place("lamp post", px, py, 0, ("plaza",))
     if trees:
-        b.scatter(int(rng.integers(2, 6)), 20,
-                  lambda: (rng.uniform(x0 + 3, x1 - 3), rng.uniform(y0 + 3, y1 - 3)),
-                  lambda x, y: b.tree(x, y, ("plaza",), scale=0.8)
-                  if (abs(x - cx) > 6 or abs(y - cy) > 6) else False)
+        b.scatter(
+            int(rng.integers(2, 6)),
+            20,
+            lambda: (rng.uniform(x0 + 3, x1 - 3), rng.uniform(y0 + 3, y1 - 3)),
+            lambda x, y: (
+                b.tree(x, y, ("plaza",), scale=0.8)
+                if (abs(x - cx) > 6 or abs(y - cy) > 6)
+                else False
+            ),
+        )
 
 
 def _playground_area(b: _Builder, x0, y0, x1, y1, surface="sand", ground_ok=None):
@@ -696,12 +833,21 @@ def _playground_area(b: _Builder, x0, y0, x1, y1, surface="sand", ground_ok=None
     b.paint_rect(x0, y0, x1, y1, surface)
     cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
     ok = (surface,) if ground_ok is None else ground_ok
-    placed = b.place("playground", b.snap(cx - 2.0), b.snap(cy), int(rng.integers(2)), ok,
-                     margin=0.5)
-    b.scatter(1, 15, lambda: (rng.uniform(x0 + 2, x1 - 2), rng.uniform(y0 + 2, y1 - 2)),
-              lambda x, y: b.place("sandbox", b.snap(x), b.snap(y), 0, ok, margin=1.0))
-    b.scatter(2, 15, lambda: (rng.uniform(x0 - 2, x1 + 2), rng.choice([y0 - 1.5, y1 + 1.5])),
-              lambda x, y: b.place("bench", x, y, 0, None, margin=0.5))
+    placed = b.place(
+        "playground", b.snap(cx - 2.0), b.snap(cy), int(rng.integers(2)), ok, margin=0.5
+    )
+    b.scatter(
+        1,
+        15,
+        lambda: (rng.uniform(x0 + 2, x1 - 2), rng.uniform(y0 + 2, y1 - 2)),
+        lambda x, y: b.place("sandbox", b.snap(x), b.snap(y), 0, ok, margin=1.0),
+    )
+    b.scatter(
+        2,
+        15,
+        lambda: (rng.uniform(x0 - 2, x1 + 2), rng.choice([y0 - 1.5, y1 + 1.5])),
+        lambda x, y: b.place("bench", x, y, 0, None, margin=0.5),
+    )
     return placed
 
 
@@ -709,8 +855,11 @@ def _lots(b: _Builder, x0, y0, x1, y1):
     """Residential lots along the block's y-facing sides: house, driveway + car, garden."""
     rng = b.rng
     depth = y1 - y0
-    rows = [("low", y0, y0 + depth / 2), ("high", y0 + depth / 2, y1)] if depth >= 34 else [
-        ("low", y0, y1)]
+    rows = (
+        [("low", y0, y0 + depth / 2), ("high", y0 + depth / 2, y1)]
+        if depth >= 34
+        else [("low", y0, y1)]
+    )
     for front, ly0, ly1 in rows:
         ld = ly1 - ly0
         u = x0
@@ -762,31 +911,56 @@ def _lot(b: _Builder, lx0, ly0, lx1, ly1, front, ld):
     # back garden
     gv0, gv1 = setback + hd + 1.5, ld - 1.5
     if gv1 - gv0 >= 5.0:
+
         def garden_point():
             return point(rng.uniform(1.5, lw - 1.5), rng.uniform(gv0, gv1))
 
         if rng.random() < 0.45:
             pw, pd = rng.choice([(8.0, 4.0), (6.0, 3.0), (10.0, 5.0)])
-            b.scatter(1, 8, garden_point,
-                      lambda x, y: b.place_ground_object("pool", b.snap(x), b.snap(y), pw, pd,
-                                                         ("grass",)))
+            b.scatter(
+                1,
+                8,
+                garden_point,
+                lambda x, y: b.place_ground_object(
+                    "pool", b.snap(x), b.snap(y), pw, pd, ("grass",)
+                ),
+            )
         if rng.random() < 0.3:
-            b.scatter(1, 8, garden_point,
-                      lambda x, y: b.place("sandbox", b.snap(x), b.snap(y), 0, ("grass",),
-                                           margin=0.5))
+            b.scatter(
+                1,
+                8,
+                garden_point,
+                lambda x, y: b.place("sandbox", b.snap(x), b.snap(y), 0, ("grass",), margin=0.5),
+            )
         if rng.random() < 0.12:
-            b.scatter(1, 8, garden_point,
-                      lambda x, y: b.place("playground", b.snap(x), b.snap(y),
-                                           int(rng.integers(2)), ("grass",), margin=0.5))
+            b.scatter(
+                1,
+                8,
+                garden_point,
+                lambda x, y: b.place(
+                    "playground", b.snap(x), b.snap(y), int(rng.integers(2)), ("grass",), margin=0.5
+                ),
+            )
         if rng.random() < 0.2:
-            b.scatter(1, 8, garden_point,
-                      lambda x, y: b.place("picnic table", x, y, 0, ("grass",), margin=0.5))
-        b.scatter(int(rng.integers(0, 3)), 10, garden_point,
-                  lambda x, y: b.tree(x, y, ("grass",), scale=0.9))
+            b.scatter(
+                1,
+                8,
+                garden_point,
+                lambda x, y: b.place("picnic table", x, y, 0, ("grass",), margin=0.5),
+            )
+        b.scatter(
+            int(rng.integers(0, 3)),
+            10,
+            garden_point,
+            lambda x, y: b.tree(x, y, ("grass",), scale=0.9),
+        )
     # fences: the back edge and the rear part of both sides
     fv = setback + hd / 2
-    for a, c_, d_, e_ in ((0.0, ld - 0.5, lw, ld - 0.5), (0.5, fv, 0.5, ld),
-                          (lw - 0.5, fv, lw - 0.5, ld)):
+    for a, c_, d_, e_ in (
+        (0.0, ld - 0.5, lw, ld - 0.5),
+        (0.5, fv, 0.5, ld),
+        (lw - 0.5, fv, lw - 0.5, ld),
+    ):
         fx0, fy0, fx1, fy1 = rect(a, c_, d_, e_)
         b.fence(fx0, fy0, fx1, fy1)
 
@@ -794,8 +968,11 @@ def _lot(b: _Builder, lx0, ly0, lx1, ly1, front, ld):
 def _house_parts(w, d, h):
     """A house of w x d m footprint: walls of height h and a two-step roof (2 m) on top."""
     ex, ey = w / 2, d / 2
-    return [("house", -ex, -ey, 0.0, ex, ey, h), ("roof", -ex, -ey, h, ex, ey, h + 1.0),
-            ("roof", -ex + 1.5, -ey + 1.5, h + 1.0, ex - 1.5, ey - 1.5, h + 2.0)]
+    return [
+        ("house", -ex, -ey, 0.0, ex, ey, h),
+        ("roof", -ex, -ey, h, ex, ey, h + 1.0),
+        ("roof", -ex + 1.5, -ey + 1.5, h + 1.0, ex - 1.5, ey - 1.5, h + 2.0),
+    ]
 
 
 def _pocket_park(b: _Builder, x0, y0, x1, y1):
@@ -804,20 +981,31 @@ def _pocket_park(b: _Builder, x0, y0, x1, y1):
     cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
     hw, hh = min(9.0, (x1 - x0) / 2 - 2), min(8.0, (y1 - y0) / 2 - 2)
     _playground_area(b, cx - hw, cy - hh, cx + hw, cy + hh, "sand")
-    b.scatter(int(rng.integers(4, 9)), 30,
-              lambda: (rng.uniform(x0 + 2, x1 - 2), rng.uniform(y0 + 2, y1 - 2)),
-              lambda x, y: b.tree(x, y, ("grass",)))
-    b.scatter(int(rng.integers(1, 3)), 15,
-              lambda: (rng.uniform(x0 + 2, x1 - 2), rng.uniform(y0 + 2, y1 - 2)),
-              lambda x, y: b.place("picnic table", x, y, 0, ("grass",), margin=0.5))
-    b.scatter(2, 10, lambda: (rng.uniform(x0 + 1, x1 - 1), rng.uniform(y0 + 1, y1 - 1)),
-              lambda x, y: b.place("lamp post", x, y, 0, ("grass",), margin=0.5))
+    b.scatter(
+        int(rng.integers(4, 9)),
+        30,
+        lambda: (rng.uniform(x0 + 2, x1 - 2), rng.uniform(y0 + 2, y1 - 2)),
+        lambda x, y: b.tree(x, y, ("grass",)),
+    )
+    b.scatter(
+        int(rng.integers(1, 3)),
+        15,
+        lambda: (rng.uniform(x0 + 2, x1 - 2), rng.uniform(y0 + 2, y1 - 2)),
+        lambda x, y: b.place("picnic table", x, y, 0, ("grass",), margin=0.5),
+    )
+    b.scatter(
+        2,
+        10,
+        lambda: (rng.uniform(x0 + 1, x1 - 1), rng.uniform(y0 + 1, y1 - 1)),
+        lambda x, y: b.place("lamp post", x, y, 0, ("grass",), margin=0.5),
+    )
 
 
 def _central(blocks, b: _Builder):
     """Index of the block whose centre is nearest the scene centre."""
-    d = [((x0 + x1) / 2 - b.W / 2) ** 2 + ((y0 + y1) / 2 - b.D / 2) ** 2
-         for x0, y0, x1, y1 in blocks]
+    d = [
+        ((x0 + x1) / 2 - b.W / 2) ** 2 + ((y0 + y1) / 2 - b.D / 2) ** 2 for x0, y0, x1, y1 in blocks
+    ]
     return int(np.argmin(d))
 
 
@@ -868,9 +1056,17 @@ def _downtown(b: _Builder):
                 ix, iy = (fx1 - fx0) * 0.25, (fy1 - fy0) * 0.25
                 cx, cy = (fx0 + fx1) / 2, (fy0 + fy1) / 2
                 ex, ey = (fx1 - fx0) / 2, (fy1 - fy0) / 2
-                b.place("building", cx, cy, 0, ("plaza",), parts=[
-                    ("building", -ex, -ey, 0.0, ex, ey, ph),
-                    ("building", -ex + ix, -ey + iy, ph, ex - ix, ey - iy, max(h, ph + 1.0))])
+                b.place(
+                    "building",
+                    cx,
+                    cy,
+                    0,
+                    ("plaza",),
+                    parts=[
+                        ("building", -ex, -ey, 0.0, ex, ey, ph),
+                        ("building", -ex + ix, -ey + iy, ph, ex - ix, ey - iy, max(h, ph + 1.0)),
+                    ],
+                )
             else:
                 b.box("building", fx0, fy0, fx1, fy1, h, ("plaza",))
     _road_traffic(b, xs, ys, road_w, p_parked=0.35, n_buses=int(rng.integers(2, 6)))
@@ -889,16 +1085,24 @@ def _residential(b: _Builder):
     # guarantee the garden classes somewhere (tiny scenes, unlucky seeds)
     for name in ("pool", "sandbox"):
         if name not in b.objects:
-            b.scatter(1, 200, lambda: (rng.uniform(2, b.W - 2), rng.uniform(2, b.D - 2)),
-                      (lambda x, y: b.place_ground_object("pool", b.snap(x), b.snap(y), 6.0,
-                                                          3.0, ("grass",)))
-                      if name == "pool" else
-                      (lambda x, y: b.place("sandbox", b.snap(x), b.snap(y), 0, ("grass",),
-                                            margin=0.5)))
-    _road_traffic(b, xs, ys, road_w, p_parked=0.12, n_buses=int(rng.integers(0, 2)),
-                  p_moving=0.04)
-    _sidewalk_furniture(b, xs, ys, road_w, side_w, lamp_every=(25.0, 35.0), p_bench=0.08,
-                        p_tree=0.0)
+            b.scatter(
+                1,
+                200,
+                lambda: (rng.uniform(2, b.W - 2), rng.uniform(2, b.D - 2)),
+                (
+                    lambda x, y: b.place_ground_object(
+                        "pool", b.snap(x), b.snap(y), 6.0, 3.0, ("grass",)
+                    )
+                )
+                if name == "pool"
+                else (
+                    lambda x, y: b.place("sandbox", b.snap(x), b.snap(y), 0, ("grass",), margin=0.5)
+                ),
+            )
+    _road_traffic(b, xs, ys, road_w, p_parked=0.12, n_buses=int(rng.integers(0, 2)), p_moving=0.04)
+    _sidewalk_furniture(
+        b, xs, ys, road_w, side_w, lamp_every=(25.0, 35.0), p_bench=0.08, p_tree=0.0
+    )
 
 
 def _park(b: _Builder):
@@ -927,18 +1131,30 @@ def _park(b: _Builder):
     shore = b.ellipse_mask(pcx, pcy, rx + 3.0, ry + 3.0) & ~pond
     b.paint_mask(shore, "grass", where=("dirt",))
     pier_len = 0.45 * rx
-    b.box("pier", pcx - rx - 1.0, b.snap(pcy) - 1.0, pcx - rx + pier_len, b.snap(pcy) + 1.0,
-          0.5)
-    b.place("boat", b.snap(pcx - rx + pier_len * 0.6), b.snap(pcy) + 3.0, 0, ("water",),
-            margin=0.5)
-    b.scatter(int(rng.integers(2, 5)), 40,
-              lambda: (rng.uniform(pcx - rx, pcx + rx), rng.uniform(pcy - ry, pcy + ry)),
-              lambda x, y: b.place("boat", b.snap(x), b.snap(y), int(rng.integers(2)),
-                                   ("water",), margin=1.0))
+    b.box("pier", pcx - rx - 1.0, b.snap(pcy) - 1.0, pcx - rx + pier_len, b.snap(pcy) + 1.0, 0.5)
+    b.place("boat", b.snap(pcx - rx + pier_len * 0.6), b.snap(pcy) + 3.0, 0, ("water",), margin=0.5)
+    b.scatter(
+        int(rng.integers(2, 5)),
+        40,
+        lambda: (rng.uniform(pcx - rx, pcx + rx), rng.uniform(pcy - ry, pcy + ry)),
+        lambda x, y: b.place(
+            "boat", b.snap(x), b.snap(y), int(rng.integers(2)), ("water",), margin=1.0
+        ),
+    )
     angles = rng.uniform(0, 2 * math.pi, 12)
-    b.scatter(4, 12, lambda: (angles[rng.integers(12)],),
-              lambda a: b.place("bench", pcx + (rx + 4) * math.cos(a), pcy + (ry + 4) * math.sin(a),
-                                int(abs(math.cos(a)) > 0.7), ("grass", "dirt"), margin=0.5))
+    b.scatter(
+        4,
+        12,
+        lambda: (angles[rng.integers(12)],),
+        lambda a: b.place(
+            "bench",
+            pcx + (rx + 4) * math.cos(a),
+            pcy + (ry + 4) * math.sin(a),
+            int(abs(math.cos(a)) > 0.7),
+            ("grass", "dirt"),
+            margin=0.5,
+        ),
+    )
 
     def lawn_point(margin=4.0):
         return rng.uniform(margin, W - margin), rng.uniform(road_y0 + 12 + margin, D - margin)
@@ -961,41 +1177,64 @@ def _park(b: _Builder):
                 break
         sigma = rng.uniform(6.0, 12.0)
         before = len(b.objects.get("tree", []))
-        b.scatter(int(rng.integers(12, 25)), 80,
-                  lambda cx=cx, cy=cy, sigma=sigma: (rng.normal(cx, sigma), rng.normal(cy, sigma)),
-                  lambda x, y: b.tree(x, y, ("grass",)))
+        b.scatter(
+            int(rng.integers(12, 25)),
+            80,
+            lambda cx=cx, cy=cy, sigma=sigma: (rng.normal(cx, sigma), rng.normal(cy, sigma)),
+            lambda x, y: b.tree(x, y, ("grass",)),
+        )
         clusters.append(b.objects.get("tree", [])[before:])
-    b.scatter(int(rng.integers(25, 45) * scale * scale) + 3, 120, lawn_point,
-              lambda x, y: b.tree(x, y, ("grass",)))
+    b.scatter(
+        int(rng.integers(25, 45) * scale * scale) + 3,
+        120,
+        lawn_point,
+        lambda x, y: b.tree(x, y, ("grass",)),
+    )
     n_camps = max(1, min(len(clusters), int(rng.integers(2, 4))))
     for trees in [c for c in clusters if c][:n_camps]:
         _campsite(b, trees)
     # picnic tables on the lawns near trees, benches and lamp posts along the paths
     all_trees = b.objects.get("tree", [])
     if all_trees:
+
         def near_tree():
             t = all_trees[rng.integers(len(all_trees))]
             a, r = rng.uniform(0, 2 * math.pi), rng.uniform(5.0, 9.0)
             return t[0] + r * math.cos(a), t[1] + r * math.sin(a)
 
-        b.scatter(int(rng.integers(3, 7)), 40, near_tree,
-                  lambda x, y: b.place("picnic table", x, y, int(rng.integers(2)), ("grass",),
-                                       margin=0.5))
+        b.scatter(
+            int(rng.integers(3, 7)),
+            40,
+            near_tree,
+            lambda x, y: b.place(
+                "picnic table", x, y, int(rng.integers(2)), ("grass",), margin=0.5
+            ),
+        )
     dirt = np.argwhere(b.ground == _C["dirt"])
     if len(dirt):
+
         def path_point():
             i, j = dirt[rng.integers(len(dirt))]
             return (i + 0.5) * b.s + rng.choice([-2.5, 2.5]), (j + 0.5) * b.s
 
-        b.scatter(int(rng.integers(5, 10)), 60, path_point,
-                  lambda x, y: b.place("bench", x, y, int(rng.integers(2)), ("grass",),
-                                       margin=0.5))
-        b.scatter(int(rng.integers(5, 10)), 60, path_point,
-                  lambda x, y: b.place("lamp post", x, y, 0, ("grass",), margin=1.0))
-    _road_traffic(b, [], [road_y0 + 6.0], 8.0, p_parked=0.4, n_buses=int(rng.integers(0, 2)),
-                  p_moving=0.0)
-    _sidewalk_furniture(b, [], [road_y0 + 6.0], 8.0, 2.0, lamp_every=(20.0, 30.0), p_bench=0.1,
-                        p_tree=0.0)
+        b.scatter(
+            int(rng.integers(5, 10)),
+            60,
+            path_point,
+            lambda x, y: b.place("bench", x, y, int(rng.integers(2)), ("grass",), margin=0.5),
+        )
+        b.scatter(
+            int(rng.integers(5, 10)),
+            60,
+            path_point,
+            lambda x, y: b.place("lamp post", x, y, 0, ("grass",), margin=1.0),
+        )
+    _road_traffic(
+        b, [], [road_y0 + 6.0], 8.0, p_parked=0.4, n_buses=int(rng.integers(0, 2)), p_moving=0.0
+    )
+    _sidewalk_furniture(
+        b, [], [road_y0 + 6.0], 8.0, 2.0, lamp_every=(20.0, 30.0), p_bench=0.1, p_tree=0.0
+    )
 
 
 def _campsite(b: _Builder, trees):
@@ -1009,33 +1248,45 @@ def _campsite(b: _Builder, trees):
         return t[0] + r * math.cos(a), t[1] + r * math.sin(a)
 
     before = len(b.objects.get("tent", []))
-    b.scatter(n_tents, 80, by_tree,
-              lambda x, y: b.place("tent", b.snap(x), b.snap(y), int(rng.integers(2)),
-                                   ("grass", "dirt"), margin=1.0))
+    b.scatter(
+        n_tents,
+        80,
+        by_tree,
+        lambda x, y: b.place(
+            "tent", b.snap(x), b.snap(y), int(rng.integers(2)), ("grass", "dirt"), margin=1.0
+        ),
+    )
     tents = b.objects.get("tent", [])[before:]
     for tent in tents:
         if rng.random() < 0.6:
+
             def by_tent(tent=tent):
                 a, r = rng.uniform(0, 2 * math.pi), rng.uniform(3.0, 5.0)
                 return tent[0] + r * math.cos(a), tent[1] + r * math.sin(a)
 
             def fire(x, y):
-                if not b.place("campfire", b.snap(x), b.snap(y), 0, ("grass", "dirt"),
-                               margin=1.0):
+                if not b.place("campfire", b.snap(x), b.snap(y), 0, ("grass", "dirt"), margin=1.0):
                     return False
-                b.paint_mask(b.ellipse_mask(b.snap(x), b.snap(y), 1.6, 1.6), "dirt",
-                             where=("grass",))
+                b.paint_mask(
+                    b.ellipse_mask(b.snap(x), b.snap(y), 1.6, 1.6), "dirt", where=("grass",)
+                )
                 return True
 
             b.scatter(1, 10, by_tent, fire)
         if rng.random() < 0.4:
+
             def by_tent2(tent=tent):
                 a, r = rng.uniform(0, 2 * math.pi), rng.uniform(4.0, 7.0)
                 return tent[0] + r * math.cos(a), tent[1] + r * math.sin(a)
 
-            b.scatter(1, 10, by_tent2,
-                      lambda x, y: b.place("picnic table", x, y, int(rng.integers(2)),
-                                           ("grass", "dirt"), margin=0.5))
+            b.scatter(
+                1,
+                10,
+                by_tent2,
+                lambda x, y: b.place(
+                    "picnic table", x, y, int(rng.integers(2)), ("grass", "dirt"), margin=0.5
+                ),
+            )
 
 
 def _waterfront(b: _Builder):
@@ -1067,28 +1318,45 @@ def _waterfront(b: _Builder):
                 if rng.random() < 0.6:
                     b.place("boat", px + side * 4.0, b.snap(t), 1, ("water",), margin=0.5)
     # boats out on the water
-    b.scatter(int(rng.integers(4, 10)), 60,
-              lambda: (rng.uniform(4, W - 4), rng.uniform(base + 8, D - 4)),
-              lambda x, y: b.place("boat", b.snap(x), b.snap(y), int(rng.integers(2)),
-                                   ("water",), margin=2.0))
+    b.scatter(
+        int(rng.integers(4, 10)),
+        60,
+        lambda: (rng.uniform(4, W - 4), rng.uniform(base + 8, D - 4)),
+        lambda x, y: b.place(
+            "boat", b.snap(x), b.snap(y), int(rng.integers(2)), ("water",), margin=2.0
+        ),
+    )
     # umbrellas on the sand, beach chairs beside them, a few chairs alone
     sand_y0, sand_y1 = y_p + 2.0, float(ys.min())
     n_umb = max(6, int(rng.integers(14, 30) * W / 256.0))
     before = len(b.objects.get("umbrella", []))
-    b.scatter(n_umb, 8 * n_umb,
-              lambda: (rng.uniform(3, W - 3), rng.uniform(sand_y0, sand_y1)),
-              lambda x, y: b.place("umbrella", b.snap(x), b.snap(y), 0, ("sand",), margin=1.0))
+    b.scatter(
+        n_umb,
+        8 * n_umb,
+        lambda: (rng.uniform(3, W - 3), rng.uniform(sand_y0, sand_y1)),
+        lambda x, y: b.place("umbrella", b.snap(x), b.snap(y), 0, ("sand",), margin=1.0),
+    )
     for u in b.objects.get("umbrella", [])[before:]:
         for _ in range(int(rng.integers(1, 3))):
             dx, dy = rng.choice([(2.5, 0.0), (-2.5, 0.0), (0.0, 2.5), (0.0, -2.5)], axis=0) * [
-                1.0, 1.0]
+                1.0,
+                1.0,
+            ]
             axis = 1 if dx != 0 else 0
-            b.place("beach chair", u[0] + dx + (0.5 * np.sign(dx)), u[1] + dy + 0.5 * np.sign(dy),
-                    axis, ("sand",), margin=0.0)
-    b.scatter(int(rng.integers(2, 6)), 30,
-              lambda: (rng.uniform(3, W - 3), rng.uniform(sand_y0, sand_y1)),
-              lambda x, y: b.place("beach chair", b.snap(x), b.snap(y), 1, ("sand",),
-                                   margin=1.0))
+            b.place(
+                "beach chair",
+                u[0] + dx + (0.5 * np.sign(dx)),
+                u[1] + dy + 0.5 * np.sign(dy),
+                axis,
+                ("sand",),
+                margin=0.0,
+            )
+    b.scatter(
+        int(rng.integers(2, 6)),
+        30,
+        lambda: (rng.uniform(3, W - 3), rng.uniform(sand_y0, sand_y1)),
+        lambda x, y: b.place("beach chair", b.snap(x), b.snap(y), 1, ("sand",), margin=1.0),
+    )
     # promenade traffic and furniture
     _road_traffic(b, [], [y_p - 10.0], 10.0, p_parked=0.45, n_buses=int(rng.integers(1, 3)))
     t = rng.uniform(3.0, 10.0)
@@ -1103,25 +1371,61 @@ def _waterfront(b: _Builder):
         b.paint_rect(0.0, 0.0, W, y_p - 18.0, "grass")
     if land_y1 > 24.0:
         n_build = int(rng.integers(4, 9) * W / 256.0) + 1
-        b.scatter(n_build, 40,
-                  lambda: (rng.uniform(10, W - 10), rng.uniform(12.0, land_y1 - 8.0),
-                           rng.uniform(14.0, 30.0), rng.uniform(12.0, 22.0)),
-                  lambda x, y, w, d: b.box("building", x - w / 2, max(y - d / 2, 2.0), x + w / 2,
-                                           min(y + d / 2, land_y1), b.building_height(10.0, 35.0),
-                                           ("grass",), margin=3.0))
+        b.scatter(
+            n_build,
+            40,
+            lambda: (
+                rng.uniform(10, W - 10),
+                rng.uniform(12.0, land_y1 - 8.0),
+                rng.uniform(14.0, 30.0),
+                rng.uniform(12.0, 22.0),
+            ),
+            lambda x, y, w, d: b.box(
+                "building",
+                x - w / 2,
+                max(y - d / 2, 2.0),
+                x + w / 2,
+                min(y + d / 2, land_y1),
+                b.building_height(10.0, 35.0),
+                ("grass",),
+                margin=3.0,
+            ),
+        )
         n_house = int(rng.integers(5, 12) * W / 256.0)
-        b.scatter(n_house, 6 * n_house + 1,
-                  lambda: (rng.uniform(8, W - 8), rng.uniform(8.0, land_y1 - 6.0),
-                           rng.uniform(8.0, 12.0), rng.uniform(8.0, 11.0), rng.uniform(5.0, 7.0)),
-                  lambda x, y, w, d, h: b.place("house", b.snap(x), b.snap(y), 0, ("grass",),
-                                                margin=2.0, parts=_house_parts(w, d, h)))
+        b.scatter(
+            n_house,
+            6 * n_house + 1,
+            lambda: (
+                rng.uniform(8, W - 8),
+                rng.uniform(8.0, land_y1 - 6.0),
+                rng.uniform(8.0, 12.0),
+                rng.uniform(8.0, 11.0),
+                rng.uniform(5.0, 7.0),
+            ),
+            lambda x, y, w, d, h: b.place(
+                "house",
+                b.snap(x),
+                b.snap(y),
+                0,
+                ("grass",),
+                margin=2.0,
+                parts=_house_parts(w, d, h),
+            ),
+        )
         if rng.random() < 0.6 and land_y1 > 26.0:
-            b.scatter(1, 10, lambda: (rng.uniform(12.0, W - 12.0),),
-                      lambda x: _plaza_if_free(b, x - 11.0, land_y1 - 22.0, x + 11.0, land_y1))
+            b.scatter(
+                1,
+                10,
+                lambda: (rng.uniform(12.0, W - 12.0),),
+                lambda x: _plaza_if_free(b, x - 11.0, land_y1 - 22.0, x + 11.0, land_y1),
+            )
     if land_y1 > 4.0:
-        b.scatter(int(rng.integers(20, 40) * W / 256.0) + 2, 120,
-                  lambda: (rng.uniform(2, W - 2), rng.uniform(2.0, land_y1)),
-                  lambda x, y: b.tree(x, y, ("grass",)))
+        b.scatter(
+            int(rng.integers(20, 40) * W / 256.0) + 2,
+            120,
+            lambda: (rng.uniform(2, W - 2), rng.uniform(2.0, land_y1)),
+            lambda x, y: b.tree(x, y, ("grass",)),
+        )
 
 
 def _plaza_if_free(b: _Builder, x0, y0, x1, y1) -> bool:
@@ -1133,8 +1437,12 @@ def _plaza_if_free(b: _Builder, x0, y0, x1, y1) -> bool:
     return True
 
 
-_STYLE_FNS = {"downtown": _downtown, "residential": _residential, "park": _park,
-              "waterfront": _waterfront}
+_STYLE_FNS = {
+    "downtown": _downtown,
+    "residential": _residential,
+    "park": _park,
+    "waterfront": _waterfront,
+}
 
 
 # --------------------------------------------------------------------------------------------
@@ -1155,28 +1463,35 @@ def build_scene(seed: int, style: str, spec: SceneSpec = SceneSpec()) -> Scene:
     if min(spec.extent[:2]) < MIN_EXTENT:
         raise ValueError(f"scenes need at least {MIN_EXTENT} m horizontally, got {spec.extent}")
     seed = int(seed)
-    rng = np.random.default_rng([seed & 0xFFFFFFFF, seed >> 32 & 0xFFFFFFFF,
-                                 STYLES.index(style)])
+    rng = np.random.default_rng([seed & 0xFFFFFFFF, seed >> 32 & 0xFFFFFFFF, STYLES.index(style)])
     b = _Builder(spec, rng)
     _STYLE_FNS[style](b)
     labels, instances, objects = b.finish()
-    return Scene(labels=labels, objects=objects, instance_ids=instances,
-                 colours=paint_colours(objects, seed, style, spec), style=style, seed=seed,
-                 spec=spec)
+    return Scene(
+        labels=labels,
+        objects=objects,
+        instance_ids=instances,
+        colours=paint_colours(objects, seed, style, spec),
+        style=style,
+        seed=seed,
+        spec=spec,
+    )
 
 
 _CENTRAL = 0.35  # rare colours favour instances within this fraction of the extent of the centre
 
 
-def paint_colours(objects: dict[str, np.ndarray], seed: int, style: str,
-                  spec: SceneSpec = SceneSpec()) -> dict[str, np.ndarray]:
+def paint_colours(
+    objects: dict[str, np.ndarray], seed: int, style: str, spec: SceneSpec = SceneSpec()
+) -> dict[str, np.ndarray]:
     """Colour ids (`COLOURS`) per object of each coloured class (`COLOUR_PALETTES`): each rare
     colour goes to one instance (while there are instances), the others draw a common colour.
     Rare colours favour instances near the scene centre (20:1 within 35% of the extent), where
     tasks can use them: starts keep the episode map inside the scene. A random stream of its own
     (seed, style), so colours do not move the layout."""
-    rng = np.random.default_rng([seed & 0xFFFFFFFF, seed >> 32 & 0xFFFFFFFF,
-                                 STYLES.index(style), 1])
+    rng = np.random.default_rng(
+        [seed & 0xFFFFFFFF, seed >> 32 & 0xFFFFFFFF, STYLES.index(style), 1]
+    )
     centre = np.array(spec.extent[:2]) / 2
     out = {}
     for name, (common, rare) in COLOUR_PALETTES.items():
@@ -1201,7 +1516,7 @@ def colour_table(scene_colours: dict[str, np.ndarray]) -> np.ndarray:
     the lookup perception uses on a rendered (label, instance) pair."""
     table = np.zeros((len(CLASSES), MAX_INSTANCES + 1), np.uint8)
     for name, ids in scene_colours.items():
-        table[class_id(name), 1: 1 + len(ids)] = ids
+        table[class_id(name), 1 : 1 + len(ids)] = ids
     return table
 
 

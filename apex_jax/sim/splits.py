@@ -39,8 +39,14 @@ def _quiet(*_) -> None:
     return None
 
 
-def load_split(dataset_dir, split: str, config: EnvConfig = EnvConfig(), build: bool = False,
-               allow_empty_attraction: bool = False, log: Callable = _quiet) -> Split:
+def load_split(
+    dataset_dir,
+    split: str,
+    config: EnvConfig = EnvConfig(),
+    build: bool = False,
+    allow_empty_attraction: bool = False,
+    log: Callable = _quiet,
+) -> Split:
     """The `Split` named `split` of the dataset at `dataset_dir`, as `config` reads it.
 
     build: build a missing dataset (APEX's splits, seed 0) and missing offline maps (coverage
@@ -51,8 +57,10 @@ def load_split(dataset_dir, split: str, config: EnvConfig = EnvConfig(), build: 
     """
     path = Path(dataset_dir)
     if build and not (path / "meta.json").is_file():
-        log(f"building the dataset at {path} (APEX splits, seed 0; about 5 minutes on a 2-core "
-            "CPU) ...")
+        log(
+            f"building the dataset at {path} (APEX splits, seed 0; about 5 minutes on a 2-core "
+            "CPU) ..."
+        )
         build_dataset(path, params=config.render_params)
     dataset = load_dataset(path)
     if config.attraction != "offline":
@@ -60,26 +68,41 @@ def load_split(dataset_dir, split: str, config: EnvConfig = EnvConfig(), build: 
     num_tasks = dataset.tasks(split).num_tasks
     if not offline.offline_path(path, split).is_file():
         if build:
-            log(f"flying the coverage path for {num_tasks} offline attraction maps of the "
-                f"{split} split ...")
+            log(
+                f"flying the coverage path for {num_tasks} offline attraction maps of the "
+                f"{split} split ..."
+            )
             coverage = offline.CoverageConfig(camera=config.camera, grid=config.grid)
-            attr = offline.build_offline_maps(dataset, split, coverage, config.render_params,
-                                              config.map_params)
+            attr = offline.build_offline_maps(
+                dataset, split, coverage, config.render_params, config.map_params
+            )
             offline.save_offline_maps(path, split, attr, coverage)
         elif allow_empty_attraction:
             return Split(dataset, split, None)
     return Split(dataset, split, offline.load_offline_maps(path, split, num_tasks, config.grid))
 
 
-def env_of(data: Split, config: EnvConfig = EnvConfig(),
-           allow_empty_attraction: bool = False) -> AerialObjectNav:
+def env_of(
+    data: Split, config: EnvConfig = EnvConfig(), allow_empty_attraction: bool = False
+) -> AerialObjectNav:
     """The `AerialObjectNav` of a loaded split under `config` (the config it was loaded for)."""
-    return AerialObjectNav(data.dataset, data.name, config, offline_attr=data.offline_attr,
-                           allow_empty_attraction=allow_empty_attraction)
+    return AerialObjectNav(
+        data.dataset,
+        data.name,
+        config,
+        offline_attr=data.offline_attr,
+        allow_empty_attraction=allow_empty_attraction,
+    )
 
 
-def open_env(dataset_dir, split: str, config: EnvConfig = EnvConfig(), build: bool = False,
-             allow_empty_attraction: bool = False, log: Callable = _quiet) -> AerialObjectNav:
+def open_env(
+    dataset_dir,
+    split: str,
+    config: EnvConfig = EnvConfig(),
+    build: bool = False,
+    allow_empty_attraction: bool = False,
+    log: Callable = _quiet,
+) -> AerialObjectNav:
     """`env_of(load_split(dataset_dir, split, config, ...), config)`: the env in one call."""
     data = load_split(dataset_dir, split, config, build, allow_empty_attraction, log)
     return env_of(data, config, allow_empty_attraction)

@@ -18,11 +18,11 @@ from apex_jax.sim import render
 
 
 @functools.partial(jax.jit, static_argnames=("camera", "grid", "params"))
-def _view(labels, accel, instances, scene, positions, yaws, target, value, camera, grid,
-          params):
+def _view(labels, accel, instances, scene, positions, yaws, target, value, camera, grid, params):
     index = jnp.full(yaws.shape, scene, jnp.int32)
-    _, label, instance = render.render_batch(labels, accel, index, make_pose(positions, yaws),
-                                             camera, grid, params, instances)
+    _, label, instance = render.render_batch(
+        labels, accel, index, make_pose(positions, yaws), camera, grid, params, instances
+    )
     mine = (label == target) & (instance == value)  # [N, H, W]
     rows, cols = jnp.any(mine, axis=2), jnp.any(mine, axis=1)
 
@@ -35,9 +35,19 @@ def _view(labels, accel, instances, scene, positions, yaws, target, value, camer
     return jnp.sum(mine, axis=(1, 2), dtype=jnp.int32), extent(rows), extent(cols)
 
 
-def instance_view(labels, accel, instances, scene: int, positions, yaws, target: int,
-                  value: int, camera: Camera, grid: GridSpec,
-                  params: render.RenderParams = render.RenderParams()):
+def instance_view(
+    labels,
+    accel,
+    instances,
+    scene: int,
+    positions,
+    yaws,
+    target: int,
+    value: int,
+    camera: Camera,
+    grid: GridSpec,
+    params: render.RenderParams = render.RenderParams(),
+):
     """(pixels, box height, box width), each i32[N]: how instance `value` of class `target`
     appears in N level frames (pitch 0): its pixel count and the rows and columns its pixel
     bounding box spans (0 where it is not in view).
@@ -46,18 +56,38 @@ def instance_view(labels, accel, instances, scene: int, positions, yaws, target:
     `render.build_accel`; scene: stack index; positions f[N, 3] (scene frame, m) and yaws f[N]
     (rad) of the cameras; camera: the frame to render (e.g. the evaluation camera).
     """
-    return _view(jnp.asarray(labels), jnp.asarray(accel), jnp.asarray(instances),
-                 jnp.int32(scene), jnp.asarray(positions, jnp.float32),
-                 jnp.asarray(yaws, jnp.float32), jnp.int32(target), jnp.uint8(value),
-                 camera=camera, grid=grid, params=params)
+    return _view(
+        jnp.asarray(labels),
+        jnp.asarray(accel),
+        jnp.asarray(instances),
+        jnp.int32(scene),
+        jnp.asarray(positions, jnp.float32),
+        jnp.asarray(yaws, jnp.float32),
+        jnp.int32(target),
+        jnp.uint8(value),
+        camera=camera,
+        grid=grid,
+        params=params,
+    )
 
 
-def instance_pixels(labels, accel, instances, scene: int, positions, yaws, target: int,
-                    value: int, camera: Camera, grid: GridSpec,
-                    params: render.RenderParams = render.RenderParams()) -> jax.Array:
+def instance_pixels(
+    labels,
+    accel,
+    instances,
+    scene: int,
+    positions,
+    yaws,
+    target: int,
+    value: int,
+    camera: Camera,
+    grid: GridSpec,
+    params: render.RenderParams = render.RenderParams(),
+) -> jax.Array:
     """i32[N]: the pixel counts of `instance_view` (same arguments)."""
-    return instance_view(labels, accel, instances, scene, positions, yaws, target, value,
-                         camera, grid, params)[0]
+    return instance_view(
+        labels, accel, instances, scene, positions, yaws, target, value, camera, grid, params
+    )[0]
 
 
 __all__ = ["instance_pixels", "instance_view"]

@@ -1,7 +1,6 @@
 """CLI of the task suite: `python -m apex_jax.sim.tasks build DIR ...`, `info DIR`, `stats DIR`
 (the difficulty report, `apex_jax.experiments.difficulty`)."""
 
-
 from __future__ import annotations
 
 import argparse
@@ -21,8 +20,10 @@ from apex_jax.sim.tasks.dataset import Dataset, build_dataset, load_dataset
 
 
 def _summary(ds: Dataset) -> str:
-    lines = [f"{ds.num_scenes} scenes {list(ds.spec.shape)} at {ds.spec.voxel_size} m: "
-             + ", ".join(f"{i}:{s}" for i, s in enumerate(ds.scene_styles))]
+    lines = [
+        f"{ds.num_scenes} scenes {list(ds.spec.shape)} at {ds.spec.voxel_size} m: "
+        + ", ".join(f"{i}:{s}" for i, s in enumerate(ds.scene_styles))
+    ]
     for name in ("train", "eval"):
         batch = ds.tasks(name)
         if batch.num_tasks == 0:
@@ -34,14 +35,17 @@ def _summary(ds: Dataset) -> str:
             f"{batch.euclidean.min():.1f}-{batch.euclidean.max():.1f} m, geodesic "
             f"{batch.geodesic.min():.1f}-{batch.geodesic.max():.1f} m, route "
             f"{batch.route_length.min()}-{batch.route_length.max()} actions, goals: "
-            + ", ".join(names))
+            + ", ".join(names)
+        )
     return "\n".join(lines)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The command line (`python -m apex_jax.sim.tasks -h`); returns the exit status."""
-    parser = argparse.ArgumentParser(prog="python -m apex_jax.sim.tasks",
-                                     description="Build or inspect an apex_jax dataset directory.")
+    parser = argparse.ArgumentParser(
+        prog="python -m apex_jax.sim.tasks",
+        description="Build or inspect an apex_jax dataset directory.",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     b = sub.add_parser("build", help="generate scenes and tasks into DIR")
     b.add_argument("dir")
@@ -50,11 +54,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     b.add_argument("--tasks-per-train-scene", type=int, default=4)
     b.add_argument("--num-unseen-scenes", type=int, default=3)
     b.add_argument("--tasks-per-eval-scene", type=int, default=10)
-    b.add_argument("--shape", type=int, nargs=3, default=list(SceneSpec().shape),
-                   metavar=("X", "Y", "Z"), help="scene size in voxels")
+    b.add_argument(
+        "--shape",
+        type=int,
+        nargs=3,
+        default=list(SceneSpec().shape),
+        metavar=("X", "Y", "Z"),
+        help="scene size in voxels",
+    )
     b.add_argument("--voxel-size", type=float, default=SceneSpec().voxel_size)
-    b.add_argument("--backend", default=DEFAULT_BACKEND, choices=BACKENDS,
-                   help="renderer of the visibility checks (same result, warp is faster)")
+    b.add_argument(
+        "--backend",
+        default=DEFAULT_BACKEND,
+        choices=BACKENDS,
+        help="renderer of the visibility checks (same result, warp is faster)",
+    )
     b.add_argument("-q", "--quiet", action="store_true")
     i = sub.add_parser("info", help="summarise the dataset in DIR")
     i.add_argument("dir")
@@ -62,23 +76,35 @@ def main(argv: Sequence[str] | None = None) -> int:
     st.add_argument("dir")
     st.add_argument("--out", default=None, help="also write the report (JSON, and .txt) here")
     st.add_argument("--backend", default=DEFAULT_BACKEND, choices=BACKENDS)
-    st.add_argument("--camera", type=int, default=EVAL_CAMERA.width,
-                    help="side of the square mapping frame of the flights (APEX: 256)")
-    st.add_argument("--detector-camera", type=int, default=512,
-                    help="side of the grounding frame (APEX: 512; 0: the mapping frame)")
+    st.add_argument(
+        "--camera",
+        type=int,
+        default=EVAL_CAMERA.width,
+        help="side of the square mapping frame of the flights (APEX: 256)",
+    )
+    st.add_argument(
+        "--detector-camera",
+        type=int,
+        default=512,
+        help="side of the grounding frame (APEX: 512; 0: the mapping frame)",
+    )
     st.add_argument("--seeds", type=int, default=1, help="evaluation seeds of each policy")
     st.add_argument("--max-steps", type=int, default=200, help="decisions per episode")
     st.add_argument("--splits", nargs="+", default=["train", "eval"], choices=("train", "eval"))
     args = parser.parse_args(argv)
     if args.command == "build":
         t0 = time.perf_counter()
-        ds = build_dataset(args.dir, seed=args.seed, num_train_scenes=args.num_train_scenes,
-                           tasks_per_train_scene=args.tasks_per_train_scene,
-                           num_unseen_scenes=args.num_unseen_scenes,
-                           tasks_per_eval_scene=args.tasks_per_eval_scene,
-                           spec=SceneSpec(tuple(args.shape), args.voxel_size),
-                           verbose=not args.quiet,
-                           params=render.RenderParams(backend=args.backend))
+        ds = build_dataset(
+            args.dir,
+            seed=args.seed,
+            num_train_scenes=args.num_train_scenes,
+            tasks_per_train_scene=args.tasks_per_train_scene,
+            num_unseen_scenes=args.num_unseen_scenes,
+            tasks_per_eval_scene=args.tasks_per_eval_scene,
+            spec=SceneSpec(tuple(args.shape), args.voxel_size),
+            verbose=not args.quiet,
+            params=render.RenderParams(backend=args.backend),
+        )
         print(_summary(ds))
         print(f"wrote {args.dir} in {time.perf_counter() - t0:.1f} s")
         return 0
@@ -97,10 +123,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return dataclasses.replace(EVAL_CAMERA, width=side, height=side)
 
     config = evaluation.EvalConfig(
-        max_steps=args.max_steps, camera=camera(args.camera),
-        detector_camera=camera(args.detector_camera) if args.detector_camera else None)
-    print(difficulty.main(ds, args.dir, args.out, args.backend, config, args.seeds,
-                          tuple(args.splits)))
+        max_steps=args.max_steps,
+        camera=camera(args.camera),
+        detector_camera=camera(args.detector_camera) if args.detector_camera else None,
+    )
+    print(
+        difficulty.main(
+            ds, args.dir, args.out, args.backend, config, args.seeds, tuple(args.splits)
+        )
+    )
     return 0
 
 

@@ -1,7 +1,6 @@
 """APEX's train / eval splits and the dataset directory (`build_dataset`, `save_dataset`,
 `load_dataset`)."""
 
-
 from __future__ import annotations
 
 import dataclasses
@@ -39,8 +38,7 @@ from apex_jax.sim.tasks.episodes import (
 )
 from apex_jax.sim.tasks.sampling import geodesic_ceiling, sample_tasks, scene_stack
 
-__all__ = ["build_dataset", "Dataset", "load_dataset", "make_dataset", "save_dataset",
-           "scene_seed"]
+__all__ = ["build_dataset", "Dataset", "load_dataset", "make_dataset", "save_dataset", "scene_seed"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -107,12 +105,19 @@ def scene_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([int(seed), 0, int(index)]).generate_state(1)[0])
 
 
-def make_dataset(seed: int = 0, num_train_scenes: int = 9, tasks_per_train_scene: int = 4,
-                 num_unseen_scenes: int = 3, tasks_per_eval_scene: int = 10,
-                 num_seen_eval_scenes: int | None = None, spec: SceneSpec = DEFAULT_SPEC,
-                 config: TaskConfig = TaskConfig(), styles: Sequence[str] = STYLES,
-                 verbose: bool = False, params: render.RenderParams = render.RenderParams()
-                 ) -> Dataset:
+def make_dataset(
+    seed: int = 0,
+    num_train_scenes: int = 9,
+    tasks_per_train_scene: int = 4,
+    num_unseen_scenes: int = 3,
+    tasks_per_eval_scene: int = 10,
+    num_seen_eval_scenes: int | None = None,
+    spec: SceneSpec = DEFAULT_SPEC,
+    config: TaskConfig = TaskConfig(),
+    styles: Sequence[str] = STYLES,
+    verbose: bool = False,
+    params: render.RenderParams = render.RenderParams(),
+) -> Dataset:
     """Generate scenes and tasks in memory (APEX's splits by default; module docstring).
 
     Scenes 0..num_train_scenes-1 are training scenes, the next num_unseen_scenes are held out.
@@ -142,35 +147,66 @@ def make_dataset(seed: int = 0, num_train_scenes: int = 9, tasks_per_train_scene
         scene_styles.append(style)
         objects.append(scene.objects)
         colours.append(scene.colours)
-        caches = {"geodesic": GeodesicOracle(scene.labels, spec.voxel_size, config.cell_size,
-                                             ceiling, config.success_radius),
-                  "stack": scene_stack(scene), "config": config, "params": params}
+        caches = {
+            "geodesic": GeodesicOracle(
+                scene.labels, spec.voxel_size, config.cell_size, ceiling, config.success_radius
+            ),
+            "stack": scene_stack(scene),
+            "config": config,
+            "params": params,
+        }
         mine: list[Task] = []
         if i < num_train_scenes:
-            mine = sample_tasks(scene, tasks_per_train_scene, [seed, 1, i], scene_index=i,
-                                split="train", seen=True, **caches)
+            mine = sample_tasks(
+                scene,
+                tasks_per_train_scene,
+                [seed, 1, i],
+                scene_index=i,
+                split="train",
+                seen=True,
+                **caches,
+            )
             train += mine
         if i in eval_scenes:
-            evals += sample_tasks(scene, tasks_per_eval_scene, [seed, 2, i], scene_index=i,
-                                  split="eval", seen=i < num_train_scenes, avoid=mine, **caches)
+            evals += sample_tasks(
+                scene,
+                tasks_per_eval_scene,
+                [seed, 2, i],
+                scene_index=i,
+                split="eval",
+                seen=i < num_train_scenes,
+                avoid=mine,
+                **caches,
+            )
         if verbose:
             print(f"scene {i:3d} {style:12s} {time.perf_counter() - t0:6.2f} s", flush=True)
     return _dataset(
-        train, evals, labels=labels, instances=instances, spec=spec,
-        scene_styles=tuple(scene_styles), scene_seeds=tuple(seeds),
-        train_scenes=tuple(range(num_train_scenes)), eval_scenes=eval_scenes,
-        objects=tuple(objects), colours=tuple(colours), config=config, seed=int(seed),
+        train,
+        evals,
+        labels=labels,
+        instances=instances,
+        spec=spec,
+        scene_styles=tuple(scene_styles),
+        scene_seeds=tuple(seeds),
+        train_scenes=tuple(range(num_train_scenes)),
+        eval_scenes=eval_scenes,
+        objects=tuple(objects),
+        colours=tuple(colours),
+        config=config,
+        seed=int(seed),
     )
 
 
-def _dataset(train: Sequence[Task], evals: Sequence[Task], config: TaskConfig,
-             **fields) -> Dataset:
+def _dataset(train: Sequence[Task], evals: Sequence[Task], config: TaskConfig, **fields) -> Dataset:
     """A `Dataset` of the train and eval `Task`s (stacked, with their descriptions) and `fields`."""
-    return Dataset(train_tasks=stack_tasks(train, config.route_budget),
-                   eval_tasks=stack_tasks(evals, config.route_budget),
-                   train_descriptions=tuple(t.description for t in train),
-                   eval_descriptions=tuple(t.description for t in evals),
-                   config=config, **fields)
+    return Dataset(
+        train_tasks=stack_tasks(train, config.route_budget),
+        eval_tasks=stack_tasks(evals, config.route_budget),
+        train_descriptions=tuple(t.description for t in train),
+        eval_descriptions=tuple(t.description for t in evals),
+        config=config,
+        **fields,
+    )
 
 
 def _write_atomic(path: Path, write) -> None:
@@ -207,11 +243,17 @@ def save_dataset(dataset: Dataset, path) -> Path:
             "connectivity": "26-neighbour, metric step lengths, no corner cutting",
         },
         "scenes": [
-            {"index": i, "seed": dataset.scene_seeds[i], "style": dataset.scene_styles[i],
-             "split": split_of.get(i, "unseen"),
-             "objects": {k: np.round(v.astype(np.float64), 4).tolist()
-                         for k, v in dataset.objects[i].items()},
-             "colours": {k: v.tolist() for k, v in dataset.colours[i].items()}}
+            {
+                "index": i,
+                "seed": dataset.scene_seeds[i],
+                "style": dataset.scene_styles[i],
+                "split": split_of.get(i, "unseen"),
+                "objects": {
+                    k: np.round(v.astype(np.float64), 4).tolist()
+                    for k, v in dataset.objects[i].items()
+                },
+                "colours": {k: v.tolist() for k, v in dataset.colours[i].items()},
+            }
             for i in range(dataset.num_scenes)
         ],
     }
@@ -221,21 +263,42 @@ def save_dataset(dataset: Dataset, path) -> Path:
             np.savez_compressed(f, labels=dataset.labels, instances=dataset.instances)
 
     _write_atomic(path / "scenes.npz", write_npz)
-    _write_atomic(path / "tasks.json", lambda p: p.write_text(
-        json.dumps({"format_version": FORMAT_VERSION, "tasks": records}, indent=1)))
+    _write_atomic(
+        path / "tasks.json",
+        lambda p: p.write_text(
+            json.dumps({"format_version": FORMAT_VERSION, "tasks": records}, indent=1)
+        ),
+    )
     _write_atomic(path / "meta.json", lambda p: p.write_text(json.dumps(meta, indent=1)))
     return path
 
 
-def build_dataset(path, seed: int = 0, num_train_scenes: int = 9, tasks_per_train_scene: int = 4,
-                  num_unseen_scenes: int = 3, tasks_per_eval_scene: int = 10,
-                  num_seen_eval_scenes: int | None = None, spec: SceneSpec = DEFAULT_SPEC,
-                  config: TaskConfig = TaskConfig(), verbose: bool = False,
-                  params: render.RenderParams = render.RenderParams()) -> Dataset:
+def build_dataset(
+    path,
+    seed: int = 0,
+    num_train_scenes: int = 9,
+    tasks_per_train_scene: int = 4,
+    num_unseen_scenes: int = 3,
+    tasks_per_eval_scene: int = 10,
+    num_seen_eval_scenes: int | None = None,
+    spec: SceneSpec = DEFAULT_SPEC,
+    config: TaskConfig = TaskConfig(),
+    verbose: bool = False,
+    params: render.RenderParams = render.RenderParams(),
+) -> Dataset:
     """`make_dataset(...)` then `save_dataset(..., path)`; returns the dataset."""
-    dataset = make_dataset(seed, num_train_scenes, tasks_per_train_scene, num_unseen_scenes,
-                           tasks_per_eval_scene, num_seen_eval_scenes, spec, config,
-                           verbose=verbose, params=params)
+    dataset = make_dataset(
+        seed,
+        num_train_scenes,
+        tasks_per_train_scene,
+        num_unseen_scenes,
+        tasks_per_eval_scene,
+        num_seen_eval_scenes,
+        spec,
+        config,
+        verbose=verbose,
+        params=params,
+    )
     save_dataset(dataset, path)
     return dataset
 
@@ -261,8 +324,22 @@ def _read_json(file: Path) -> dict:
     return data
 
 
-_TASK_KEYS = ("scene", "start", "yaw", "target", "instance", "colour", "goal", "description",
-              "geodesic", "euclidean", "distractors", "route", "split", "seen")
+_TASK_KEYS = (
+    "scene",
+    "start",
+    "yaw",
+    "target",
+    "instance",
+    "colour",
+    "goal",
+    "description",
+    "geodesic",
+    "euclidean",
+    "distractors",
+    "route",
+    "split",
+    "seen",
+)
 
 
 def _parse_task(file: Path, i: int, rec, n_scenes: int, route_budget: int) -> Task:
@@ -293,15 +370,32 @@ def _parse_task(file: Path, i: int, rec, n_scenes: int, route_budget: int) -> Ta
         raise bad(f"instance {instance}, colour {colour} or distractors {distractors} invalid")
     if len(route) > route_budget or any(not 0 <= a < len(motion.APEX_ACTIONS) for a in route):
         raise bad(f"route must be at most {route_budget} APEX action ids")
-    if not (np.all(np.isfinite(start)) and np.all(np.isfinite(goal)) and math.isfinite(geo)
-            and math.isfinite(euc) and math.isfinite(yaw)):
+    if not (
+        np.all(np.isfinite(start))
+        and np.all(np.isfinite(goal))
+        and math.isfinite(geo)
+        and math.isfinite(euc)
+        and math.isfinite(yaw)
+    ):
         raise bad("non-finite number")
     if rec["split"] not in ("train", "eval"):
         raise bad(f"split {rec['split']!r} is not 'train' or 'eval'")
-    return Task(scene=scene, start=start, yaw=yaw, target=target, instance=instance,
-                colour=colour, goal=goal, description=str(rec["description"]), geodesic=geo,
-                euclidean=euc, distractors=distractors, route=route, split=rec["split"],
-                seen=bool(rec["seen"]))
+    return Task(
+        scene=scene,
+        start=start,
+        yaw=yaw,
+        target=target,
+        instance=instance,
+        colour=colour,
+        goal=goal,
+        description=str(rec["description"]),
+        geodesic=geo,
+        euclidean=euc,
+        distractors=distractors,
+        route=route,
+        split=rec["split"],
+        seen=bool(rec["seen"]),
+    )
 
 
 def _load_grids(npz_file: Path, expected: tuple) -> tuple[np.ndarray, np.ndarray]:
@@ -319,8 +413,10 @@ def _load_grids(npz_file: Path, expected: tuple) -> tuple[np.ndarray, np.ndarray
         raise ValueError(f"{npz_file}: corrupted or unreadable npz ({e!r})") from e
     for name, grid in (("labels", labels), ("instances", instances)):
         if grid.dtype != np.uint8 or grid.shape != expected:
-            raise ValueError(f"{npz_file}: {name} are {grid.dtype}{list(grid.shape)}, meta.json "
-                             f"says uint8{list(expected)}")
+            raise ValueError(
+                f"{npz_file}: {name} are {grid.dtype}{list(grid.shape)}, meta.json "
+                f"says uint8{list(expected)}"
+            )
     if labels.max(initial=0) >= len(CLASSES):
         raise ValueError(f"{npz_file}: label {labels.max()} outside the class table")
     return labels, instances
@@ -352,38 +448,51 @@ def load_dataset(path) -> Dataset:
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{meta_file}: missing or malformed field ({e!r})") from e
     if list(classes) != list(CLASSES) or list(colour_names) != list(COLOURS):
-        raise ValueError(f"{meta_file}: its class or colour table differs from "
-                         f"apex_jax.sim.scenes.CLASSES / COLOURS")
+        raise ValueError(
+            f"{meta_file}: its class or colour table differs from "
+            f"apex_jax.sim.scenes.CLASSES / COLOURS"
+        )
     if len(scenes_meta) != n_scenes:
-        raise ValueError(f"{meta_file}: {len(scenes_meta)} scene entries but num_scenes "
-                         f"{n_scenes}")
+        raise ValueError(f"{meta_file}: {len(scenes_meta)} scene entries but num_scenes {n_scenes}")
     labels, instances = _load_grids(npz_file, (n_scenes, *spec.shape))
     records = tasks_data.get("tasks")
     if not isinstance(records, list):
         raise ValueError(f"{tasks_file}: 'tasks' must be a list")
-    tasks = [_parse_task(tasks_file, i, r, n_scenes, config.route_budget)
-             for i, r in enumerate(records)]
+    tasks = [
+        _parse_task(tasks_file, i, r, n_scenes, config.route_budget) for i, r in enumerate(records)
+    ]
     train = [t for t in tasks if t.split == "train"]
     evals = [t for t in tasks if t.split == "eval"]
     if any(t.scene not in train_scenes for t in train) or any(
-            t.scene not in eval_scenes for t in evals):
-        raise ValueError(f"{tasks_file}: a task's scene is not in its split's scene list "
-                         f"in {meta_file}")
+        t.scene not in eval_scenes for t in evals
+    ):
+        raise ValueError(
+            f"{tasks_file}: a task's scene is not in its split's scene list in {meta_file}"
+        )
     try:
         objects = tuple(
             {k: np.asarray(v, np.float32).reshape(-1, 3) for k, v in s["objects"].items()}
-            for s in scenes_meta)
-        colours = tuple({k: np.asarray(v, np.uint8) for k, v in s["colours"].items()}
-                        for s in scenes_meta)
+            for s in scenes_meta
+        )
+        colours = tuple(
+            {k: np.asarray(v, np.uint8) for k, v in s["colours"].items()} for s in scenes_meta
+        )
         styles = tuple(str(s["style"]) for s in scenes_meta)
         seeds = tuple(int(s["seed"]) for s in scenes_meta)
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{meta_file}: malformed scene entry ({e!r})") from e
     return _dataset(
-        train, evals, labels=labels, instances=instances, spec=spec,
-        scene_styles=styles, scene_seeds=seeds, train_scenes=train_scenes,
-        eval_scenes=eval_scenes, objects=objects, colours=colours, config=config,
+        train,
+        evals,
+        labels=labels,
+        instances=instances,
+        spec=spec,
+        scene_styles=styles,
+        scene_seeds=seeds,
+        train_scenes=train_scenes,
+        eval_scenes=eval_scenes,
+        objects=objects,
+        colours=colours,
+        config=config,
         seed=int(meta.get("seed", 0)),
     )
-
-

@@ -1,7 +1,6 @@
 """Task records: the sampling configuration, one task (`Task`), the batched arrays the env reads
 (`TaskBatch`) and the conversions between them."""
 
-
 from __future__ import annotations
 
 import dataclasses
@@ -22,8 +21,15 @@ from apex_jax.sim.scenes import (
     class_id,
 )
 
-__all__ = ["DEFAULT_SPEC", "FORMAT_VERSION", "stack_tasks", "Task", "TaskBatch", "TaskConfig",
-           "unstack_tasks"]
+__all__ = [
+    "DEFAULT_SPEC",
+    "FORMAT_VERSION",
+    "stack_tasks",
+    "Task",
+    "TaskBatch",
+    "TaskConfig",
+    "unstack_tasks",
+]
 
 FORMAT_VERSION = 3
 """Version of the dataset directory format written by `save_dataset`."""
@@ -171,26 +177,40 @@ def stack_tasks(tasks: Sequence[Task], route_budget: int) -> TaskBatch:
         return np.array([getattr(t, name) for t in tasks], dtype).reshape(n, *shape)
 
     return TaskBatch(
-        scene=column("scene", np.int32), start=column("start", np.float32, (3,)),
-        yaw=column("yaw", np.float32), target=column("target", np.int32),
-        instance=column("instance", np.int32), colour=column("colour", np.int32),
-        goal=column("goal", np.float32, (3,)), geodesic=column("geodesic", np.float32),
-        euclidean=column("euclidean", np.float32), distractors=column("distractors", np.int32),
-        route=route, route_length=np.array([len(t.route) for t in tasks], np.int32).reshape(n),
+        scene=column("scene", np.int32),
+        start=column("start", np.float32, (3,)),
+        yaw=column("yaw", np.float32),
+        target=column("target", np.int32),
+        instance=column("instance", np.int32),
+        colour=column("colour", np.int32),
+        goal=column("goal", np.float32, (3,)),
+        geodesic=column("geodesic", np.float32),
+        euclidean=column("euclidean", np.float32),
+        distractors=column("distractors", np.int32),
+        route=route,
+        route_length=np.array([len(t.route) for t in tasks], np.int32).reshape(n),
         seen=column("seen", bool),
     )
 
 
 def unstack_tasks(batch: TaskBatch, descriptions: Sequence[str], split: str) -> list[Task]:
     """Inverse of `stack_tasks` (padding dropped)."""
-    return [Task(
-        scene=int(batch.scene[i]), start=batch.start[i].copy(), yaw=float(batch.yaw[i]),
-        target=int(batch.target[i]), instance=int(batch.instance[i]),
-        colour=int(batch.colour[i]), goal=batch.goal[i].copy(), description=descriptions[i],
-        geodesic=float(batch.geodesic[i]), euclidean=float(batch.euclidean[i]),
-        distractors=int(batch.distractors[i]),
-        route=tuple(int(a) for a in batch.route[i, : batch.route_length[i]]), split=split,
-        seen=bool(batch.seen[i]),
-    ) for i in range(batch.num_tasks)]
-
-
+    return [
+        Task(
+            scene=int(batch.scene[i]),
+            start=batch.start[i].copy(),
+            yaw=float(batch.yaw[i]),
+            target=int(batch.target[i]),
+            instance=int(batch.instance[i]),
+            colour=int(batch.colour[i]),
+            goal=batch.goal[i].copy(),
+            description=descriptions[i],
+            geodesic=float(batch.geodesic[i]),
+            euclidean=float(batch.euclidean[i]),
+            distractors=int(batch.distractors[i]),
+            route=tuple(int(a) for a in batch.route[i, : batch.route_length[i]]),
+            split=split,
+            seen=bool(batch.seen[i]),
+        )
+        for i in range(batch.num_tasks)
+    ]

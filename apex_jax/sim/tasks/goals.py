@@ -1,6 +1,5 @@
 """Goal instances a description can name, and their text ("the red tent near a tree")."""
 
-
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -44,14 +43,32 @@ def describable_goals(scene: Scene) -> list[Goal]:
         else:
             colours = np.zeros(len(centres), np.uint8)
             picks = [0] if len(centres) == 1 else []
-        out += [Goal(class_id(name), i + 1, int(colours[i]), centres[i].astype(np.float64))
-                for i in picks]
+        out += [
+            Goal(class_id(name), i + 1, int(colours[i]), centres[i].astype(np.float64))
+            for i in picks
+        ]
     return out
 
 
-_CONTEXT = ("tree", "house", "building", "fountain", "bus", "car", "tent", "umbrella", "boat",
-            "pier", "playground", "sandbox", "bench", "picnic table", "campfire", "lamp post",
-            "beach chair")
+_CONTEXT = (
+    "tree",
+    "house",
+    "building",
+    "fountain",
+    "bus",
+    "car",
+    "tent",
+    "umbrella",
+    "boat",
+    "pier",
+    "playground",
+    "sandbox",
+    "bench",
+    "picnic table",
+    "campfire",
+    "lamp post",
+    "beach chair",
+)
 _CONTEXT_RADIUS = 12.0
 
 
@@ -69,5 +86,3 @@ def describe(goal: Goal, scene: Scene) -> str:
         if d < best_d:
             best, best_d = other, d
     return text if best is None else f"{text} near the {best}"
-
-

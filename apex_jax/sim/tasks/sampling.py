@@ -1,6 +1,5 @@
 """Task sampling: hidden starts, certified routes and the distinctness rules (`TaskConfig`)."""
 
-
 from __future__ import annotations
 
 import dataclasses
@@ -21,8 +20,15 @@ from apex_jax.sim.scenes import (
 from apex_jax.sim.tasks.episodes import Task, TaskConfig
 from apex_jax.sim.tasks.goals import Goal, describable_goals, describe
 
-__all__ = ["certified_route", "geodesic_ceiling", "is_clear", "sample_tasks", "scene_stack",
-           "SceneStack", "start_band"]
+__all__ = [
+    "certified_route",
+    "geodesic_ceiling",
+    "is_clear",
+    "sample_tasks",
+    "scene_stack",
+    "SceneStack",
+    "start_band",
+]
 
 
 def start_band(spec: SceneSpec, config: TaskConfig = TaskConfig()) -> tuple[np.ndarray, np.ndarray]:
@@ -54,7 +60,7 @@ def is_clear(labels: np.ndarray, voxel_size: float, point, radius: float) -> boo
         return False
     lo = np.clip(np.floor((p - radius) / voxel_size).astype(int), 0, shape)
     hi = np.clip(np.floor((p + radius) / voxel_size).astype(int) + 1, 0, shape)
-    sub = labels[lo[0]: hi[0], lo[1]: hi[1], lo[2]: hi[2]]
+    sub = labels[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
     axes = [(np.arange(a, b) + 0.5) * voxel_size - c for a, b, c in zip(lo, hi, p, strict=True)]
     d2 = axes[0][:, None, None] ** 2 + axes[1][None, :, None] ** 2 + axes[2][None, None] ** 2
     return not np.any(sub[d2 <= radius * radius])
@@ -78,8 +84,14 @@ def scene_stack(scene: Scene) -> SceneStack:
 _PREVIEW = 64
 
 
-def _hidden(stack: SceneStack, scene: Scene, start, goal: Goal, config: TaskConfig,
-            params: render.RenderParams) -> bool:
+def _hidden(
+    stack: SceneStack,
+    scene: Scene,
+    start,
+    goal: Goal,
+    config: TaskConfig,
+    params: render.RenderParams,
+) -> bool:
     """No pixel of the goal in the four headings at `start` (module docstring)."""
     yaws = np.arange(4) * math.pi / 2
     positions = np.tile(start, (4, 1))
@@ -89,9 +101,19 @@ def _hidden(stack: SceneStack, scene: Scene, start, goal: Goal, config: TaskConf
     if camera.width > _PREVIEW:
         cameras.insert(0, dataclasses.replace(camera, width=_PREVIEW, height=_PREVIEW))
     for cam in cameras:
-        pixels = visibility.instance_pixels(stack.labels, stack.accel, stack.instances, 0,
-                                            positions, yaws, goal.target, goal.instance, cam,
-                                            grid, params)
+        pixels = visibility.instance_pixels(
+            stack.labels,
+            stack.accel,
+            stack.instances,
+            0,
+            positions,
+            yaws,
+            goal.target,
+            goal.instance,
+            cam,
+            grid,
+            params,
+        )
         if np.any(np.asarray(pixels) > 0):
             return False
     return True
@@ -106,15 +128,30 @@ _VIEW_RANGE = (5.0, 30.0)  # metres from the goal at which a route may end
 _VIEW_BEARING = math.radians(35.0)  # largest angle between the heading and the goal
 
 
-def certified_route(stack: SceneStack, scene: Scene, start, yaw: float, goal: Goal,
-                    config: TaskConfig, params: render.RenderParams) -> tuple[int, ...] | None:
+def certified_route(
+    stack: SceneStack,
+    scene: Scene,
+    start,
+    yaw: float,
+    goal: Goal,
+    config: TaskConfig,
+    params: render.RenderParams,
+) -> tuple[int, ...] | None:
     """The fewest APEX actions (at most config.route_budget) from (start, yaw) to a lattice pose
     5-30 m from the goal, facing it within 35 degrees, whose evaluation frame shows the goal on
     at least min_view_fraction of its pixels with a box of min_view_box both ways; None if there
     is none, or if no state within the success radius of the goal is reachable within the
     budget."""
-    routes = oracle.lattice_routes(stack.accel, 0, _scene_grid(scene), start, yaw,
-                                   config.map_grid, config.drone_radius, config.sweep_step)
+    routes = oracle.lattice_routes(
+        stack.accel,
+        0,
+        _scene_grid(scene),
+        start,
+        yaw,
+        config.map_grid,
+        config.drone_radius,
+        config.sweep_step,
+    )
     reached = (routes.actions >= 0) & (routes.actions <= config.route_budget)
     gap = goal.centre - routes.positions  # [I, J, K, 3]
     if not np.any(reached & (np.linalg.norm(gap, axis=-1) <= config.success_radius)[..., None]):
@@ -122,8 +159,11 @@ def certified_route(stack: SceneStack, scene: Scene, start, yaw: float, goal: Go
     horizontal = np.linalg.norm(gap[..., :2], axis=-1)
     bearing = np.arctan2(gap[..., 1], gap[..., 0])[..., None] - routes.headings
     facing = np.abs(np.arctan2(np.sin(bearing), np.cos(bearing))) <= _VIEW_BEARING
-    ok = reached & facing & ((horizontal >= _VIEW_RANGE[0]) & (horizontal <= _VIEW_RANGE[1])
-                             )[..., None]
+    ok = (
+        reached
+        & facing
+        & ((horizontal >= _VIEW_RANGE[0]) & (horizontal <= _VIEW_RANGE[1]))[..., None]
+    )
     states = np.argwhere(ok)
     if not len(states):
         return None
@@ -133,13 +173,26 @@ def certified_route(stack: SceneStack, scene: Scene, start, yaw: float, goal: Go
     need = config.min_view_fraction * width * config.view_camera.height
     side = config.min_view_box * width
     for first in range(0, len(states), _VIEW_CANDIDATES):
-        chunk = states[first: first + _VIEW_CANDIDATES]
+        chunk = states[first : first + _VIEW_CANDIDATES]
         positions = routes.positions[tuple(chunk[:, :3].T)]
         yaws = routes.headings[chunk[:, 3]]
         padded = np.resize(np.arange(len(chunk)), _VIEW_CANDIDATES)  # one compiled batch size
-        pixels, height, breadth = (np.asarray(x)[: len(chunk)] for x in visibility.instance_view(
-            stack.labels, stack.accel, stack.instances, 0, positions[padded], yaws[padded],
-            goal.target, goal.instance, config.view_camera, _scene_grid(scene), params))
+        pixels, height, breadth = (
+            np.asarray(x)[: len(chunk)]
+            for x in visibility.instance_view(
+                stack.labels,
+                stack.accel,
+                stack.instances,
+                0,
+                positions[padded],
+                yaws[padded],
+                goal.target,
+                goal.instance,
+                config.view_camera,
+                _scene_grid(scene),
+                params,
+            )
+        )
         seen = np.flatnonzero((pixels >= need) & (height >= side) & (breadth >= side))
         if len(seen):
             node = chunk[seen[0]]
@@ -147,12 +200,22 @@ def certified_route(stack: SceneStack, scene: Scene, start, yaw: float, goal: Go
     return None
 
 
-def sample_tasks(scene: Scene, num_tasks: int, seed, *, scene_index: int = 0,
-                 split: str = "train", seen: bool = True, config: TaskConfig = TaskConfig(),
-                 geodesic: GeodesicOracle | None = None, stack: SceneStack | None = None,
-                 avoid: Sequence[Task] = (), max_tries: int = 20000,
-                 params: render.RenderParams = render.RenderParams(),
-                 rejections: dict[str, int] | None = None) -> list[Task]:
+def sample_tasks(
+    scene: Scene,
+    num_tasks: int,
+    seed,
+    *,
+    scene_index: int = 0,
+    split: str = "train",
+    seen: bool = True,
+    config: TaskConfig = TaskConfig(),
+    geodesic: GeodesicOracle | None = None,
+    stack: SceneStack | None = None,
+    avoid: Sequence[Task] = (),
+    max_tries: int = 20000,
+    params: render.RenderParams = render.RenderParams(),
+    rejections: dict[str, int] | None = None,
+) -> list[Task]:
     """Draw `num_tasks` tasks in `scene` following the module's sampling rules.
 
     seed: anything `np.random.default_rng` accepts. Goals are drawn among `describable_goals`,
@@ -167,8 +230,9 @@ def sample_tasks(scene: Scene, num_tasks: int, seed, *, scene_index: int = 0,
     spec = scene.spec
     s = spec.voxel_size
     if geodesic is None:
-        geodesic = GeodesicOracle(scene.labels, s, config.cell_size,
-                                  geodesic_ceiling(spec, config), config.success_radius)
+        geodesic = GeodesicOracle(
+            scene.labels, s, config.cell_size, geodesic_ceiling(spec, config), config.success_radius
+        )
     stack = scene_stack(scene) if stack is None else stack
     goals = describable_goals(scene)
     if not goals and num_tasks:
@@ -192,22 +256,36 @@ def sample_tasks(scene: Scene, num_tasks: int, seed, *, scene_index: int = 0,
         start[2] = spec.surface_z + rng.uniform(*config.altitude)
         start = start.astype(np.float32).astype(np.float64)
         yaw = float(np.float32(int(rng.integers(4)) * math.pi / 2))
-        eligible = [g for g in goals
-                    if config.distance[0] <= np.linalg.norm(g.centre - start) <= config.distance[1]
-                    and np.all(np.abs(g.centre[:2] - start[:2]) <= half)]
+        eligible = [
+            g
+            for g in goals
+            if config.distance[0] <= np.linalg.norm(g.centre - start) <= config.distance[1]
+            and np.all(np.abs(g.centre[:2] - start[:2]) <= half)
+        ]
         if not eligible:
             refuse("no goal in range")
             continue
-        weights = np.array([1.0 / ((1 + uses_class.get(g.target, 0)) ** 2
-                                   * (1 + uses_goal.get((g.target, g.instance), 0)) ** 2)
-                            for g in eligible])
+        weights = np.array(
+            [
+                1.0
+                / (
+                    (1 + uses_class.get(g.target, 0)) ** 2
+                    * (1 + uses_goal.get((g.target, g.instance), 0)) ** 2
+                )
+                for g in eligible
+            ]
+        )
         goal = eligible[int(rng.choice(len(eligible), p=weights / weights.sum()))]
         euclid = float(np.linalg.norm(goal.centre - start))
         if not is_clear(scene.labels, s, start, config.clearance):
             refuse("start not clear")
             continue
-        if any(o.target == goal.target and o.instance == goal.instance
-               and np.linalg.norm(o.start - start) < config.min_task_separation for o in others):
+        if any(
+            o.target == goal.target
+            and o.instance == goal.instance
+            and np.linalg.norm(o.start - start) < config.min_task_separation
+            for o in others
+        ):
             refuse("too close to a task with the same goal")
             continue
         distance = geodesic.distance(start, goal.centre[None], key=(goal.target, goal.instance))
@@ -222,11 +300,22 @@ def sample_tasks(scene: Scene, num_tasks: int, seed, *, scene_index: int = 0,
             refuse("no certified route")
             continue
         same = len(scene.objects[CLASSES[goal.target]]) - 1
-        task = Task(scene=scene_index, start=start.astype(np.float32), yaw=yaw,
-                    target=goal.target, instance=goal.instance, colour=goal.colour,
-                    goal=goal.centre.astype(np.float32), description=describe(goal, scene),
-                    geodesic=float(np.float32(distance)), euclidean=float(np.float32(euclid)),
-                    distractors=same, route=route, split=split, seen=seen)
+        task = Task(
+            scene=scene_index,
+            start=start.astype(np.float32),
+            yaw=yaw,
+            target=goal.target,
+            instance=goal.instance,
+            colour=goal.colour,
+            goal=goal.centre.astype(np.float32),
+            description=describe(goal, scene),
+            geodesic=float(np.float32(distance)),
+            euclidean=float(np.float32(euclid)),
+            distractors=same,
+            route=route,
+            split=split,
+            seen=seen,
+        )
         tasks.append(task)
         others.append(task)
         uses_class[goal.target] = uses_class.get(goal.target, 0) + 1
@@ -234,7 +323,6 @@ def sample_tasks(scene: Scene, num_tasks: int, seed, *, scene_index: int = 0,
     if len(tasks) < num_tasks:
         raise RuntimeError(
             f"scene {scene_index} ({scene.style}, seed {scene.seed}): only {len(tasks)} of "
-            f"{num_tasks} tasks after {max_tries} tries (refused: {counts})")
+            f"{num_tasks} tasks after {max_tries} tries (refused: {counts})"
+        )
     return tasks
-
-
