@@ -60,7 +60,7 @@ class PolicyConfig:
 
     attr_shape, expl_shape: (Z levels, side, side) of the attraction / exploration crops
         (env default (10, 20, 20)); obst_shape: the obstacle crop (4, 8, 8); state_size: length
-        of the self-state vector (6). These must match `NavEnv.observation_shapes`.
+        of the self-state vector (6). These must match `AerialObjectNav.observation_size`.
     map_channels / map_strides: conv stack of the attraction and exploration encoders
         (32, 64, 64) with strides (2, 2, 1); map_features: their output width (128).
         Downsampling first, as NatureCNN does, costs 3.8 MFLOP per map and sample instead of

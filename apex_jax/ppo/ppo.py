@@ -22,7 +22,13 @@ import jax
 import jax.numpy as jnp
 
 from apex_jax.ppo import losses, normalize
-from apex_jax.ppo.adam import AdamState, adam_init, adam_update, clip_by_global_norm
+from apex_jax.ppo.adam import (
+    AdamState,
+    adam_init,
+    adam_update,
+    clip_by_global_norm,
+    linear_schedule,
+)
 
 __all__ = [
     "EPISODE_OUTCOMES",
@@ -152,9 +158,7 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable) ->
     total = max(config.num_updates * config.num_epochs * config.num_minibatches, 1)
     truncation_capacity = max(config.num_envs // 8, 1)
 
-    def learning_rate(step):
-        fraction = 1.0 - step / total if config.anneal_lr else 1.0
-        return config.lr * jnp.clip(fraction, 0.0, 1.0)
+    learning_rate = linear_schedule(config.lr, total) if config.anneal_lr else config.lr
 
     def init(key) -> TrainState:
         key_params, key_env, key_next = jax.random.split(key, 3)
