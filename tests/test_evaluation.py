@@ -260,3 +260,44 @@ def test_eval_cli_over_seeds_with_intervals(tiny_dir, tmp_path):
     resumed = json.loads((out / "summary.json").read_text())["results"]
     assert set(resumed) == {"apex", "random"} and resumed["random"]["overall"]["seeds"] == 2
     assert resumed["apex"] == summary["results"]["apex"]
+
+
+def test_eval_cli_builds_a_missing_dataset(tiny_dir, tmp_path, monkeypatch, capsys):
+    """eval.py on a checkout with no dataset builds it first (here the tiny one stands in for
+    APEX's splits, which take minutes), as train.py does."""
+    import shutil
+
+    from apex_jax.sim import splits
+
+    built = []
+
+    def build(path, params):
+        built.append(params.backend)
+        shutil.copytree(tiny_dir, path)
+
+    monkeypatch.setattr(splits, "build_dataset", build)
+    missing = tmp_path / "data"
+    eval_cli.main(
+        [
+            "--methods",
+            "random",
+            "--dataset",
+            str(missing),
+            "--out",
+            str(tmp_path / "e"),
+            "--max-steps",
+            "2",
+            "--camera",
+            "16",
+            "--detector-camera",
+            "0",
+            "--backend",
+            "jax",
+            "--plots",
+            "0",
+            "--no-progress",
+        ]
+    )
+    assert built == ["jax"] and (missing / "meta.json").is_file()
+    assert "building the dataset" in capsys.readouterr().out
+    assert len((tmp_path / "e" / "episodes.jsonl").read_text().splitlines()) == 2
