@@ -2,8 +2,8 @@
 
 `train(config, out_dir)` is what `train.py` calls. The jitted work is `make_train`'s pure
 `update_many` (rollout + GAE + epochs, one `jit` per stage); this host loop only switches the
-curriculum stage, draws the progress bar, writes metrics (JSONL, CSV, TensorBoard when
-`tensorboardX` is installed) and saves atomic checkpoints. Layout of `out_dir`:
+curriculum stage, draws the progress bar and writes metrics (`logs`: JSONL, CSV, TensorBoard
+with `tensorboardX`) and saves atomic checkpoints. Layout of `out_dir`:
 
     config.json         the TrainConfig (and derived update counts) of the run
     checkpoint.npz      the whole TrainState + meta (stage, update, env steps, config)
@@ -19,12 +19,10 @@ observation normaliser carries over and the reward normaliser is reset (`curricu
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import functools
 import json
 import math
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -35,6 +33,7 @@ import numpy as np
 from apex_jax.agent.policy import PolicyConfig, apply_policy, init_policy, save_policy
 from apex_jax.core.config import diff, from_dict
 from apex_jax.experiments import curriculum
+from apex_jax.experiments.logs import MetricsLog, ProgressBar
 from apex_jax.ppo import checkpoint
 from apex_jax.ppo.ppo import PPOConfig, TrainState, make_train
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
@@ -43,9 +42,7 @@ from apex_jax.sim.splits import open_env
 __all__ = [
     "DEFAULT_DATASET",
     "compile_stage",
-    "MetricsLog",
     "policy_config",
-    "ProgressBar",
     "resumed_config",
     "train",
     "TrainConfig",
@@ -163,69 +160,6 @@ def compile_stage(ppo: PPOConfig, policy: PolicyConfig):
         return make_train(ppo, env, init_fn, apply_fn).init(key)
 
     return jax.jit(update), jax.jit(init)
-
-
-class MetricsLog:
-    """Append-only per-update rows to metrics.jsonl, metrics.csv and TensorBoard (if present)."""
-
-    def __init__(self, out_dir: Path, resume: bool):
-        self.jsonl = out_dir / "metrics.jsonl"
-        self.csv = out_dir / "metrics.csv"
-        if not resume:
-            self.jsonl.unlink(missing_ok=True)
-            self.csv.unlink(missing_ok=True)
-        self.rows = (
-            [json.loads(line) for line in self.jsonl.read_text().splitlines()]
-            if self.jsonl.is_file()
-            else []
-        )
-        try:
-            from tensorboardX import SummaryWriter
-
-            self.tb = SummaryWriter(str(out_dir / "tb"))
-        except ImportError:
-            self.tb = None
-
-    def write(self, row: dict) -> None:
-        self.rows.append(row)
-        with self.jsonl.open("a") as handle:
-            handle.write(json.dumps(row) + "\n")
-        new = not self.csv.is_file()
-        with self.csv.open("a", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=list(row), extrasaction="ignore")
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
-        if self.tb is not None:
-            for name, value in row.items():
-                self.tb.add_scalar(name, value, row["env_steps"])
-
-    def close(self) -> None:
-        if self.tb is not None:
-            self.tb.close()
-
-
-class ProgressBar:
-    """One self-overwriting line on stderr: steps, SPS, return, success, stage."""
-
-    def __init__(self, total: int, enabled: bool = True, width: int = 24):
-        self.total, self.enabled, self.width = total, enabled, width
-
-    def show(self, steps: int, row: dict) -> None:
-        if not self.enabled:
-            return
-        done = min(steps / self.total, 1.0)
-        bar = "#" * round(done * self.width)
-        sys.stderr.write(
-            f"\r[{bar:<{self.width}}] {done:4.0%} {steps}/{self.total} steps | "
-            f"{row['sps']:8.0f} SPS | return {row['episode_return']:8.2f} | "
-            f"success {row['success_rate']:.2f} | stage {row['stage']}"
-        )
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
 
 
 def _row(

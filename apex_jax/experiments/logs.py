@@ -1,0 +1,74 @@
+"""What a training run writes while it runs: per-update rows (JSONL, CSV, TensorBoard) and a
+progress line."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["MetricsLog", "ProgressBar"]
+
+
+class MetricsLog:
+    """Append-only per-update rows to metrics.jsonl, metrics.csv and TensorBoard (if present)."""
+
+    def __init__(self, out_dir: Path, resume: bool):
+        self.jsonl = out_dir / "metrics.jsonl"
+        self.csv = out_dir / "metrics.csv"
+        if not resume:
+            self.jsonl.unlink(missing_ok=True)
+            self.csv.unlink(missing_ok=True)
+        self.rows = (
+            [json.loads(line) for line in self.jsonl.read_text().splitlines()]
+            if self.jsonl.is_file()
+            else []
+        )
+        try:
+            from tensorboardX import SummaryWriter
+
+            self.tb = SummaryWriter(str(out_dir / "tb"))
+        except ImportError:
+            self.tb = None
+
+    def write(self, row: dict) -> None:
+        self.rows.append(row)
+        with self.jsonl.open("a") as handle:
+            handle.write(json.dumps(row) + "\n")
+        new = not self.csv.is_file()
+        with self.csv.open("a", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=list(row), extrasaction="ignore")
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+        if self.tb is not None:
+            for name, value in row.items():
+                self.tb.add_scalar(name, value, row["env_steps"])
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()
+
+
+class ProgressBar:
+    """One self-overwriting line on stderr: steps, SPS, return, success, stage."""
+
+    def __init__(self, total: int, enabled: bool = True, width: int = 24):
+        self.total, self.enabled, self.width = total, enabled, width
+
+    def show(self, steps: int, row: dict) -> None:
+        if not self.enabled:
+            return
+        done = min(steps / self.total, 1.0)
+        bar = "#" * round(done * self.width)
+        sys.stderr.write(
+            f"\r[{bar:<{self.width}}] {done:4.0%} {steps}/{self.total} steps | "
+            f"{row['sps']:8.0f} SPS | return {row['episode_return']:8.2f} | "
+            f"success {row['success_rate']:.2f} | stage {row['stage']}"
+        )
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
