@@ -134,7 +134,7 @@ def _union_area(rects: list[tuple[float, float, float, float]]) -> float:
 @functools.lru_cache(maxsize=1)
 def _silhouettes() -> np.ndarray:
     areas = np.zeros(NUM_CLASSES, np.float32)
-    for name, parts in scenes._TEMPLATES.items():
+    for name, parts in scenes.TEMPLATES.items():
         boxes = [p[1:] for p in parts]  # (u0, v0, z0, u1, v1, z1)
         views = []
         for a, b in ((1, 2), (0, 2), (0, 1)):  # seen along u (front), v (side), z (top)
@@ -146,7 +146,7 @@ def _silhouettes() -> np.ndarray:
 
 def silhouette_areas() -> np.ndarray:
     """f32[C]: each category's smallest silhouette (m^2) over the front, side and top views of
-    its `scenes._TEMPLATES` shape (car 3.0: 2 x 1.5 m front; tent 4.4; umbrella 2.25). 0 for
+    its `scenes.TEMPLATES` shape (car 3.0: 2 x 1.5 m front; tent 4.4; umbrella 2.25). 0 for
     classes without a template (no occlusion proxy: pools are painted into the ground)."""
     return _silhouettes().copy()
 
