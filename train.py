@@ -12,15 +12,23 @@ and default read from there (`experiments.cli`).
 
 from __future__ import annotations
 
-from apex_jax.experiments.cli import parse_train_args
+from apex_jax.experiments.cli import parse_train_args, user_error
 from apex_jax.experiments.training import train
 
 
 def main(argv=None) -> None:
     config, args = parse_train_args(argv, (__doc__ or "").splitlines()[0])
-    _, rows = train(
-        config, args.out, args.dataset, resume=args.resume, progress=not args.no_progress
-    )
+    try:
+        _, rows = train(
+            config,
+            args.out,
+            args.dataset,
+            resume=args.resume,
+            progress=not args.no_progress,
+            overwrite=args.overwrite,
+        )
+    except (FileExistsError, FileNotFoundError, ValueError) as error:
+        raise SystemExit(f"train.py: error: {user_error(error)}") from None
     last = rows[-1]
     print(
         f"{last['env_steps']} env steps in {last['wall_s']:.0f} s: return "

@@ -21,13 +21,18 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import json
 import re
 import types
 import typing
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 __all__ = [
+    "FlagError",
+    "Parser",
+    "json_tree",
+    "parse_flags",
     "add_flags",
     "diff",
     "field_docs",
@@ -199,12 +204,58 @@ def _show(value) -> str:
     return str(value)
 
 
+class Parser(argparse.ArgumentParser):
+    """An `argparse.ArgumentParser` whose errors are one line (``prog: error: ...``, status 2)
+    without the usage block; ``--help`` shows the usage as usual."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+class FlagError(ValueError):
+    """A configuration the command line describes is invalid. flags: the flags whose fields the
+    message names (the ones to change)."""
+
+    def __init__(self, flags: Sequence[str], message: str):
+        super().__init__(f"argument {'/'.join(flags)}: {message}" if flags else message)
+        self.flags = tuple(flags)
+
+
 def from_flags(tree, args: argparse.Namespace, paths: Sequence[str]):
-    """`tree` with each of `paths` set to its parsed flag (`add_flags`); tuples stay tuples."""
+    """`tree` with each of `paths` set to its parsed flag (`add_flags`); tuples stay tuples.
+    The new tree is built in one go, so every `__post_init__` check sees all flags together;
+    a failed check is a `FlagError` naming the flags whose fields its message mentions."""
+    data = json_tree(tree)
     for path in paths:
-        value = getattr(args, path)
-        tree = replace_path(tree, path, tuple(value) if isinstance(value, list) else value)
-    return tree
+        *parents, name = path.split(".")
+        node = functools.reduce(lambda d, key: d[key], parents, data)
+        node[name] = getattr(args, path)
+    try:
+        return from_dict(type(tree), data)
+    except ValueError as error:
+        message = str(error)
+        named = [
+            flag_name(path)
+            for path in paths
+            if re.search(rf"\b{path.rsplit('.', 1)[-1]}\b", message)
+        ]
+        raise FlagError(named, message) from None
+
+
+def json_tree(tree) -> dict:
+    """The dataclass tree as nested JSON values (dicts, lists), what config.json holds."""
+    return json.loads(json.dumps(dataclasses.asdict(tree)))
+
+
+def parse_flags(parser: argparse.ArgumentParser, tree, paths: Sequence[str], argv=None):
+    """(the tree, the namespace) of `argv` parsed by `parser` (flags from `add_flags`). An
+    invalid value ends the program like argparse's own errors: one line naming the flag,
+    status 2, no traceback."""
+    args = parser.parse_args(argv)
+    try:
+        return from_flags(tree, args, paths), args
+    except FlagError as error:
+        parser.exit(2, f"{parser.prog}: error: {error}\n")
 
 
 def diff(saved: Mapping, new: Mapping, prefix: str = "") -> list[tuple[str, Any, Any]]:

@@ -4,13 +4,14 @@ from the `TrainConfig` tree's fields (`core.config.add_flags`), so no default is
 from __future__ import annotations
 
 import argparse
+import re
 from pathlib import Path
 
-from apex_jax.core.config import add_flags, from_flags
+from apex_jax.core.config import Parser, add_flags, flag_name, parse_flags
 from apex_jax.core.raycast import BACKENDS
 from apex_jax.experiments.training import DEFAULT_DATASET, TrainConfig
 
-__all__ = ["TRAIN_FLAGS", "parse_train_args", "train_parser"]
+__all__ = ["TRAIN_FLAGS", "parse_train_args", "train_parser", "user_error"]
 
 TRAIN_FLAGS = (
     "ppo.num_envs",
@@ -35,8 +36,9 @@ TRAIN_FLAGS = (
 def train_parser(
     description: str = "Train APEX's action policy with PPO",
 ) -> argparse.ArgumentParser:
-    """The parser of `train.py`: TRAIN_FLAGS, then --out, --dataset, --resume, --no-progress."""
-    parser = argparse.ArgumentParser(description=description)
+    """The parser of `train.py`: TRAIN_FLAGS, then --out, --dataset, --resume, --overwrite,
+    --no-progress."""
+    parser = Parser(description=description)
     add_flags(parser, TrainConfig(), TRAIN_FLAGS, choices={"env.backend": BACKENDS})
     parser.add_argument(
         "--out",
@@ -51,7 +53,15 @@ def train_parser(
         help=f"dataset directory, built there if missing (default: {DEFAULT_DATASET})",
     )
     parser.add_argument(
-        "--resume", action="store_true", help="continue the run in --out from its checkpoint"
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its checkpoint (a larger --total-steps extends it)",
+    )
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the run in --out (a directory holding a run is refused without this or "
+        "--resume)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
@@ -60,7 +70,25 @@ def train_parser(
 def parse_train_args(
     argv=None, description: str | None = None
 ) -> tuple[TrainConfig, argparse.Namespace]:
-    """(the `TrainConfig` the flags describe, the parsed namespace) of `argv` (None: sys.argv)."""
+    """(the `TrainConfig` the flags describe, the parsed namespace) of `argv` (None: sys.argv).
+    A bad value exits with one line naming the flag (`core.config.parse_flags`)."""
     parser = train_parser(description) if description else train_parser()
-    args = parser.parse_args(argv)
-    return from_flags(TrainConfig(), args, TRAIN_FLAGS), args
+    config, args = parse_flags(parser, TrainConfig(), TRAIN_FLAGS, argv)
+    if args.resume and args.overwrite:
+        parser.exit(2, f"{parser.prog}: error: argument --overwrite: not allowed with --resume\n")
+    for name in ("out", "dataset"):
+        path = getattr(args, name)
+        if path.exists() and not path.is_dir():
+            parser.exit(
+                2, f"{parser.prog}: error: argument --{name}: {path} is a file, not a directory\n"
+            )
+    return config, args
+
+
+def user_error(error: Exception) -> str:
+    """One line for an error a user can fix (a refused resume, a missing or corrupt file), with
+    each `TRAIN_FLAGS` field path it names followed by its flag."""
+    message = " ".join(str(error).split())
+    for path in sorted(TRAIN_FLAGS, key=len, reverse=True):
+        message = re.sub(rf"(?<![\w.]){re.escape(path)}\b", f"{path} ({flag_name(path)})", message)
+    return message

@@ -23,6 +23,7 @@ import dataclasses
 import functools
 import json
 import math
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -41,6 +42,7 @@ from apex_jax.sim.splits import open_env
 
 __all__ = [
     "DEFAULT_DATASET",
+    "RUN_FILES",
     "compile_stage",
     "policy_config",
     "resumed_config",
@@ -77,12 +79,25 @@ class TrainConfig:
     env: EnvConfig = EnvConfig()
 
     def __post_init__(self):
-        if self.total_steps < 1:
-            raise ValueError("total_steps must be >= 1")
+        if not isinstance(self.total_steps, int) or self.total_steps < 1:
+            raise ValueError(f"total_steps must be an integer >= 1, got {self.total_steps!r}")
         if self.stage1_steps is not None and not 0 <= self.stage1_steps <= self.total_steps:
-            raise ValueError("stage1_steps must lie in [0, total_steps]")
+            raise ValueError(
+                f"stage1_steps must lie in [0, total_steps = {self.total_steps}], got "
+                f"{self.stage1_steps}"
+            )
         if self.checkpoint_every < 1:
-            raise ValueError("checkpoint_every must be >= 1")
+            raise ValueError(f"checkpoint_every must be >= 1, got {self.checkpoint_every}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        if self.stage1_updates >= self.total_updates and self.stage1_steps != self.total_steps:
+            raise ValueError(
+                f"total_steps {self.total_steps} leaves no update for curriculum stage 2 (stage 1"
+                f" takes {self.stage1_updates} of {self.total_updates} updates of num_envs x "
+                f"num_steps = {self.steps_per_update} env steps): raise total_steps to at least "
+                f"{(self.stage1_updates + 1) * self.steps_per_update}, or set stage1_steps to "
+                "total_steps for stage 1 alone"
+            )
         PolicyConfig(map_strides=tuple(self.map_strides))  # one stride per conv, or an error
         # The learner's horizon (LR annealing) is this run's length, whatever ppo says.
         object.__setattr__(
@@ -122,6 +137,17 @@ class TrainConfig:
 
 
 _DERIVED = ("stage1_updates", "total_updates")
+
+RUN_FILES = (
+    "config.json",
+    "checkpoint.npz",
+    "policy.npz",
+    "metrics.jsonl",
+    "metrics.csv",
+    "tb",
+    "learning_curve.png",
+)
+"""What `train` writes in a run directory (module docstring)."""
 
 
 def policy_config(
@@ -227,6 +253,7 @@ def train(
     progress: bool = True,
     log: Callable = print,
     until_update: int | None = None,
+    overwrite: bool = False,
 ) -> tuple[TrainState, list[dict]]:
     """Run (or with `resume`, continue) the two-stage schedule; returns (final state, rows).
 
@@ -235,13 +262,26 @@ def train(
     RNG and stage switch) where the checkpoint left off; with a larger `total_steps` it extends
     the run (`resumed_config`). Any other change is refused (ValueError) before anything
     compiles. until_update: stop after this update with a checkpoint (a time-sliced job), to be
-    continued with resume=True.
+    continued with resume=True. A directory that already holds a run is refused (FileExistsError)
+    unless `resume` continues it or `overwrite` deletes it first (its `RUN_FILES`).
     """
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = out_dir / "checkpoint.npz"
     if resume and not ckpt_path.is_file():
         raise FileNotFoundError(f"{ckpt_path}: nothing to resume")
+    existing = [name for name in RUN_FILES if (out_dir / name).exists()]
+    if existing and not resume:
+        if not overwrite:
+            raise FileExistsError(
+                f"{out_dir} already holds a run ({', '.join(existing)}): pass --resume to "
+                "continue it or --overwrite to replace it"
+            )
+        for name in existing:
+            if (out_dir / name).is_dir():
+                shutil.rmtree(out_dir / name)
+            else:
+                (out_dir / name).unlink()
+    out_dir.mkdir(parents=True, exist_ok=True)
     if resume:
         config = resumed_config(
             checkpoint.read_meta(ckpt_path).get("config") or {}, config, ckpt_path

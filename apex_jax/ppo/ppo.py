@@ -74,8 +74,29 @@ class PPOConfig:
     normalize_reward: bool = True
 
     def __post_init__(self):
+        for name in ("num_envs", "num_steps", "num_updates", "num_epochs", "num_minibatches"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
         if (self.num_envs * self.num_steps) % self.num_minibatches:
-            raise ValueError("num_envs * num_steps must be divisible by num_minibatches")
+            raise ValueError(
+                f"num_envs * num_steps ({self.num_envs * self.num_steps}) must be divisible by "
+                f"num_minibatches ({self.num_minibatches})"
+            )
+        for name, low, high in (
+            ("lr", 0.0, 1.0),
+            ("gamma", 0.0, 1.0),
+            ("gae_lambda", 0.0, 1.0),
+            ("clip", 0.0, None),
+            ("max_grad_norm", 0.0, None),
+        ):
+            value = getattr(self, name)
+            if not (value > low and (high is None or value <= high)):
+                bound = f"in ({low:g}, {high:g}]" if high is not None else f"> {low:g}"
+                raise ValueError(f"{name} must be {bound}, got {value!r}")
+        for name in ("value_coef", "entropy_coef"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
 
 
 # Per-episode flags of `info` that are reported as rates over the episodes finished per update.
