@@ -6,11 +6,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
+import sys
+from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 
+import train as train_cli
 from apex_jax.agent.policy import load_policy
 from apex_jax.core.config import replace_path
 from apex_jax.core.geometry import Camera, GridSpec
@@ -177,5 +180,46 @@ def test_config_validation_and_cli_flags():
     assert json.loads(json.dumps(config.to_json())) == config.to_json()
     # the learner's horizon is the run's length (LR annealing reaches 0 at the end, not earlier)
     assert config.ppo.num_updates == config.total_updates == config.to_json()["ppo"]["num_updates"]
-    with pytest.raises(ValueError, match="map_strides"):
+    with pytest.raises(SystemExit):
         parse_train_args(["--map-strides", "2", "2"])
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--num-envs", "0"], "argument --num-envs: num_envs must be an integer >= 1, got 0"),
+        (["--num-envs", "-3"], "argument --num-envs: num_envs must be an integer >= 1, got -3"),
+        (["--num-steps", "0"], "argument --num-steps: num_steps must be an integer >= 1"),
+        (["--num-envs", "3", "--num-steps", "5"], "--num-minibatches: num_envs * num_steps (15)"),
+        (["--lr", "-1"], "argument --lr: lr must be in (0, 1], got -1.0"),
+        (["--entropy-coef", "-0.1"], "argument --entropy-coef: entropy_coef must be >= 0"),
+        (["--total-steps", "100"], "leaves no update for curriculum stage 2"),
+        (["--stage1-steps", "99999999"], "argument --total-steps/--stage1-steps: stage1_steps"),
+        (["--map-strides", "2", "2"], "argument --map-strides: map_channels and map_strides"),
+        (["--checkpoint-every", "0"], "argument --checkpoint-every: checkpoint_every must be"),
+        (["--backend", "cuda"], "argument --backend: invalid choice: 'cuda'"),
+        (["--alpha", "x"], "argument --alpha: invalid float value: 'x'"),
+        (["--resume", "--overwrite"], "argument --overwrite: not allowed with --resume"),
+        (["--out", "README.md"], "argument --out: README.md is a file, not a directory"),
+    ],
+)
+def test_bad_flags_end_in_one_line_naming_the_flag(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        parse_train_args(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert (
+        message in err
+        and err.count("\n") == 1
+        and err.startswith(Path(sys.argv[0]).name + ": error: ")
+    )
+
+
+def test_cli_refuses_a_run_directory_and_names_changed_flags(dataset_dir, straight, tmp_path):
+    shutil.copytree(straight[0], tmp_path / "run")
+    base = ["--dataset", str(dataset_dir), "--out", str(tmp_path / "run"), "--no-progress"]
+    with pytest.raises(SystemExit, match=r"already holds a run .*--resume .*--overwrite"):
+        train_cli.main(base)
+    with pytest.raises(SystemExit, match=r"env.reward_params.alpha \(--alpha\) \(saved 0.2"):
+        train_cli.main([*base, "--resume", "--alpha", "0.5"])
+    assert json.loads((tmp_path / "run" / "config.json").read_text()) == CONFIG.to_json()
