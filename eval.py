@@ -27,7 +27,7 @@ import jax
 import numpy as np
 
 from apex_jax.agent.policy import load_policy
-from apex_jax.core.config import add_flags
+from apex_jax.core.config import Parser, add_flags
 from apex_jax.core.geometry import EVAL_CAMERA, Camera
 from apex_jax.core.raycast import BACKENDS
 from apex_jax.experiments import evaluation, metrics
@@ -35,10 +35,34 @@ from apex_jax.experiments.training import DEFAULT_DATASET
 from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.splits import env_of, load_split
 
+QUICK = {"camera": 64, "detector_camera": 256, "task_stride": 10}
+"""--quick: one task per scene (every 10th: 9 seen, 3 unseen), 64 x 64 mapping and 256 x 256
+grounding frames, one seed."""
+
+
+def _positive(name: str, minimum: int = 1):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{name} must be >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def _side(text: str) -> int:
+    value = _positive("the frame side", 0)(text)
+    if 0 < value < 8:
+        raise argparse.ArgumentTypeError(f"the frame side must be 0 or >= 8 pixels, got {value}")
+    return value
+
 
 def parse_args(argv=None) -> argparse.Namespace:
     defaults = evaluation.EvalConfig()
-    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser = Parser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument(
         "--checkpoint",
         type=Path,
@@ -47,14 +71,23 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="train.py run folders (their policy.npz), one per training seed; "
         "needed by apex and no-tg",
     )
-    parser.add_argument("--methods", default="apex,heuristic,fbe,random,no-tg,hover,oracle")
+    parser.add_argument(
+        "--methods",
+        default=",".join(evaluation.METHODS),
+        help=f"comma-separated, from {', '.join(evaluation.METHODS)} (default: all)",
+    )
     parser.add_argument(
         "--seeds",
-        type=int,
+        type=_positive("--seeds"),
         default=1,
-        help="runs of the methods without a policy (at least one per checkpoint)",
+        help="runs of the methods without a policy (at least one per checkpoint; default: 1)",
     )
-    parser.add_argument("--dataset", type=Path, default=DEFAULT_DATASET)
+    parser.add_argument(
+        "--dataset",
+        type=Path,
+        default=DEFAULT_DATASET,
+        help=f"dataset directory, built there if missing (default: {DEFAULT_DATASET})",
+    )
     parser.add_argument(
         "--out", type=Path, default=None, help="default: the first checkpoint's eval/, or runs/eval"
     )
@@ -62,27 +95,75 @@ def parse_args(argv=None) -> argparse.Namespace:
     add_flags(parser, EnvConfig(), ("backend",), choices={"backend": BACKENDS})
     parser.add_argument(
         "--camera",
-        type=int,
+        type=_side,
         default=EVAL_CAMERA.width,
-        help="side of the square mapping frame (APEX: 256)",
+        help=f"side of the square mapping frame (APEX: 256; default: {EVAL_CAMERA.width})",
     )
     assert defaults.detector_camera is not None  # EvalConfig's default: APEX's detector frame
     parser.add_argument(
         "--detector-camera",
-        type=int,
+        type=_side,
         default=defaults.detector_camera.width,
-        help="side of the frame grounding reads (APEX: 512; 0: the mapping frame)",
+        help="side of the frame grounding reads (APEX: 512; 0: the mapping frame; default: "
+        f"{defaults.detector_camera.width})",
     )
-    parser.add_argument("--tasks", type=int, default=None, help="only the first N eval tasks")
-    parser.add_argument("--batch", type=int, default=40, help="tasks flown at once")
+    parser.add_argument(
+        "--tasks", type=_positive("--tasks"), default=None, help="only the first N eval tasks"
+    )
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="one task per scene, 64 x 64 mapping and 256 x 256 grounding frames, one seed: a "
+        "few minutes on a 2-core CPU",
+    )
+    parser.add_argument(
+        "--batch", type=_positive("--batch"), default=40, help="tasks flown at once (default: 40)"
+    )
     parser.add_argument("--greedy", action="store_true", help="argmax actions of the policy")
-    parser.add_argument("--plots", type=int, default=3, help="trajectory PNGs per method")
-    parser.add_argument("--seed", type=int, default=0, help="first evaluation seed")
+    parser.add_argument(
+        "--plots", type=_positive("--plots", 0), default=3, help="trajectory PNGs per method"
+    )
+    parser.add_argument(
+        "--seed", type=_positive("--seed", 0), default=0, help="first evaluation seed"
+    )
     parser.add_argument(
         "--resume", action="store_true", help="reuse the episodes of methods already in --out"
     )
-    parser.add_argument("--no-progress", action="store_true")
-    return parser.parse_args(argv)
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace the evaluation already in --out"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress line")
+    args = parser.parse_args(argv)
+    try:
+        eval_config(args)
+    except ValueError as error:
+        parser.error(f"argument --max-steps: {error}")
+    if args.quick:
+        args.camera, args.detector_camera = QUICK["camera"], QUICK["detector_camera"]
+    methods = [name.strip() for name in args.methods.split(",") if name.strip()]
+    unknown = [name for name in methods if name not in evaluation.METHODS]
+    if unknown or not methods:
+        parser.error(
+            f"argument --methods: unknown {unknown or 'empty list'}; choose from "
+            f"{', '.join(evaluation.METHODS)}"
+        )
+    args.methods = methods
+    if any(name in evaluation.POLICY_METHODS for name in methods) and not args.checkpoint:
+        needs = ", ".join(name for name in methods if name in evaluation.POLICY_METHODS)
+        parser.error(f"argument --checkpoint: methods {needs} need a trained run (RUN_DIR ...)")
+    for path in args.checkpoint:
+        policy = path if path.suffix == ".npz" else path / "policy.npz"
+        if not policy.is_file():
+            parser.error(f"argument --checkpoint: {policy} does not exist (train.py --out RUN_DIR)")
+    if args.resume and args.overwrite:
+        parser.error("argument --overwrite: not allowed with --resume")
+    args.out = args.out or (args.checkpoint[0] / "eval" if args.checkpoint else Path("runs/eval"))
+    if (args.out / "episodes.jsonl").is_file() and not (args.resume or args.overwrite):
+        parser.error(
+            f"argument --out: {args.out} holds an evaluation; pass --resume to continue it or "
+            "--overwrite to replace it"
+        )
+    return args
 
 
 def eval_config(args: argparse.Namespace) -> evaluation.EvalConfig:
@@ -222,21 +303,32 @@ def write_results(out: Path, args, config, rows, results, timing, tasks, seen) -
 
 def main(argv=None) -> None:
     args = parse_args(argv)
-    methods = [name.strip() for name in args.methods.split(",") if name.strip()]
-    unknown = [name for name in methods if name not in evaluation.METHODS]
-    if unknown:
-        raise SystemExit(f"unknown methods {unknown}; choose from {list(evaluation.METHODS)}")
-    if any(name in evaluation.POLICY_METHODS for name in methods) and not args.checkpoint:
-        raise SystemExit(f"methods {evaluation.POLICY_METHODS} need --checkpoint RUN_DIR ...")
-    out = args.out or (args.checkpoint[0] / "eval" if args.checkpoint else Path("runs/eval"))
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        run(args)
+    except (FileNotFoundError, ValueError) as error:  # a bad file: one line, no traceback
+        raise SystemExit(f"eval.py: error: {error}") from None
+
+
+def run(args: argparse.Namespace) -> None:
+    """Evaluate the methods of the parsed command line (module docstring)."""
+    methods, out = args.methods, args.out
     policies = [load_policy(path)[0] for path in args.checkpoint]
+    if args.overwrite:
+        for name in (
+            "episodes.jsonl",
+            "summary.json",
+            "table.md",
+            *(p.name for p in out.glob("*_task*.png")),
+        ):
+            (out / name).unlink(missing_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
     config = eval_config(args)
     data = load_split(
         args.dataset, "eval", env_config(args), build=True, log=functools.partial(print, flush=True)
     )
     env, dataset = env_of(data, env_config(args)), data.dataset
-    tasks = np.arange(env.num_tasks if args.tasks is None else min(args.tasks, env.num_tasks))
+    stride = QUICK["task_stride"] if args.quick else 1
+    tasks = np.arange(0, env.num_tasks, stride)[: args.tasks]
     seen = np.asarray(env.arrays.tasks.seen)[tasks]
     baseline_seeds = max(args.seeds, len(policies), 1)
     results, rows, timing = {}, [], {}
@@ -249,6 +341,17 @@ def main(argv=None) -> None:
             else {}
         )
         methods = list(dict.fromkeys([row["method"] for row in earlier] + methods))
+    episodes = {
+        name: len(tasks) * (len(policies) if name in evaluation.POLICY_METHODS else baseline_seeds)
+        for name in methods
+    }
+    estimate = evaluation.cpu_estimate_s(episodes, args.max_steps) / 60
+    print(
+        f"{sum(episodes.values())} episodes ({', '.join(f'{m} {n}' for m, n in episodes.items())})"
+        f": about {estimate:.0f} min on a 2-core CPU at 64 x 64 / 256 x 256 frames (measured per "
+        "method; larger frames take longer, a GPU far less)",
+        flush=True,
+    )
     for number, name in enumerate(methods):
         uses_policy = name in evaluation.POLICY_METHODS
         records = []

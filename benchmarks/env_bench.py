@@ -8,7 +8,7 @@ trips), median of repeats, compile time apart. The dataset is built in the run (
     python -m benchmarks.env_bench                          # CPU-sized defaults
     python -m benchmarks.env_bench --batches 64 1024 4096   # on a GPU
 
-Writes benchmarks/results/env-<device>.json (or --out) and prints a table last.
+Writes runs/benchmarks/env-<device>.json (or --out) and prints a table last.
 """
 
 from __future__ import annotations

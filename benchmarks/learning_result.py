@@ -6,7 +6,7 @@ random policy on the 36 training tasks (success rate and mean return of full epi
 Each policy flies every training task `--episodes` times in the training env (offline
 attraction, the full stage-2 reward, 100 steps, success within 10 m ends an episode), each
 episode counted once from its reset to its first end. Writes
-benchmarks/results/learning-<device>.json (or --results) with the run's command, device, the
+runs/benchmarks/learning-<device>.json (or --results) with the run's command, device, the
 training curve rows and both policies' scores, and a PNG of the learning curve with the random
 policy's level dashed, and prints a short table last.
 """

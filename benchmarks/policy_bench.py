@@ -8,7 +8,7 @@ A gradient step is `jax.grad` of sum(logits^2) + sum(value^2) followed by an SGD
 of them in one `lax.scan` (so nothing is hoisted out of the loop); the forward pass is the
 jitted `apply_policy`. Median of --repeats calls after a compiling one, the gradient steps fed
 the parameters of the previous call. Writes
-benchmarks/results/policy-grad-<device>.json (or --out) and prints a table last.
+runs/benchmarks/policy-grad-<device>.json (or --out) and prints a table last.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ bandwidth, to compare with the bytes the update moves.
     python -m benchmarks.raycast_bench                      # CPU-sized defaults
     python -m benchmarks.raycast_bench --batches 1 64 1024 4096 --sizes 64 256   # on a GPU
 
-Writes benchmarks/results/raycast-<device>.json (or --out) and prints a table last.
+Writes runs/benchmarks/raycast-<device>.json (or --out) and prints a table last.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ GAE, 10 epochs of minibatch Adam steps) at several numbers of environments.
 
 Each update is the jitted `training.compile_stage` step that `train.py` runs (stage-2 reward),
 timed with `block_until_ready`: compile (first call) apart, median of `--repeats` calls after
-it. Writes benchmarks/results/train-<device>.json (or --out) and prints a table last.
+it. Writes runs/benchmarks/train-<device>.json (or --out) and prints a table last.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ compile once for all seeds), and draw their learning curves together.
 Other flags are train.py's. Seed s trains into OUT/s{s}; a seed whose run is already complete
 is not trained again, an interrupted one resumes from its checkpoint (a larger --total-steps
 extends it; other changed flags are refused). Writes --results (default
-benchmarks/results/curves-<device>.json) with the command, device, config and every seed's
+runs/benchmarks/curves-<device>.json) with the command, device, config and every seed's
 per-update rows, and a PNG beside it: success rate and episode return against env steps.
 """
 

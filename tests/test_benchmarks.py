@@ -74,7 +74,8 @@ def test_time_steps_threads_the_state_and_times_the_first_call_apart():
 
 def test_result_path_names_the_device():
     path = result_path("raycast")
-    assert path.parent == BENCHMARKS / "results"
+    assert path.parent == BENCHMARKS.parent / "runs" / "benchmarks"  # ignored by git
+    assert result_path("raycast", BENCHMARKS / "results").parent == BENCHMARKS / "results"
     assert path.name.startswith("raycast-") and path.suffix == ".json"
 
 

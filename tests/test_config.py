@@ -110,7 +110,7 @@ def test_flags_come_from_the_fields():
 def test_cli_defaults_are_the_trees_defaults():
     config, _ = parse_train_args([])
     assert config == TrainConfig()
-    args = eval_cli.parse_args([])
+    args = eval_cli.parse_args(["--methods", "random", "--out", "runs/nowhere"])
     assert eval_cli.eval_config(args) == evaluation.EvalConfig()
     assert eval_cli.env_config(args) == evaluation.eval_env_config(evaluation.EvalConfig())
     config, _ = parse_train_args(["--num-epochs", "2", "--alpha", "0.5", "--backend", "jax"])

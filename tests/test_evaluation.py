@@ -301,3 +301,29 @@ def test_eval_cli_builds_a_missing_dataset(tiny_dir, tmp_path, monkeypatch, caps
     assert built == ["jax"] and (missing / "meta.json").is_file()
     assert "building the dataset" in capsys.readouterr().out
     assert len((tmp_path / "e" / "episodes.jsonl").read_text().splitlines()) == 2
+    with pytest.raises(SystemExit):  # the evaluation is there: --resume or --overwrite
+        eval_cli.main(
+            ["--methods", "random", "--dataset", str(missing), "--out", str(tmp_path / "e")]
+        )
+    assert "holds an evaluation; pass --resume" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--methods", "random", "--seeds", "0"], "argument --seeds: --seeds must be >= 1"),
+        (["--methods", "random", "--camera", "3"], "argument --camera: the frame side must be"),
+        (["--methods", "random", "--max-steps", "0"], "argument --max-steps: max_steps must be"),
+        (["--methods", "random", "--batch", "x"], "argument --batch: invalid int value: 'x'"),
+        (["--methods", "l3mvn"], "argument --methods: unknown ['l3mvn']; choose from apex,"),
+        (["--methods", "apex"], "argument --checkpoint: methods apex need a trained run"),
+        (["--checkpoint", "runs/nope"], "argument --checkpoint: runs/nope/policy.npz does not"),
+        (["--methods", "random", "--resume", "--overwrite"], "--overwrite: not allowed with"),
+    ],
+)
+def test_eval_cli_bad_flags_end_in_one_line(argv, message, capsys, tmp_path):
+    with pytest.raises(SystemExit) as exit_info:
+        eval_cli.parse_args([*argv, "--out", str(tmp_path / "e")])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and message in err and err.count("\n") == 1
+    assert not (tmp_path / "e").exists()  # nothing written before the flags are checked

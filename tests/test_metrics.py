@@ -177,9 +177,9 @@ def test_markdown_tables():
     assert random_row[9] == "0.00"
 
     safety = markdown_safety_table(results).strip().splitlines()
-    assert "Safe Dist. (m)" in safety[0] and "Step Latency (s)" in safety[0]
+    assert "Safe Dist. (m)" in safety[0] and "Step Latency (ms)" in safety[0]
     row = [c.strip() for c in safety[2].strip("|").split("|")]
-    assert row == ["APEX (ours)", "25.00", "41.25", "0.22", "4"]
+    assert row == ["APEX (ours)", "25.00", "41.25", "220.00", "4"]  # ms
     with pytest.raises(ValueError, match="no group 'test'"):
         markdown_table(results, groups=("seen", "test"))
 

@@ -266,14 +266,21 @@ def _saved_apply(policy: PolicyConfig, normalize_obs: bool) -> Callable:
 
 
 def load_policy(run_dir) -> tuple[Callable, dict]:
-    """act(obs) -> (logits f32[B, A], value f32[B]) from `run_dir/policy.npz`, with the run's
-    observation normalisation applied (as in training), and the saved meta. act is a
-    `jax.tree_util.Partial` whose leaves are the parameters: pass it into jitted functions as
-    an argument and policies of the same network compile once."""
-    path = Path(run_dir) / "policy.npz"
+    """act(obs) -> (logits f32[B, A], value f32[B]) from `run_dir/policy.npz` (or a policy file
+    itself), with the run's observation normalisation applied (as in training), and the saved
+    meta. act is a `jax.tree_util.Partial` whose leaves are the parameters: pass it into jitted
+    functions as an argument and policies of the same network compile once. A missing file or
+    a file that is not a policy (e.g. a training checkpoint) is a clear error naming it."""
+    path = Path(run_dir)
+    path = path if path.suffix == ".npz" else path / "policy.npz"
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: no trained policy (run train.py --out {run_dir})")
+        raise FileNotFoundError(f"{path}: no trained policy (run train.py --out {path.parent})")
     meta = checkpoint.read_meta(path)
+    if "policy" not in meta:
+        raise ValueError(
+            f"{path}: not a policy file (a training checkpoint?); pass the run directory, "
+            "whose policy.npz holds the policy"
+        )
     fields: dict[str, Any] = {
         name: tuple(v) if isinstance(v, list) else v for name, v in meta["policy"].items()
     }

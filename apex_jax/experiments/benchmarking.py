@@ -25,11 +25,15 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
-__all__ = ["REPO_ROOT", "RESULTS", "provenance", "result_path", "time_steps", "Timing"]
+__all__ = ["REPO_ROOT", "RESULTS", "SCRATCH", "provenance", "result_path", "time_steps", "Timing"]
 
 # The checkout this module was imported from (benchmarks need an editable install or PYTHONPATH).
 REPO_ROOT = Path(__file__).resolve().parents[2]
 RESULTS = REPO_ROOT / "benchmarks" / "results"
+"""Where committed results live: pass `--out` there to replace one (the default is `SCRATCH`)."""
+SCRATCH = REPO_ROOT / "runs" / "benchmarks"
+"""Where a benchmark writes by default: ignored by git, so a run never overwrites a committed
+result."""
 
 
 class Timing(NamedTuple):
@@ -126,7 +130,8 @@ def provenance(config: Any = None, **extra: Any) -> dict:
     }
 
 
-def result_path(name: str) -> Path:
-    """benchmarks/results/<name>-<device>.json, the device kind as a lowercase slug."""
+def result_path(name: str, folder: Path = SCRATCH) -> Path:
+    """folder/<name>-<device>.json (default runs/benchmarks/, ignored by git), the device kind
+    as a lowercase slug."""
     slug = re.sub(r"[^a-z0-9]+", "-", jax.devices()[0].device_kind.lower()).strip("-")
-    return RESULTS / f"{name}-{slug}.json"
+    return folder / f"{name}-{slug}.json"

@@ -45,6 +45,8 @@ from apex_jax.ppo import losses
 from apex_jax.sim.env import AerialObjectNav, EnvConfig, NavState
 
 __all__ = [
+    "CPU_SECONDS_PER_EPISODE",
+    "cpu_estimate_s",
     "GROUNDING",
     "HOLD",
     "METHODS",
@@ -403,6 +405,26 @@ def to_record(env: AerialObjectNav, tasks, rollout: Rollout, latency_s: float) -
         steps=data.steps,
         latency_s=np.full(tasks.shape, latency_s),
     )
+
+
+CPU_SECONDS_PER_EPISODE = {
+    "apex": 1.1,
+    "heuristic": 12.2,
+    "fbe": 6.5,
+    "random": 0.17,
+    "no-tg": 0.17,
+    "hover": 0.17,
+    "oracle": 0.58,
+}
+"""Measured seconds per episode (200 decisions) of each method on this project's 2-core CPU
+with a 64 x 64 mapping and a 256 x 256 grounding frame, batches of 120: the instance-suite
+evaluation (360 episodes per method, sharing the cores with a test run; README)."""
+
+
+def cpu_estimate_s(episodes: dict[str, int], max_steps: int) -> float:
+    """Seconds a 2-core CPU takes for `episodes` {method: count} of `max_steps` decisions at
+    64 x 64 / 256 x 256 (`CPU_SECONDS_PER_EPISODE`, scaled by the episode length)."""
+    return sum(CPU_SECONDS_PER_EPISODE[m] * n for m, n in episodes.items()) * max_steps / 200
 
 
 # Methods: (actions, grounding). apex, fbe, heuristic and no-tg are the paper's Tables 1 and 4

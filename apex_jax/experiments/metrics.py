@@ -329,8 +329,9 @@ def markdown_table(results: dict[str, dict[str, dict]], groups: tuple[str, ...] 
 
 def markdown_safety_table(results: dict[str, dict[str, dict]], group: str = "overall") -> str:
     """Efficiency and safety as Markdown (paper Table 3 plus the collision rate): per method,
-    collision rate (%), safe distance (m) and step latency (s) of one group, and its episodes."""
-    header = ["Method", "Collision (%)", "Safe Dist. (m)", "Step Latency (s)", "Episodes"]
+    collision rate (%), safe distance (m) and step latency (ms: a policy's forward pass is well
+    under the paper's 0.97 s, and seconds would print 0.00) of one group, and its episodes."""
+    header = ["Method", "Collision (%)", "Safe Dist. (m)", "Step Latency (ms)", "Episodes"]
     rows = []
     for method in results:
         s = _group(results, method, group)
@@ -339,7 +340,7 @@ def markdown_safety_table(results: dict[str, dict[str, dict]], group: str = "ove
                 method,
                 _cell(s["collision_rate"]),
                 _cell(s["safe_distance"]),
-                _cell(s["latency_s"]),
+                _cell(s["latency_s"] * 1e3) if math.isfinite(s["latency_s"]) else "n/a",
                 str(s["episodes"]),
             ]
         )

@@ -281,7 +281,7 @@ class AerialObjectNav(Env):
             obs=obs,
             reward=zero,
             done=zero,
-            metrics=self._metrics(nav, observed, zero, zero, zero),
+            metrics=self._metrics(nav, observed),
             info=info,
         )
 
@@ -359,7 +359,7 @@ class AerialObjectNav(Env):
             "position": position,
             **self._frame_info(frame),
         }
-        metrics = self._metrics(moved_nav, observed, flag(success), flag(collided), flag(out))
+        metrics = self._metrics(moved_nav, observed)
         # this step's frame belongs to the next episode when one just finished
         metrics["visible_voxels"] = jnp.where(done, 0.0, metrics["visible_voxels"])
         return State(
@@ -485,14 +485,13 @@ class AerialObjectNav(Env):
         ).astype(jnp.float32)
         return {"attr": crops.attr, "expl": crops.expl, "obst": crops.obst, "state": self_state}
 
-    def _metrics(self, nav, observed, success, collided, out) -> dict:
+    def _metrics(self, nav, observed) -> dict:
+        # Per-step measurements only: the episode outcomes (success, collision, out of bounds,
+        # truncation) are info flags, which the learner reports once, per finished episode.
         distance = self.goal_distance(nav.position, nav.task)
         return {
             "distance_to_target": distance,
             "closest_to_target": nav.closest,
-            "success": success,
-            "collided": collided,
-            "out_of_bounds": out,
             "visible_voxels": jnp.sum(observed.visible).astype(jnp.float32),
             "path_length": nav.path,
         }
