@@ -12,8 +12,13 @@ and default read from there (`experiments.cli`).
 
 from __future__ import annotations
 
+import jax
+
+from apex_jax.agent.policy import load_policy
 from apex_jax.experiments.cli import parse_train_args, user_error
+from apex_jax.experiments.scoring import compare_with_random, format_scores
 from apex_jax.experiments.training import train
+from apex_jax.sim.splits import open_env
 
 
 def main(argv=None) -> None:
@@ -34,6 +39,16 @@ def main(argv=None) -> None:
         f"{last['env_steps']} env steps in {last['wall_s']:.0f} s: return "
         f"{last['episode_return']:.2f}, success {last['success_rate']:.2f} -> {args.out}"
     )
+    if args.compare_episodes:
+        print(
+            f"\nthe trained policy and random actions, {args.compare_episodes} episodes per "
+            "training task (full reward, 100 steps):",
+            flush=True,
+        )
+        env = open_env(args.dataset, "train", config.env)
+        policy, _ = load_policy(args.out)
+        key = jax.random.PRNGKey(config.seed + 1)
+        print(format_scores(compare_with_random(env, policy, args.compare_episodes, key)))
 
 
 if __name__ == "__main__":

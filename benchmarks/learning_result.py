@@ -19,48 +19,15 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from apex_jax.agent.policy import load_policy
 from apex_jax.experiments import training
 from apex_jax.experiments.benchmarking import provenance, result_path
 from apex_jax.experiments.cli import parse_train_args
+from apex_jax.experiments.scoring import compare_with_random, format_scores
 from apex_jax.experiments.viz import plot_learning_curve
-from apex_jax.ppo import losses
 from apex_jax.sim.splits import open_env
-
-
-def score_episodes(env, act, tasks, key, num_steps: int) -> dict:
-    """Fly one episode per entry of `tasks` (i32[B]) with act(key, obs) -> actions; mean return,
-    success, collision and out-of-bounds rates of those first episodes (later ones ignored)."""
-
-    def run(env, tasks, key):
-        key_reset, key_run = jax.random.split(key)
-        state = jax.vmap(env.reset_to)(tasks, jax.random.split(key_reset, tasks.shape[0]))
-
-        def body(carry, step_key):
-            state, active, total, outcome = carry
-            state = jax.vmap(env.step)(state, act(step_key, state.obs))
-            total = total + jnp.where(active, state.reward, 0.0)
-            ended = active & (state.done > 0)
-            outcome = {
-                name: value | (ended & (state.info[name] > 0)) for name, value in outcome.items()
-            }
-            return (state, active & ~ended, total, outcome), None
-
-        zeros = jnp.zeros(tasks.shape[0], bool)
-        outcome = {name: zeros for name in ("success", "collision", "out_of_bounds")}
-        carry = (state, ~zeros, jnp.zeros(tasks.shape[0]), outcome)
-        (_, _, total, outcome), _ = jax.lax.scan(body, carry, jax.random.split(key_run, num_steps))
-        return total, outcome
-
-    total, outcome = jax.jit(run)(env, tasks, key)
-    return {
-        "episode_return": float(jnp.mean(total)),
-        **{f"{name}_rate": float(jnp.mean(value)) for name, value in outcome.items()},
-        "episodes": int(tasks.shape[0]),
-    }
 
 
 def main() -> None:
@@ -86,24 +53,7 @@ def main() -> None:
 
     env = open_env(train_args.dataset, "train", config.env, build=True, log=print)
     policy, meta = load_policy(train_args.out)
-    tasks = jnp.tile(jnp.arange(env.num_tasks, dtype=jnp.int32), args.episodes)
-    key = jax.random.PRNGKey(12345)
-    steps = env.config.max_steps
-    scores = {
-        "random": score_episodes(
-            env,
-            lambda k, obs: jax.random.randint(k, (tasks.shape[0],), 0, env.action_size),
-            tasks,
-            key,
-            steps,
-        ),
-        "trained (sampled)": score_episodes(
-            env, lambda k, obs: losses.sample(k, policy(obs)[0]), tasks, key, steps
-        ),
-        "trained (greedy)": score_episodes(
-            env, lambda k, obs: jnp.argmax(policy(obs)[0], axis=-1), tasks, key, steps
-        ),
-    }
+    scores = compare_with_random(env, policy, args.episodes, jax.random.PRNGKey(12345))
     result = provenance(config)
     device = result["device"]
     out = args.results or result_path("learning")
@@ -131,12 +81,7 @@ def main() -> None:
     )
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"\n{device}  jax {result['jax_version']}  training {train_wall:.0f} s -> {out}")
-    print(f"{'policy':20} {'return':>9} {'success':>8} {'collision':>9} {'out':>6}")
-    for name, s in scores.items():
-        print(
-            f"{name:20} {s['episode_return']:9.2f} {s['success_rate']:8.3f} "
-            f"{s['collision_rate']:9.3f} {s['out_of_bounds_rate']:6.3f}"
-        )
+    print(format_scores(scores))
 
 
 if __name__ == "__main__":

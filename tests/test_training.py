@@ -18,11 +18,12 @@ from apex_jax.agent.policy import load_policy
 from apex_jax.core.config import replace_path
 from apex_jax.core.geometry import Camera, GridSpec
 from apex_jax.experiments.cli import parse_train_args
+from apex_jax.experiments.scoring import compare_with_random, format_scores
 from apex_jax.experiments.training import TrainConfig, train
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import offline
 from apex_jax.sim.env import EnvConfig
-from apex_jax.sim.splits import load_split
+from apex_jax.sim.splits import load_split, open_env
 from apex_jax.sim.tasks import load_dataset
 
 ENV = EnvConfig(
@@ -223,3 +224,15 @@ def test_cli_refuses_a_run_directory_and_names_changed_flags(dataset_dir, straig
     with pytest.raises(SystemExit, match=r"env.reward_params.alpha \(--alpha\) \(saved 0.2"):
         train_cli.main([*base, "--resume", "--alpha", "0.5"])
     assert json.loads((tmp_path / "run" / "config.json").read_text()) == CONFIG.to_json()
+
+
+def test_trained_policy_against_random_on_the_training_tasks(dataset_dir, straight):
+    env = open_env(dataset_dir, "train", ENV)
+    policy, _ = load_policy(straight[0])
+    scores = compare_with_random(env, policy, 2, jax.random.PRNGKey(0))
+    assert list(scores) == ["random", "trained (sampled)", "trained (greedy)"]
+    for s in scores.values():
+        assert s["episodes"] == 2 * env.num_tasks and np.isfinite(s["episode_return"])
+        rates = [s["success_rate"], s["collision_rate"], s["out_of_bounds_rate"]]
+        assert all(0.0 <= rate <= 1.0 for rate in rates)
+    assert format_scores(scores).count("\n") == 3

@@ -63,6 +63,13 @@ def train_parser(
         help="replace the run in --out (a directory holding a run is refused without this or "
         "--resume)",
     )
+    parser.add_argument(
+        "--compare-episodes",
+        type=int,
+        default=2,
+        help="episodes per training task that the trained and a random policy fly at the end, "
+        "to show what was learned (0: skip; default: 2)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -74,6 +81,8 @@ def parse_train_args(
     A bad value exits with one line naming the flag (`core.config.parse_flags`)."""
     parser = train_parser(description) if description else train_parser()
     config, args = parse_flags(parser, TrainConfig(), TRAIN_FLAGS, argv)
+    if args.compare_episodes < 0:
+        parser.exit(2, f"{parser.prog}: error: argument --compare-episodes: must be >= 0\n")
     if args.resume and args.overwrite:
         parser.exit(2, f"{parser.prog}: error: argument --overwrite: not allowed with --resume\n")
     for name in ("out", "dataset"):

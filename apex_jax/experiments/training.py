@@ -309,9 +309,16 @@ def train(
             if until_update is None
             else min(until_update, config.total_updates)
         )
+        compiled = set()
         while (update := int(state.update)) < last:
             if config.stage_of(update) == 2 and stage == 1:
                 state, stage = curriculum.begin_stage_two(state), 2
+            if stage not in compiled:
+                compiled.add(stage)
+                log(
+                    f"compiling curriculum stage {stage}'s PPO update (about 20 s on a 2-core "
+                    "CPU; its first update includes it) ..."
+                )
             start = time.perf_counter()
             state, metrics = jax.block_until_ready(update_fn(envs[stage], state))
             seconds = time.perf_counter() - start

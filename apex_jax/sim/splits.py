@@ -70,7 +70,7 @@ def load_split(
         if build:
             log(
                 f"flying the coverage path for {num_tasks} offline attraction maps of the "
-                f"{split} split ..."
+                f"{split} split (about 1.5 minutes for APEX's 36 on a 2-core CPU) ..."
             )
             coverage = offline.CoverageConfig(camera=config.camera, grid=config.grid)
             attr = offline.build_offline_maps(
