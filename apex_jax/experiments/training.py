@@ -64,8 +64,9 @@ class TrainConfig:
     paper's 600k of 1M). seed: PRNG seed of the policy's initialisation, the environments and
     the learner. checkpoint_every: updates between checkpoints (and at the end). map_strides:
     conv strides of the attraction / exploration encoders (`agent.policy.PolicyConfig`). ppo:
-    the learner's hyper-parameters (authors' PPO constants; rollout sized for many envs; its
-    num_updates is set to this run's total_updates). env: the training simulator
+    the learner's hyper-parameters (authors' PPO constants; 64 envs x 32 steps per update in
+    minibatches of 64, SB3's batch size: 320 gradient steps per 2048 env steps; its num_updates
+    is set to this run's total_updates). env: the training simulator
     (`sim.env.EnvConfig`, APEX's training setting); its reward_params are stage 2's full reward
     (alpha 0.2, the paper's best), stage 1 zeroes attraction and success (`curriculum`).
     """
@@ -75,7 +76,7 @@ class TrainConfig:
     seed: int = 0
     checkpoint_every: int = 10
     map_strides: tuple[int, ...] = PolicyConfig().map_strides
-    ppo: PPOConfig = PPOConfig(num_envs=64, num_steps=32, num_minibatches=4)
+    ppo: PPOConfig = PPOConfig(num_envs=64, num_steps=32, num_minibatches=32)
     env: EnvConfig = EnvConfig()
 
     def __post_init__(self):
