@@ -345,11 +345,11 @@ def run(args: argparse.Namespace) -> None:
         name: len(tasks) * (len(policies) if name in evaluation.POLICY_METHODS else baseline_seeds)
         for name in methods
     }
-    estimate = evaluation.cpu_estimate_s(episodes, args.max_steps) / 60
+    estimate = (evaluation.cpu_estimate_s(episodes, args.max_steps) + 16 * len(methods)) / 60
     print(
         f"{sum(episodes.values())} episodes ({', '.join(f'{m} {n}' for m, n in episodes.items())})"
-        f": about {estimate:.0f} min on a 2-core CPU at 64 x 64 / 256 x 256 frames (measured per "
-        "method; larger frames take longer, a GPU far less)",
+        f": about {estimate:.0f} min on a 2-core CPU at 64 x 64 / 256 x 256 frames, compiling "
+        "included (measured per method; larger frames take longer, a GPU far less)",
         flush=True,
     )
     for number, name in enumerate(methods):
