@@ -1,7 +1,7 @@
 """Pictures: a scene from above with a task's start, goal instance, distractors and a trajectory,
 map slices, and learning curves.
 
-    python -m apex_jax.experiments.viz DATASET_DIR --task 0 --out docs/task0.png  # random policy
+    python -m apex_jax.experiments.viz DATASET_DIR --task 0  # random policy: runs/viz/task0.png
 
 Matplotlib with the Agg backend (files only, no display).
 """
@@ -19,59 +19,9 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
 from apex_jax.sim import scenes  # noqa: E402
+from apex_jax.sim.picture import top_down  # noqa: E402
 
-__all__ = [
-    "class_colors",
-    "main",
-    "plot_learning_curve",
-    "plot_map_slices",
-    "plot_task",
-    "top_down",
-]
-
-_PALETTE = {
-    "air": (1, 1, 1),
-    "grass": (0.55, 0.78, 0.45),
-    "road": (0.35, 0.35, 0.38),
-    "sidewalk": (0.7, 0.7, 0.7),
-    "sand": (0.93, 0.85, 0.6),
-    "water": (0.35, 0.6, 0.9),
-    "plaza": (0.8, 0.75, 0.7),
-    "dirt": (0.6, 0.48, 0.33),
-    "driveway": (0.5, 0.5, 0.5),
-    "building": (0.55, 0.45, 0.5),
-    "house": (0.8, 0.5, 0.4),
-    "roof": (0.65, 0.3, 0.25),
-    "fence": (0.45, 0.35, 0.25),
-    "pier": (0.5, 0.4, 0.3),
-    "tree": (0.15, 0.45, 0.15),
-}
-
-
-def class_colors() -> np.ndarray:
-    """f32[len(CLASSES), 3] RGB per class id; objects get distinct saturated colours."""
-    cmap = plt.get_cmap("tab20")
-    colors = np.zeros((len(scenes.CLASSES), 3), np.float32)
-    objects = 0
-    for i, name in enumerate(scenes.CLASSES):
-        if name in _PALETTE:
-            colors[i] = _PALETTE[name]
-        else:
-            colors[i] = cmap(objects % 20)[:3]
-            objects += 1
-    return colors
-
-
-def top_down(labels: np.ndarray) -> np.ndarray:
-    """RGB image f32[Y, X, 3] of the highest solid voxel of each column (row 0 = north edge),
-    shaded by its height so that buildings and trees stand out."""
-    labels = np.asarray(labels)
-    solid = labels > 0
-    height = np.where(solid.any(axis=2), labels.shape[2] - 1 - np.argmax(solid[:, :, ::-1], 2), 0)
-    top = np.take_along_axis(labels, height[..., None], axis=2)[..., 0]
-    shade = 0.6 + 0.4 * height / max(labels.shape[2] - 1, 1)
-    rgb = class_colors()[top] * shade[..., None]
-    return np.transpose(rgb, (1, 0, 2))[::-1]
+__all__ = ["main", "plot_learning_curve", "plot_map_slices", "plot_task"]
 
 
 def plot_task(
@@ -181,8 +131,10 @@ def main(argv=None) -> None:
     parser.add_argument("--split", default="train", choices=("train", "eval"))
     parser.add_argument("--steps", type=int, default=30)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("task.png"))
+    parser.add_argument("--out", type=Path, help="PNG to write (default runs/viz/task<TASK>.png)")
     args = parser.parse_args(argv)
+    if args.out is None:
+        args.out = Path("runs/viz") / f"task{args.task}.png"
 
     config = EnvConfig(max_steps=args.steps + 1)
     # No offline maps built: the attraction panel stays empty.
