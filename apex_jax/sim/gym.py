@@ -21,8 +21,17 @@ finished or running episode). Reset info: `task`. Rewards are float64, terminati
 
 `ApexEnv` (a `gymnasium.Env`) is a single environment without auto-reset, for tools that want
 one: when a step ends the episode it returns the simulator's `info["final_obs"]` (the pre-reset
-observation) and the next `step` needs a `reset` first. Only `render_mode=None` is supported: the
-simulator renders depth for the maps, not frames for people.
+observation) and the next `step` needs a `reset` first.
+
+Rendering (`render_mode`, None by default): "rgb_array" makes `render()` return the picture of
+`sim.picture.StatePainter`, u8[256, W, 3] (the scene from above with the map region, the goal
+instance and the UAV, beside the attraction, exploration and obstacle maps); "human" shows that
+picture in a matplotlib window after every reset and step (`render()` then returns None) and
+needs a display: without one (`sim.picture.display_available`) construction raises ValueError,
+and `metadata["render_modes"]` lists "rgb_array" only. `ApexEnv` draws a finished episode where
+it ended (its last maps, the UAV after its final move) until the next reset. `ApexVectorEnv`
+renders like gymnasium's vector envs: a tuple of one picture per sub-env ("human": a window of
+sub-env 0), each sub-env's current episode (a finished one has restarted in the same step).
 
 Seeding: `reset(seed=s)` uses `jax.random.PRNGKey(s)` (`s < 2**32`; larger seeds are hashed to
 32 bits) for `ApexEnv` and `jax.random.split(jax.random.PRNGKey(s), num_envs)` for
@@ -55,13 +64,19 @@ from gymnasium.vector.utils import batch_space
 from apex_jax import ENV_ID
 from apex_jax.core.checks import check_choice, check_ids
 from apex_jax.core.config import from_dict
-from apex_jax.sim.env import SELF_STATE_SIZE, AerialObjectNav, EnvConfig
+from apex_jax.sim.env import SELF_STATE_SIZE, AerialObjectNav, EnvConfig, NavState
+from apex_jax.sim.motion import ACTION_SETS
+from apex_jax.sim.picture import StatePainter, Window, display_available
 from apex_jax.sim.splits import open_env
 from apex_jax.sim.tasks import Dataset, load_dataset
 
 __all__ = ["ENV_ID", "ApexEnv", "ApexVectorEnv", "make_env", "make_vector_env", "observation_space"]
 
 _FLAGS = ("success", "collision", "out_of_bounds")
+_RENDER_MODES = ("rgb_array", "human")
+# One picture per step; a step is one discrete move, so the rate only sets how fast a "human"
+# window plays an episode.
+_RENDER_FPS = 5
 
 # Jitted with the env as an argument (it is a pytree): scenes are not baked in as constants, and
 # every env of the same static configuration and array shapes shares one compilation.
@@ -129,8 +144,16 @@ def _check_options(options: Mapping[str, Any] | None, allowed: tuple[str, ...]) 
     return options
 
 
-def _check_render_mode(render_mode: str | None) -> None:
-    check_choice("render_mode", render_mode, (None,))
+def _render_modes(render_mode: str | None) -> list[str]:
+    """The render modes this machine supports ("human" needs a display); raises ValueError for
+    `render_mode` outside them."""
+    check_choice("render_mode", render_mode, (None, *_RENDER_MODES))
+    if render_mode == "human" and not display_available():
+        raise ValueError(
+            "render_mode='human' needs a display, and none is available (DISPLAY and "
+            "WAYLAND_DISPLAY are unset); use render_mode='rgb_array' for pictures as arrays"
+        )
+    return list(_RENDER_MODES) if display_available() else ["rgb_array"]
 
 
 def _info_arrays(state) -> dict:
@@ -179,16 +202,22 @@ class ApexVectorEnv(gymnasium.vector.VectorEnv):
     `tasks` (int array (num_envs,): start those tasks of the split instead of random ones).
     """
 
-    metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+    metadata: dict[str, Any] = {
+        "autoreset_mode": AutoresetMode.SAME_STEP,
+        "render_modes": list(_RENDER_MODES),
+        "render_fps": _RENDER_FPS,
+    }
 
     def __init__(self, env: AerialObjectNav, num_envs: int, render_mode: str | None = None):
-        _check_render_mode(render_mode)
+        render_modes = _render_modes(render_mode)
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.env = env
         self.num_envs = int(num_envs)
-        self.render_mode = None
-        self.metadata = dict(type(self).metadata)
+        self.render_mode = render_mode
+        self.metadata = {**type(self).metadata, "render_modes": render_modes}
+        self._painter = StatePainter(env)
+        self._window = Window(_RENDER_FPS) if render_mode == "human" else None
         self.single_observation_space = observation_space(env)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.single_action_space = spaces.Discrete(env.action_size)
@@ -241,6 +270,7 @@ class ApexVectorEnv(gymnasium.vector.VectorEnv):
         else:
             self.state = _select(jnp.asarray(mask), fresh, self.state)
         obs, task = _to_numpy((self.state.obs, self.state.pipeline_state.task))
+        self._show()
         return obs, _add_info({}, {"task": task.astype(np.int64)}, mask)
 
     def step(self, actions):
@@ -280,15 +310,33 @@ class ApexVectorEnv(gymnasium.vector.VectorEnv):
             _add_info(infos, step_info, ~done)
         if done.any():
             _add_info(infos, {"task": new_task.astype(np.int64)}, done)
+        self._show()
         return (obs, reward.astype(np.float64), done & ~truncated, truncated, infos)
 
-    def render(self):
-        """No rendering (render_mode None only)."""
-        return None
+    def _navs(self, count: int) -> list[NavState]:
+        """The host NavStates of the first `count` sub-envs (one transfer)."""
+        assert self.state is not None
+        nav = jax.device_get(jax.tree.map(lambda x: x[:count], self.state.pipeline_state))
+        return [jax.tree.map(lambda x, i=i: x[i], nav) for i in range(count)]
+
+    def _show(self) -> None:
+        if self._window is not None:
+            self._window.show(self._painter.draw(self._navs(1)[0]))
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """rgb_array: a tuple of num_envs pictures u8[256, W, 3] (module docstring), one per
+        sub-env; None for render_mode None or "human" (the window is drawn by reset and step)."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self.state is None:
+            raise gymnasium.error.ResetNeeded("call reset() before render()")
+        return tuple(self._painter.draw(nav) for nav in self._navs(self.num_envs))
 
     def close_extras(self, **kwargs):
-        """Drop the device state."""
+        """Drop the device state and close the window ("human")."""
         self.state = None
+        if self._window is not None:
+            self._window.close()
 
 
 class ApexEnv(gymnasium.Env):
@@ -296,23 +344,28 @@ class ApexEnv(gymnasium.Env):
 
     No auto-reset: a step that ends the episode returns the finished episode's last observation
     (the simulator's `info["final_obs"]`) with terminated or truncated set, and the next step
-    raises `gymnasium.error.ResetNeeded` until `reset` is called. render_mode: None only.
+    raises `gymnasium.error.ResetNeeded` until `reset` is called. render_mode: None,
+    "rgb_array" or "human" (module docstring).
 
     reset(seed=None, options=None): options may hold `task` (int: start that task of the split
     instead of a random one). Info: reset {"task"}; step {"success", "collision",
     "out_of_bounds", "task", "metrics"} as Python scalars.
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: dict[str, Any] = {"render_modes": list(_RENDER_MODES), "render_fps": _RENDER_FPS}
 
     def __init__(self, env: AerialObjectNav, render_mode: str | None = None):
-        _check_render_mode(render_mode)
+        self.metadata = {**type(self).metadata, "render_modes": _render_modes(render_mode)}
         self.env = env
-        self.render_mode = None
+        self.render_mode = render_mode
         self.observation_space = observation_space(env)
         self.action_space = spaces.Discrete(env.action_size)
         self.state = None
         self._needs_reset = True
+        self._painter = StatePainter(env)
+        self._window = Window(_RENDER_FPS) if render_mode == "human" else None
+        self._turns = [move[3] for move in ACTION_SETS[env.config.action_set][1]]
+        self._shown: NavState | None = None  # the state render() draws
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start an episode; returns (obs, {"task": int})."""
@@ -326,6 +379,8 @@ class ApexEnv(gymnasium.Env):
             self.state = _reset_one(self.env, key)
         self._needs_reset = False
         obs, task = _to_numpy((self.state.obs, self.state.pipeline_state.task))
+        self._shown = self.state.pipeline_state
+        self._show()
         return obs, {"task": int(task)}
 
     def step(self, action):
@@ -340,6 +395,7 @@ class ApexEnv(gymnasium.Env):
         self.env.check_action(array)
         if not self.action_space.contains(int(array)):
             raise ValueError(f"action {action} is not in {self.action_space}")
+        before: NavState = self.state.pipeline_state
         self.state = state = _step_one(self.env, self.state, jnp.int32(int(array)))
         reward, done, truncated = (
             float(x) for x in jax.device_get((state.reward, state.done, state.info["truncation"]))
@@ -351,16 +407,40 @@ class ApexEnv(gymnasium.Env):
         info["task"] = int(arrays["task"])
         info["metrics"] = {k: float(v) for k, v in arrays["metrics"].items()}
         self._needs_reset = done
+        # The simulator has already restarted a finished episode: show where this one ended,
+        # its maps as they were before the final move (as in final_obs) and the UAV after it.
+        self._shown = (
+            before._replace(
+                position=state.info["position"], yaw=before.yaw + self._turns[int(array)]
+            )
+            if done
+            else state.pipeline_state
+        )
+        self._show()
         return obs, reward, bool(done and not truncated), bool(truncated), info
 
-    def render(self):
-        """No rendering (render_mode None only)."""
-        return None
+    def _show(self) -> None:
+        if self._window is not None:
+            assert self._shown is not None
+            self._window.show(self._painter.draw(jax.device_get(self._shown)))
+
+    def render(self) -> np.ndarray | None:
+        """rgb_array: the picture u8[256, W, 3] of the current (or just finished) episode (module
+        docstring); None for render_mode None or "human" (the window is drawn by reset and
+        step)."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self._shown is None:
+            raise gymnasium.error.ResetNeeded("call reset() before render()")
+        return self._painter.draw(jax.device_get(self._shown))
 
     def close(self):
-        """Drop the device state."""
+        """Drop the device state and close the window ("human")."""
         self.state = None
+        self._shown = None
         self._needs_reset = True
+        if self._window is not None:
+            self._window.close()
 
 
 def _build(

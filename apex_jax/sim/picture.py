@@ -2,16 +2,43 @@
 so they are fast and need no display).
 
 `class_colors` and `top_down` colour a scene from above by class (`experiments.viz` draws its
-figures with them).
+figures with them). `StatePainter` draws one environment's state as a uint8 RGB picture, the
+gymnasium adapters' `render_mode="rgb_array"`; four panels of `height` pixels, left to right:
+
+* the scene from above (north up), with the episode's map region (dashed black rectangle), the
+  goal instance (gold disc) and its success radius (gold ring), and the UAV (red triangle
+  pointing along its heading);
+* the attraction map, max over height (black 0 to pale yellow 1, magma-like);
+* the exploration map, max over height, scaled by its largest value (purple 0 to yellow,
+  viridis-like);
+* the obstacle map as the height of the highest occupied voxel of each column (white: none
+  known, light to dark grey: low to high); the three maps carry the UAV's marker too.
+
+`Window` shows pictures in a matplotlib window (`render_mode="human"`), where
+`display_available` says one can open.
 """
 
 from __future__ import annotations
 
+import os
+import sys
+
 import numpy as np
 
 from apex_jax.sim import scenes
+from apex_jax.sim.env import AerialObjectNav, NavState
 
-__all__ = ["class_colors", "top_down"]
+__all__ = [
+    "PANEL_HEIGHT",
+    "StatePainter",
+    "Window",
+    "class_colors",
+    "display_available",
+    "top_down",
+]
+
+PANEL_HEIGHT = 256
+"""Pixels of each panel of a `StatePainter` picture, top to bottom."""
 
 _PALETTE = {
     "air": (1, 1, 1),
@@ -39,6 +66,14 @@ _OBJECT_COLORS = (
     (199, 199, 199), (188, 189, 34), (219, 219, 141), (23, 190, 207), (158, 218, 229),
 )  # fmt: skip
 
+# Five stops of matplotlib's magma and viridis, linearly interpolated between.
+_MAGMA = np.array([(0, 0, 4), (81, 18, 124), (183, 55, 121), (252, 137, 97), (252, 253, 191)])
+_VIRIDIS = np.array([(68, 1, 84), (59, 82, 139), (33, 145, 140), (94, 201, 98), (253, 231, 37)])
+_GREYS = np.array([(210, 210, 210), (30, 30, 30)])
+
+_GAP = 4  # white pixels between panels
+_BLACK, _GOLD, _RED = (0, 0, 0), (255, 200, 0), (220, 20, 60)
+
 
 def class_colors() -> np.ndarray:
     """f32[len(CLASSES), 3] RGB in [0, 1] per class id; objects get distinct saturated colours."""
@@ -64,3 +99,214 @@ def top_down(labels: np.ndarray) -> np.ndarray:
     shade = 0.6 + 0.4 * height / max(labels.shape[2] - 1, 1)
     rgb = class_colors()[top] * shade[..., None]
     return np.transpose(rgb, (1, 0, 2))[::-1]
+
+
+def display_available() -> bool:
+    """Whether a window can open: on Linux, a display server is named (DISPLAY or
+    WAYLAND_DISPLAY); other systems are assumed to have a screen."""
+    if not sys.platform.startswith("linux"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _resize(image: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Nearest-neighbour resize of image [H, W, ...] to [height, width, ...]."""
+    rows = np.arange(height) * image.shape[0] // height
+    cols = np.arange(width) * image.shape[1] // width
+    return image[rows[:, None], cols[None, :]]
+
+
+def _ramp(values: np.ndarray, stops: np.ndarray) -> np.ndarray:
+    """u8[..., 3]: values in [0, 1] coloured by linear interpolation between RGB `stops`."""
+    at = np.linspace(0.0, 1.0, len(stops))
+    values = np.clip(values, 0.0, 1.0)
+    channels = [np.interp(values, at, stops[:, c]) for c in range(3)]
+    return np.stack(channels, axis=-1).round().astype(np.uint8)
+
+
+def _pixel_centres(canvas: np.ndarray, centre: np.ndarray, reach: float):
+    """Rows, columns (pixel-centre coordinates, broadcastable) and the slices of the canvas
+    window within `reach` pixels of centre (row, col); None where that window is empty."""
+    r0, c0 = (max(int(np.floor(v - reach)), 0) for v in centre)
+    r1 = min(int(np.ceil(centre[0] + reach)) + 1, canvas.shape[0])
+    c1 = min(int(np.ceil(centre[1] + reach)) + 1, canvas.shape[1])
+    if r0 >= r1 or c0 >= c1:
+        return None
+    rows = np.arange(r0, r1)[:, None] + 0.5
+    cols = np.arange(c0, c1)[None, :] + 0.5
+    return rows, cols, (slice(r0, r1), slice(c0, c1))
+
+
+def _disc(canvas, centre, radius: float, colour, inner: float = 0.0) -> None:
+    """Paint the pixels whose centres lie at distance [inner, radius] of centre (row, col)."""
+    window = _pixel_centres(canvas, centre, radius)
+    if window is None:
+        return
+    rows, cols, where = window
+    distance = np.hypot(rows - centre[0], cols - centre[1])
+    canvas[where][(distance <= radius) & (distance >= inner)] = colour
+
+
+def _triangle(canvas, centre, direction, size: float, colour) -> None:
+    """Paint an isosceles triangle of `size` pixels centred on centre (row, col), its tip along
+    the unit vector direction (d_row, d_col)."""
+    normal = np.array([-direction[1], direction[0]])
+    corners = [
+        centre + size * direction,
+        centre - 0.6 * size * direction + 0.6 * size * normal,
+        centre - 0.6 * size * direction - 0.6 * size * normal,
+    ]
+    window = _pixel_centres(canvas, centre, size)
+    if window is None:
+        return
+    rows, cols, where = window
+    # inside: on the same side of all three edges (the sign depends on the corners' winding)
+    sides = [
+        (b[0] - a[0]) * (cols - a[1]) - (b[1] - a[1]) * (rows - a[0])
+        for a, b in zip(corners, corners[1:] + corners[:1], strict=True)
+    ]
+    inside = np.all([side >= 0 for side in sides], axis=0) | np.all(
+        [side <= 0 for side in sides], axis=0
+    )
+    canvas[where][inside] = colour
+
+
+def _dashed_box(canvas, low, high, colour, dash: int = 6, width: int = 2) -> None:
+    """Dashed outline of the box from low (row, col) to high (row, col), clipped to the canvas."""
+    r0, c0 = np.floor(low).astype(int)
+    r1, c1 = np.ceil(high).astype(int)
+    rows, cols = np.arange(r0, r1), np.arange(c0, c1)
+    on_rows, on_cols = rows[(rows - r0) // dash % 2 == 0], cols[(cols - c0) // dash % 2 == 0]
+    height, full_width = canvas.shape[:2]
+    for offset in range(width):
+        for row in (r0 + offset, r1 - 1 - offset):
+            if 0 <= row < height:
+                canvas[row, on_cols[(on_cols >= 0) & (on_cols < full_width)]] = colour
+        for col in (c0 + offset, c1 - 1 - offset):
+            if 0 <= col < full_width:
+                canvas[on_rows[(on_rows >= 0) & (on_rows < height)], col] = colour
+
+
+class StatePainter:
+    """uint8 RGB pictures of the states of one `AerialObjectNav` (the panels of the module
+    docstring). env: the environment; height: pixels of each panel (PANEL_HEIGHT).
+
+    The scene panel's top-down view is built once per scene and kept.
+    """
+
+    def __init__(self, env: AerialObjectNav, height: int = PANEL_HEIGHT):
+        self.env = env
+        self.height = int(height)
+        tasks = env.arrays.tasks
+        self._scene_of_task = np.asarray(tasks.scene)
+        self._goal_of_task = np.asarray(tasks.goal)
+        self._scene_views: dict[int, np.ndarray] = {}
+
+    def _scene_view(self, scene: int) -> np.ndarray:
+        if scene not in self._scene_views:
+            labels = np.asarray(self.env.arrays.labels[scene])
+            rgb = (top_down(labels) * 255).round().astype(np.uint8)
+            width = round(self.height * labels.shape[0] / labels.shape[1])
+            self._scene_views[scene] = _resize(rgb, self.height, width)
+        return self._scene_views[scene]
+
+    def _marker(self, panel, xy, low, extent, yaw) -> None:
+        """The UAV's triangle on `panel`, which shows the box low + [0, extent] (m, x east, y
+        north); its centre at xy (m)."""
+        centre = self._to_pixel(panel, xy, low, extent)
+        direction = np.array([-np.sin(yaw), np.cos(yaw)])  # north is up: +y is -row
+        size = 0.04 * self.height
+        _triangle(panel, centre, direction, 1.5 * size, _BLACK)
+        _triangle(panel, centre, direction, size, _RED)
+
+    @staticmethod
+    def _to_pixel(panel, xy, low, extent) -> np.ndarray:
+        """(row, col) pixel coordinates on `panel` (showing low + [0, extent], m) of xy (m)."""
+        frac = (np.asarray(xy, np.float64)[:2] - low) / extent
+        return np.array([(1.0 - frac[1]) * panel.shape[0], frac[0] * panel.shape[1]])
+
+    def _map_panels(self, nav: NavState) -> list[np.ndarray]:
+        grid = self.env.config.grid
+        width = round(self.height * grid.shape[0] / grid.shape[1])
+        north_up = lambda rgb: _resize(rgb.swapaxes(0, 1)[::-1], self.height, width)  # noqa: E731
+        attr = np.asarray(nav.maps.attr, np.float32).max(axis=2)
+        expl = np.asarray(nav.maps.expl, np.float32).max(axis=2)
+        obst = np.asarray(nav.maps.obst) > 0
+        levels = np.arange(grid.shape[2]) / max(grid.shape[2] - 1, 1)
+        top = np.where(obst, levels, 0.0).max(axis=2)  # the highest occupied level, in [0, 1]
+        occupied = np.any(obst, axis=2, keepdims=True)
+        panels = [
+            north_up(_ramp(attr, _MAGMA)),
+            north_up(_ramp(expl / max(float(expl.max()), 1e-6), _VIRIDIS)),
+            north_up(np.where(occupied, _ramp(top, _GREYS), np.uint8(255))),
+        ]
+        xy = np.asarray(nav.position)[:2] - np.asarray(nav.origin)[:2]
+        for panel in panels:
+            self._marker(panel, xy, np.asarray(grid.origin[:2]), grid.extent[:2], nav.yaw)
+        return panels
+
+    def draw(self, nav: NavState) -> np.ndarray:
+        """u8[height, W, 3]: the picture of one environment's state `nav` (host or device
+        arrays, no batch axis)."""
+        task = int(nav.task)
+        scene = self._scene_view(int(self._scene_of_task[task])).copy()
+        spec_extent = np.asarray(self.env.scene_grid.extent[:2])
+        low = np.zeros(2)
+        grid = self.env.config.grid
+        region = np.asarray(nav.origin)[:2] + np.asarray(grid.origin[:2])  # its south-west corner
+        (r1, c0), (r0, c1) = (
+            self._to_pixel(scene, corner, low, spec_extent)
+            for corner in (region, region + grid.extent[:2])
+        )
+        _dashed_box(scene, (r0, c0), (r1, c1), _BLACK)
+        goal = self._to_pixel(scene, self._goal_of_task[task], low, spec_extent)
+        ring = self.env.config.success_radius * scene.shape[0] / spec_extent[1]
+        _disc(scene, goal, ring, _GOLD, inner=ring - 1.5)
+        dot = 0.02 * self.height
+        _disc(scene, goal, dot, _BLACK)
+        _disc(scene, goal, 0.7 * dot, _GOLD)
+        self._marker(scene, nav.position, low, spec_extent, nav.yaw)
+        gap = np.full((self.height, _GAP, 3), 255, np.uint8)
+        panels = [scene, *self._map_panels(nav)]
+        return np.concatenate([p for panel in panels for p in (gap, panel)][1:], axis=1)
+
+
+class Window:
+    """A matplotlib window that shows the latest picture (gymnasium's render_mode="human").
+
+    fps: pictures per second; `show` waits 1 / fps after drawing so that a loop of steps plays at
+    that rate. Matplotlib is imported on the first `show`.
+    """
+
+    def __init__(self, fps: float, title: str = "apex_jax"):
+        self.fps = float(fps)
+        self.title = title
+        self._figure = None
+        self._image = None
+
+    def show(self, picture: np.ndarray) -> None:
+        """Draw picture u8[H, W, 3] in the window (opened on the first call)."""
+        import matplotlib.pyplot as plt
+
+        if self._figure is None or not plt.fignum_exists(self._figure.number):
+            height, width = picture.shape[:2]
+            # no figure label: two windows of the same title must not share one figure
+            self._figure = plt.figure(figsize=(width / 100, height / 100), dpi=100)
+            if self._figure.canvas.manager is not None:
+                self._figure.canvas.manager.set_window_title(self.title)
+            axes = self._figure.add_axes((0.0, 0.0, 1.0, 1.0))
+            axes.set_axis_off()
+            self._image = axes.imshow(picture)
+            plt.show(block=False)
+        else:
+            assert self._image is not None
+            self._image.set_data(picture)
+        plt.pause(1.0 / self.fps)
+
+    def close(self) -> None:
+        """Close the window (if it was opened)."""
+        if self._figure is not None:
+            import matplotlib.pyplot as plt
+
+            plt.close(self._figure)
+            self._figure = self._image = None
