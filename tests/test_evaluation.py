@@ -172,6 +172,10 @@ def test_runner_needs_an_evaluation_env():
         evaluation.method_actor("apex", env)
 
 
+TINY_EVAL = ["--camera", "16", "--detector-camera", "0", "--backend", "jax", "--no-progress"]
+"""eval.py flags of the tiny-dataset runs: small frames, the JAX backend, no progress line."""
+
+
 @pytest.mark.slow
 def test_eval_cli_over_seeds_with_intervals(tiny_dir, tmp_path):
     data_dir = tiny_dir
@@ -204,15 +208,9 @@ def test_eval_cli_over_seeds_with_intervals(tiny_dir, tmp_path):
             str(out),
             "--max-steps",
             "3",
-            "--camera",
-            "16",
-            "--detector-camera",
-            "0",
-            "--backend",
-            "jax",
+            *TINY_EVAL,
             "--plots",
             "1",
-            "--no-progress",
         ]
     )
     rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
@@ -243,15 +241,9 @@ def test_eval_cli_over_seeds_with_intervals(tiny_dir, tmp_path):
             str(out),
             "--max-steps",
             "3",
-            "--camera",
-            "16",
-            "--detector-camera",
-            "0",
-            "--backend",
-            "jax",
+            *TINY_EVAL,
             "--plots",
             "0",
-            "--no-progress",
             "--resume",
         ]
     )
@@ -287,15 +279,9 @@ def test_eval_cli_builds_a_missing_dataset(tiny_dir, tmp_path, monkeypatch, caps
             str(tmp_path / "e"),
             "--max-steps",
             "2",
-            "--camera",
-            "16",
-            "--detector-camera",
-            "0",
-            "--backend",
-            "jax",
+            *TINY_EVAL,
             "--plots",
             "0",
-            "--no-progress",
         ]
     )
     assert built == ["jax"] and (missing / "meta.json").is_file()
