@@ -323,10 +323,11 @@ def run(args: argparse.Namespace) -> None:
             (out / name).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     config = eval_config(args)
+    env_cfg = env_config(args)
     data = load_split(
-        args.dataset, "eval", env_config(args), build=True, log=functools.partial(print, flush=True)
+        args.dataset, "eval", env_cfg, build=True, log=functools.partial(print, flush=True)
     )
-    env, dataset = env_of(data, env_config(args)), data.dataset
+    env, dataset = env_of(data, env_cfg), data.dataset
     stride = QUICK["task_stride"] if args.quick else 1
     tasks = np.arange(0, env.num_tasks, stride)[: args.tasks]
     seen = np.asarray(env.arrays.tasks.seen)[tasks]

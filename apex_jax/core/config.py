@@ -249,13 +249,13 @@ def json_tree(tree) -> dict:
 
 def parse_flags(parser: argparse.ArgumentParser, tree, paths: Sequence[str], argv=None):
     """(the tree, the namespace) of `argv` parsed by `parser` (flags from `add_flags`). An
-    invalid value ends the program like argparse's own errors: one line naming the flag,
-    status 2, no traceback."""
+    invalid value ends the program through `parser.error`, like argparse's own errors (one line
+    naming the flag, status 2, no traceback, with a `Parser`)."""
     args = parser.parse_args(argv)
     try:
         return from_flags(tree, args, paths), args
     except FlagError as error:
-        parser.exit(2, f"{parser.prog}: error: {error}\n")
+        parser.error(str(error))
 
 
 def diff(saved: Mapping, new: Mapping, prefix: str = "") -> list[tuple[str, Any, Any]]:

@@ -82,15 +82,13 @@ def parse_train_args(
     parser = train_parser(description) if description else train_parser()
     config, args = parse_flags(parser, TrainConfig(), TRAIN_FLAGS, argv)
     if args.compare_episodes < 0:
-        parser.exit(2, f"{parser.prog}: error: argument --compare-episodes: must be >= 0\n")
+        parser.error("argument --compare-episodes: must be >= 0")
     if args.resume and args.overwrite:
-        parser.exit(2, f"{parser.prog}: error: argument --overwrite: not allowed with --resume\n")
+        parser.error("argument --overwrite: not allowed with --resume")
     for name in ("out", "dataset"):
         path = getattr(args, name)
         if path.exists() and not path.is_dir():
-            parser.exit(
-                2, f"{parser.prog}: error: argument --{name}: {path} is a file, not a directory\n"
-            )
+            parser.error(f"argument --{name}: {path} is a file, not a directory")
     return config, args
 
 
