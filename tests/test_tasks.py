@@ -8,6 +8,7 @@ import inspect
 import json
 import math
 import shutil
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -447,3 +448,25 @@ def test_stats_cli_reports_the_difficulty(tmp_path, capsys):
         assert s["tasks_goal_in_any_start_heading"] == 0 and s["goal_pixels_in_start_frame"] == 0
         assert set(s["SR"]) == {"random", "hover", "oracle"}
         assert s["euclidean_m"]["min"] >= TASKS.distance[0] - 1e-3
+
+
+@pytest.mark.slow
+def test_the_committed_suite_is_what_the_builder_makes():
+    """data/apex ships with the repository (a benchmark's tasks are fixed, and building them
+    takes minutes); its scene 0 and that scene's tasks are rebuilt here from the seed."""
+    committed = load_dataset(Path(__file__).parents[1] / "data" / "apex")
+    assert committed.num_scenes == 12 and committed.seed == 0
+    assert committed.train_tasks.num_tasks == 36 and committed.eval_tasks.num_tasks == 120
+    fresh = tasks.make_dataset(0, 1, 4, 0, 10)
+    np.testing.assert_array_equal(fresh.labels[0], committed.labels[0])
+    np.testing.assert_array_equal(fresh.instances[0], committed.instances[0])
+    for split in ("train", "eval"):
+        mine = committed.tasks(split).scene == 0
+        rebuilt = fresh.tasks(split)
+        assert rebuilt.num_tasks == int(mine.sum())
+        for name, ours, theirs in zip(
+            rebuilt._fields, rebuilt, committed.tasks(split), strict=True
+        ):
+            np.testing.assert_array_equal(ours, theirs[mine], err_msg=f"{split} {name}")
+        texts = [t for t, m in zip(committed.descriptions(split), mine, strict=True) if m]
+        assert list(fresh.descriptions(split)) == texts

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -18,7 +19,7 @@ from apex_jax.agent.policy import load_policy
 from apex_jax.core.config import replace_path
 from apex_jax.core.geometry import Camera, GridSpec
 from apex_jax.experiments.cli import parse_train_args
-from apex_jax.experiments.scoring import compare_with_random, format_scores
+from apex_jax.experiments.scoring import compare_with_random, format_scores, score_episodes
 from apex_jax.experiments.training import TrainConfig, train
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import offline
@@ -236,3 +237,13 @@ def test_trained_policy_against_random_on_the_training_tasks(dataset_dir, straig
         rates = [s["success_rate"], s["collision_rate"], s["out_of_bounds_rate"]]
         assert all(0.0 <= rate <= 1.0 for rate in rates)
     assert format_scores(scores).count("\n") == 3
+    # The actors share one compiled rollout: each mode scores as it would alone.
+    tasks = jnp.tile(jnp.arange(env.num_tasks, dtype=jnp.int32), 2)
+    greedy = score_episodes(
+        env,
+        lambda k, obs, mode: jnp.argmax(policy(obs)[0], axis=-1),
+        tasks,
+        jax.random.PRNGKey(0),
+        env.config.max_steps,
+    )
+    assert greedy[0] == pytest.approx(scores["trained (greedy)"], rel=1e-5)

@@ -11,20 +11,26 @@ import jax.numpy as jnp
 from apex_jax.ppo import losses
 from apex_jax.sim.env import AerialObjectNav
 
-__all__ = ["compare_with_random", "format_scores", "score_episodes"]
+__all__ = ["ACTORS", "compare_with_random", "format_scores", "score_episodes"]
 
 
-def score_episodes(env, act, tasks, key, num_steps: int) -> dict:
-    """Fly one episode per entry of `tasks` (i32[B]) with act(key, obs) -> actions; mean return,
-    success, collision and out-of-bounds rates of those first episodes (later ones ignored)."""
+ACTORS = ("random", "trained (sampled)", "trained (greedy)")
+"""The actors `compare_with_random` scores, in its order (their index is the actor's mode)."""
 
-    def run(env, tasks, key):
+
+def score_episodes(env, act, tasks, key, num_steps: int, modes: int = 1) -> list[dict]:
+    """Fly one episode per entry of `tasks` (i32[B]) with act(key, obs, mode) -> actions, for
+    each mode in range(modes) on the same tasks and keys (one compile for all modes, since the
+    mode is data); per mode the mean return, success, collision and out-of-bounds rates of those
+    first episodes (later ones ignored)."""
+
+    def run(env, tasks, key, mode):
         key_reset, key_run = jax.random.split(key)
         state = jax.vmap(env.reset_to)(tasks, jax.random.split(key_reset, tasks.shape[0]))
 
         def body(carry, step_key):
             state, active, total, outcome = carry
-            state = jax.vmap(env.step)(state, act(step_key, state.obs))
+            state = jax.vmap(env.step)(state, act(step_key, state.obs, mode))
             total = total + jnp.where(active, state.reward, 0.0)
             ended = active & (state.done > 0)
             outcome = {
@@ -38,28 +44,34 @@ def score_episodes(env, act, tasks, key, num_steps: int) -> dict:
         (_, _, total, outcome), _ = jax.lax.scan(body, carry, jax.random.split(key_run, num_steps))
         return total, outcome
 
-    total, outcome = jax.jit(run)(env, tasks, key)
-    return {
-        "episode_return": float(jnp.mean(total)),
-        **{f"{name}_rate": float(jnp.mean(value)) for name, value in outcome.items()},
-        "episodes": int(tasks.shape[0]),
-    }
+    each_mode = jax.vmap(run, in_axes=(None, None, None, 0))
+    total, outcome = jax.jit(each_mode)(env, tasks, key, jnp.arange(modes))
+    return [
+        {
+            "episode_return": float(jnp.mean(total[m])),
+            **{f"{name}_rate": float(jnp.mean(value[m])) for name, value in outcome.items()},
+            "episodes": int(tasks.shape[0]),
+        }
+        for m in range(modes)
+    ]
 
 
 def compare_with_random(
     env: AerialObjectNav, policy: Callable, episodes: int, key: jax.Array
 ) -> dict[str, dict]:
-    """`score_episodes` of random actions and of `policy` (obs -> (logits, value)), sampled and
-    greedy, over `episodes` episodes of every task of `env`, each policy on the same tasks and
-    keys."""
+    """`score_episodes` of the `ACTORS`: random actions and `policy` (obs -> (logits, value)),
+    sampled and greedy, over `episodes` episodes of every task of `env`, each on the same tasks
+    and keys."""
     tasks = jnp.tile(jnp.arange(env.num_tasks, dtype=jnp.int32), episodes)
-    steps = env.config.max_steps
-    acts = {
-        "random": lambda k, obs: jax.random.randint(k, (tasks.shape[0],), 0, env.action_size),
-        "trained (sampled)": lambda k, obs: losses.sample(k, policy(obs)[0]),
-        "trained (greedy)": lambda k, obs: jnp.argmax(policy(obs)[0], axis=-1),
-    }
-    return {name: score_episodes(env, act, tasks, key, steps) for name, act in acts.items()}
+
+    def act(k, obs, mode):
+        logits = policy(obs)[0]
+        uniform = jax.random.randint(k, (tasks.shape[0],), 0, env.action_size)
+        choices = jnp.stack([uniform, losses.sample(k, logits), jnp.argmax(logits, axis=-1)])
+        return choices[mode]
+
+    scores = score_episodes(env, act, tasks, key, env.config.max_steps, len(ACTORS))
+    return dict(zip(ACTORS, scores, strict=True))
 
 
 def format_scores(scores: dict[str, dict]) -> str:
