@@ -28,9 +28,10 @@ import numpy as np
 
 from apex_jax.agent.policy import load_policy
 from apex_jax.core.config import Parser, add_flags
-from apex_jax.core.geometry import EVAL_CAMERA, Camera
+from apex_jax.core.geometry import EVAL_CAMERA
 from apex_jax.core.raycast import BACKENDS
 from apex_jax.experiments import evaluation, metrics
+from apex_jax.experiments.cli import eval_config, frame_side, positive_int
 from apex_jax.experiments.training import DEFAULT_DATASET
 from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.splits import env_of, load_split
@@ -38,26 +39,6 @@ from apex_jax.sim.splits import env_of, load_split
 QUICK = {"camera": 64, "detector_camera": 256, "task_stride": 10}
 """--quick: one task per scene (every 10th: 9 seen, 3 unseen), 64 x 64 mapping and 256 x 256
 grounding frames, one seed."""
-
-
-def _positive(name: str, minimum: int = 1):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"{name} must be >= {minimum}, got {value}")
-        return value
-
-    return parse
-
-
-def _side(text: str) -> int:
-    value = _positive("the frame side", 0)(text)
-    if 0 < value < 8:
-        raise argparse.ArgumentTypeError(f"the frame side must be 0 or >= 8 pixels, got {value}")
-    return value
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -78,7 +59,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     )
     parser.add_argument(
         "--seeds",
-        type=_positive("--seeds"),
+        type=positive_int("--seeds"),
         default=1,
         help="runs of the methods without a policy (at least one per checkpoint; default: 1)",
     )
@@ -95,20 +76,20 @@ def parse_args(argv=None) -> argparse.Namespace:
     add_flags(parser, EnvConfig(), ("backend",), choices={"backend": BACKENDS})
     parser.add_argument(
         "--camera",
-        type=_side,
+        type=frame_side,
         default=EVAL_CAMERA.width,
         help=f"side of the square mapping frame (APEX: 256; default: {EVAL_CAMERA.width})",
     )
     assert defaults.detector_camera is not None  # EvalConfig's default: APEX's detector frame
     parser.add_argument(
         "--detector-camera",
-        type=_side,
+        type=frame_side,
         default=defaults.detector_camera.width,
         help="side of the frame grounding reads (APEX: 512; 0: the mapping frame; default: "
         f"{defaults.detector_camera.width})",
     )
     parser.add_argument(
-        "--tasks", type=_positive("--tasks"), default=None, help="only the first N eval tasks"
+        "--tasks", type=positive_int("--tasks"), default=None, help="only the first N eval tasks"
     )
     parser.add_argument(
         "--quick",
@@ -117,14 +98,17 @@ def parse_args(argv=None) -> argparse.Namespace:
         "few minutes on a 2-core CPU",
     )
     parser.add_argument(
-        "--batch", type=_positive("--batch"), default=40, help="tasks flown at once (default: 40)"
+        "--batch",
+        type=positive_int("--batch"),
+        default=40,
+        help="tasks flown at once (default: 40)",
     )
     parser.add_argument("--greedy", action="store_true", help="argmax actions of the policy")
     parser.add_argument(
-        "--plots", type=_positive("--plots", 0), default=3, help="trajectory PNGs per method"
+        "--plots", type=positive_int("--plots", 0), default=3, help="trajectory PNGs per method"
     )
     parser.add_argument(
-        "--seed", type=_positive("--seed", 0), default=0, help="first evaluation seed"
+        "--seed", type=positive_int("--seed", 0), default=0, help="first evaluation seed"
     )
     parser.add_argument(
         "--resume", action="store_true", help="reuse the episodes of methods already in --out"
@@ -166,73 +150,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
-def eval_config(args: argparse.Namespace) -> evaluation.EvalConfig:
-    """The `EvalConfig` of the command line (cameras square, FOV and range of EVAL_CAMERA)."""
-
-    def camera(side):
-        return dataclasses.replace(EVAL_CAMERA, width=side, height=side)
-
-    detector: Camera | None = camera(args.detector_camera) if args.detector_camera else None
-    return evaluation.EvalConfig(
-        max_steps=args.max_steps, camera=camera(args.camera), detector_camera=detector
-    )
-
-
 def env_config(args: argparse.Namespace) -> EnvConfig:
     """The evaluation env of the command line (`evaluation.eval_env_config`)."""
     return evaluation.eval_env_config(eval_config(args), EnvConfig(backend=args.backend))
-
-
-def episode_rows(
-    method: str, seed: int, tasks, record: metrics.EpisodeRecord, rollout, seen
-) -> list:
-    """JSON-ready per-episode rows of one method and seed."""
-    values = metrics.episode_values(record)
-    return [
-        {
-            "method": method,
-            "seed": seed,
-            "task": int(task),
-            "seen": bool(seen[i]),
-            "success": bool(record.success[i]),
-            "detected": bool(record.detected[i]),
-            "oracle": bool(record.oracle[i]),
-            "ne_m": float(values["NE"][i]),
-            "spl": float(values["SPL"][i]) / 100.0,
-            "path_m": float(record.path_length[i]),
-            "geodesic_m": float(record.geodesic[i]),
-            "collided": bool(record.collided[i]),
-            "out_of_bounds": bool(rollout.out_of_bounds[i]),
-            "safe_distance_m": float(record.safe_distance[i]),
-            "steps": int(record.steps[i]),
-            "latency_s": float(record.latency_s[i]),
-            "final_point": record.final_point[i].tolist(),
-        }
-        for i, task in enumerate(tasks)
-    ]
-
-
-def record_from_rows(rows: list, env, tasks) -> metrics.EpisodeRecord:
-    """The `EpisodeRecord` of one method and seed back from its `episode_rows` (same tasks)."""
-    by_task = {row["task"]: row for row in rows}
-    rows = [by_task[int(task)] for task in tasks]
-
-    def column(name, dtype):
-        return np.array([row[name] for row in rows], dtype)
-
-    return metrics.EpisodeRecord(
-        success=column("success", bool),
-        detected=column("detected", bool),
-        final_point=column("final_point", np.float64),
-        targets=np.asarray(env.arrays.tasks.goal)[tasks][:, None],
-        oracle=column("oracle", bool),
-        path_length=column("path_m", np.float64),
-        geodesic=column("geodesic_m", np.float64),
-        collided=column("collided", bool),
-        safe_distance=column("safe_distance_m", np.float64),
-        steps=column("steps", np.int64),
-        latency_s=column("latency_s", np.float64),
-    )
 
 
 def plot_episodes(env, dataset, method, tasks, record, trajectories, out_dir, count):
@@ -363,7 +283,7 @@ def run(args: argparse.Namespace) -> None:
             seed = args.seed + run
             kept = [row for row in earlier if row["method"] == name and row["seed"] == seed]
             if {row["task"] for row in kept} >= set(tasks.tolist()):
-                records.append(record_from_rows(kept, env, tasks))
+                records.append(evaluation.record_from_rows(kept, env, tasks))
                 rows += [row for row in kept if row["task"] in set(tasks.tolist())]
                 continue
             if uses_policy:
@@ -388,7 +308,7 @@ def run(args: argparse.Namespace) -> None:
                 progress,
             )
             records.append(record)
-            rows += episode_rows(name, seed, tasks, record, rollout, seen)
+            rows += evaluation.episode_rows(name, seed, tasks, record, rollout, seen)
             if run == 0:
                 plot_episodes(env, dataset, name, tasks, record, trajectories, out, args.plots)
         if not args.no_progress:

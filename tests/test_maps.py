@@ -909,3 +909,49 @@ def test_crop_custom_spec():
     np.testing.assert_array_equal(
         got.obst, ref.crop(np.asarray(state.obst, float), position, yaw, BIG_GRID, 4, 2, 1.0)
     )
+
+
+# ------------------------------------------------------------------------------------------
+# The obstacle map alone (the action decision module's per-frame update)
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_update_obstacles_matches_reference_and_update(seed):
+    rng = np.random.default_rng(300 + seed)
+    state = random_state(rng)
+    depth, pose = random_depth(rng), random_pose(rng)
+    obst = maps.update_obstacles(state.obst, jnp.asarray(depth), pose, CAM, GRID)
+    expected = reference_update(state, depth, pose, CAM, GRID, PARAMS)
+    ok = ~expected["ambiguous"]
+    assert obst.dtype == jnp.bool_ and obst.shape == GRID.shape
+    np.testing.assert_array_equal(np.asarray(obst)[ok], expected["obst"][ok])
+    full, _ = update(state, jnp.asarray(depth), pose, CAM, GRID, PARAMS)
+    np.testing.assert_array_equal(obst, full.obst)
+
+
+@pytest.mark.parametrize("fill", BAD_VALUES)
+def test_update_obstacles_ignores_bad_depth_and_bad_poses(fill):
+    rng = np.random.default_rng(7)
+    state = random_state(rng)
+    bad = np.full((CAM.height, CAM.width), fill, np.float32)
+    pose = random_pose(rng)
+    np.testing.assert_array_equal(
+        maps.update_obstacles(state.obst, bad, pose, CAM, GRID), state.obst
+    )
+    nan_pose = make_pose([np.nan, 0.0, 0.0], 0.0)
+    depth = random_depth(rng)
+    same = maps.update_obstacles(state.obst, depth, nan_pose, CAM, GRID)
+    np.testing.assert_array_equal(same, state.obst)
+
+
+def test_update_obstacles_bad_shapes_raise():
+    obst = init(GRID).obst
+    depth = np.ones((CAM.height, CAM.width), np.float32)
+    pose = make_pose([0.0, 0.0, 0.0], 0.0)
+    with pytest.raises(ValueError, match="depth"):
+        maps.update_obstacles(obst, depth[1:], pose, CAM, GRID)
+    with pytest.raises(ValueError, match="obst"):
+        maps.update_obstacles(obst[1:], depth, pose, CAM, GRID)
+    with pytest.raises(ValueError, match="obst"):
+        maps.update_obstacles(obst.astype(jnp.float32), depth, pose, CAM, GRID)

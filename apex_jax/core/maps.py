@@ -37,6 +37,7 @@ __all__ = [
     "MapState",
     "update",
     "update_batch",
+    "update_obstacles",
     "UpdateInfo",
 ]
 
@@ -167,6 +168,28 @@ def _owned_observation(
     return jnp.where(usable, scores, 0.0)[owner], d_new
 
 
+def _depth_points(depth: jax.Array, pose: Pose, camera: Camera, grid: GridSpec):
+    """(hit, no_return, pose_ok, position, world rays, depth with 0 off hits, flat voxel of each
+    depth point): what every map reads of a frame; a non-finite pose hits nothing."""
+    hit, no_return = geometry.valid_depth(depth, camera)
+    pose_ok = geometry.pose_is_finite(pose)
+    hit &= pose_ok
+    no_return &= pose_ok
+    position = jnp.where(pose_ok, pose.position, 0.0)
+    rays = geometry.pixel_rays(camera) @ geometry.body_to_world_rotation(pose).T
+    safe_depth = jnp.where(hit, depth, 0.0)
+    point_voxel = _flat_voxels(position + safe_depth[..., None] * rays, hit, grid)
+    return hit, no_return, pose_ok, position, rays, safe_depth, point_voxel
+
+
+def _obstacles_core(obst: jax.Array, depth: jax.Array, pose: Pose, *, camera, grid) -> jax.Array:
+    point_voxel = _depth_points(depth, pose, camera, grid)[-1]
+    return obst | mark_voxels(point_voxel, grid.num_voxels).reshape(grid.shape)
+
+
+_obstacles_jit = jax.jit(_obstacles_core, static_argnames=("camera", "grid"))
+
+
 def _update_core(
     state: MapState,
     depth: jax.Array,
@@ -179,17 +202,10 @@ def _update_core(
     grid: GridSpec,
     params: MapParams,
 ) -> tuple[MapState, UpdateInfo]:
-    hit, no_return = geometry.valid_depth(depth, camera)
-    pose_ok = geometry.pose_is_finite(pose)
-    hit &= pose_ok
-    no_return &= pose_ok
-    position = jnp.where(pose_ok, pose.position, 0.0)
-    rays = geometry.pixel_rays(camera) @ geometry.body_to_world_rotation(pose).T
-    safe_depth = jnp.where(hit, depth, 0.0)
-
-    # Obstacle (eq. 4) and the voxel of every depth point.
-    point_voxel = _flat_voxels(position + safe_depth[..., None] * rays, hit, grid)
-    hit_voxels = mark_voxels(point_voxel, grid.num_voxels)
+    hit, no_return, pose_ok, position, rays, safe_depth, point_voxel = _depth_points(
+        depth, pose, camera, grid
+    )
+    hit_voxels = mark_voxels(point_voxel, grid.num_voxels)  # obstacle (eq. 4)
 
     # Exploration (eq. 1-3): segments to the depth point (or to max_depth for no return), clipped
     # to max_range metres; a pixel that casts no ray gets a NaN end, which the walk skips.
@@ -298,6 +314,24 @@ def update(
     """
     args = _validate(state, depth, pose, masks, scores, offline_attr, camera, grid, ())
     return _update_jit(*args, camera=camera, grid=grid, params=params)
+
+
+def update_obstacles(
+    obst: jax.Array, depth: jax.Array, pose: Pose, camera: Camera, grid: GridSpec
+) -> jax.Array:
+    """Eq. 4 alone: `obst` bool[X, Y, Z] with every voxel holding a valid depth point of the
+    frame marked, exactly `update`'s obstacle map. The action decision module runs it on
+    every frame while the slower mapping module updates the other two maps (paper sec. 3.6).
+    depth, pose, camera, grid: as `update` (bad pixels and non-finite poses mark nothing)."""
+    check_array("obst", as_array(obst), grid.shape, "b")
+    state = MapState(
+        attr=jnp.zeros(grid.shape, jnp.float32),
+        attr_depth=jnp.zeros(grid.shape, jnp.float32),
+        expl=jnp.zeros(grid.shape, jnp.float32),
+        obst=jnp.asarray(obst),
+    )
+    checked, frame, at, *_ = _validate(state, depth, pose, None, None, None, camera, grid, ())
+    return _obstacles_jit(checked.obst, frame, at, camera=camera, grid=grid)
 
 
 def update_batch(

@@ -18,6 +18,7 @@ from apex_jax.core.maps import UpdateInfo
 __all__ = [
     "attraction_reward",
     "exploration_reward",
+    "progress_reward",
     "RewardParams",
     "sparse_reward",
     "total_reward",
@@ -38,6 +39,11 @@ class RewardParams:
     saturation point earns 0 instead of a penalty that grows with every look (eq. 6 as printed
     is unbounded below: re-seen voxels can outweigh the -50 crash penalty and make crashing
     early pay). Off by default (the paper's equation); a named option for training.
+    progress_weight: reward per metre the UAV comes closer to the goal instance's centre in a
+    step (negative when it moves away): potential-based shaping with potential -distance (Ng,
+    Harada and Russell 1999, which leaves the optimal policies unchanged; Habitat's ObjectNav
+    reward has this form with geodesic distance). The paper has no such term: 0 by default; the
+    quick-start training budget turns it on (`experiments.training.TrainConfig`).
     """
 
     d_thresh: float = 30.0
@@ -49,6 +55,7 @@ class RewardParams:
     key_bonus: float = 0.0
     key_score: float = 0.9
     saturate_expl: bool = False
+    progress_weight: float = 0.0
 
 
 def _decay(info: UpdateInfo, params: RewardParams) -> jax.Array:
@@ -75,6 +82,11 @@ def exploration_reward(expl_before: jax.Array, info: UpdateInfo, params: RewardP
     if params.saturate_expl:
         expl_before = jnp.minimum(expl_before, params.epsilon)
     return jnp.sum((params.epsilon - expl_before) * _decay(info, params))
+
+
+def progress_reward(before: jax.Array, after: jax.Array, params: RewardParams) -> jax.Array:
+    """progress_weight * (before - after): metres gained on the goal (f32[] distances)."""
+    return params.progress_weight * (before - after)
 
 
 def sparse_reward(success: jax.Array, failure: jax.Array, params: RewardParams) -> jax.Array:

@@ -1,17 +1,29 @@
-"""The command line of a training run (`train.py`, and the benchmarks that train): flags made
-from the `TrainConfig` tree's fields (`core.config.add_flags`), so no default is copied here."""
+"""The command lines' shared parts: a training run's flags (`train.py`, and the benchmarks that
+train) made from the `TrainConfig` tree's fields (`core.config.add_flags`), so no default is
+copied here; and the argument types of the evaluation CLIs (`eval.py`, `agent.run`)."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import re
 from pathlib import Path
 
 from apex_jax.core.config import Parser, add_flags, flag_name, parse_flags
+from apex_jax.core.geometry import EVAL_CAMERA, Camera
 from apex_jax.core.raycast import BACKENDS
+from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.experiments.training import DEFAULT_DATASET, TrainConfig
 
-__all__ = ["TRAIN_FLAGS", "parse_train_args", "train_parser", "user_error"]
+__all__ = [
+    "TRAIN_FLAGS",
+    "eval_config",
+    "frame_side",
+    "parse_train_args",
+    "positive_int",
+    "train_parser",
+    "user_error",
+]
 
 TRAIN_FLAGS = (
     "ppo.num_envs",
@@ -20,6 +32,7 @@ TRAIN_FLAGS = (
     "stage1_steps",
     "env.reward_params.alpha",
     "env.reward_params.saturate_expl",
+    "env.reward_params.progress_weight",
     "ppo.num_epochs",
     "ppo.num_minibatches",
     "ppo.lr",
@@ -31,6 +44,42 @@ TRAIN_FLAGS = (
     "checkpoint_every",
 )
 """The `TrainConfig` fields the command line sets (dotted paths; the flag is the last name)."""
+
+
+def positive_int(name: str, minimum: int = 1):
+    """An argparse type: an int >= minimum, else an error naming `name`."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{name} must be >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def frame_side(text: str) -> int:
+    """An argparse type: a square frame's side in pixels, 0 (none) or >= 8."""
+    value = positive_int("the frame side", 0)(text)
+    if 0 < value < 8:
+        raise argparse.ArgumentTypeError(f"the frame side must be 0 or >= 8 pixels, got {value}")
+    return value
+
+
+def eval_config(args: argparse.Namespace) -> EvalConfig:
+    """The `EvalConfig` of an evaluation command line's --max-steps, --camera and
+    --detector-camera (square frames with EVAL_CAMERA's FOV and range; 0: no detector frame)."""
+
+    def camera(side):
+        return dataclasses.replace(EVAL_CAMERA, width=side, height=side)
+
+    detector: Camera | None = camera(args.detector_camera) if args.detector_camera else None
+    return EvalConfig(
+        max_steps=args.max_steps, camera=camera(args.camera), detector_camera=detector
+    )
 
 
 def train_parser(

@@ -1,5 +1,5 @@
 """APEX's two-stage curriculum (the authors' code): stage 1 trains exploration and safety
-only (no attraction reward, no success reward); stage 2 fine-tunes with the full reward
+only (no attraction, success or goal-progress reward); stage 2 fine-tunes with the full reward
 R = R_attr + alpha R_expl + R_sparse. Between stages the observation normaliser's statistics are
 carried over and the reward normaliser is reset, as the authors did.
 """
@@ -19,7 +19,7 @@ __all__ = ["begin_stage_two", "stage_env", "stage_reward"]
 def stage_reward(stage: int, full: RewardParams) -> RewardParams:
     """Reward constants of curriculum stage 1 (exploration + safety) or 2 (the full reward)."""
     if stage == 1:
-        return dataclasses.replace(full, attr_weight=0.0, success_reward=0.0)
+        return dataclasses.replace(full, attr_weight=0.0, success_reward=0.0, progress_weight=0.0)
     if stage == 2:
         return full
     raise ValueError(f"stage must be 1 or 2, got {stage}")

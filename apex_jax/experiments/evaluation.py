@@ -40,7 +40,7 @@ from jax.tree_util import Partial
 from apex_jax.agent.baselines import attraction_peak
 from apex_jax.agent.grounding import DEFAULT_DETECTOR, DetectorParams, detect
 from apex_jax.core.geometry import DETECTOR_CAMERA, EVAL_CAMERA, Camera, make_pose
-from apex_jax.experiments.metrics import EpisodeRecord, is_success
+from apex_jax.experiments.metrics import EpisodeRecord, episode_values, is_success
 from apex_jax.ppo import losses
 from apex_jax.sim.env import AerialObjectNav, EnvConfig, NavState
 
@@ -55,6 +55,7 @@ __all__ = [
     "Act",
     "baseline_actor",
     "decision_latency",
+    "episode_rows",
     "eval_env_config",
     "EvalConfig",
     "evaluate",
@@ -63,6 +64,7 @@ __all__ = [
     "oracle_actor",
     "policy_actor",
     "random_stop_actor",
+    "record_from_rows",
     "Rollout",
     "run_episodes",
     "to_record",
@@ -237,15 +239,6 @@ def _ground(
     return jnp.zeros(state.done.shape, bool), nav.position
 
 
-def _fly(env: AerialObjectNav, task, start, goal, samples: int):
-    """Straight flight start -> goal stopping before the first blocked sample: (end point, m)."""
-    clear = env.swept_clear(task, start, goal, samples)
-    blocked = jnp.argmin(clear)  # first blocked sample (0 if none: then all are clear)
-    stop = jnp.where(jnp.all(clear), samples - 1, jnp.maximum(blocked - 1, 0))
-    fraction = stop / (samples - 1)
-    return start + fraction * (goal - start), fraction * jnp.linalg.norm(goal - start)
-
-
 def _select(mask: jax.Array, new, old):
     """Per env (leading axis), `new` where mask else `old`, for any pytree."""
 
@@ -298,7 +291,7 @@ def run_episodes(
         accept = accept & active
         position = state.pipeline_state.position
         task = state.pipeline_state.task
-        end, flown = jax.vmap(lambda t, p, g: _fly(env, t, p, g, config.flight_samples))(
+        end, flown = jax.vmap(lambda t, p, g: env.fly_straight(t, p, g, config.flight_samples))(
             task, position, estimate
         )
         reached = jax.vmap(env.goal_distance)(end, task)
@@ -381,7 +374,7 @@ def decision_latency(act: Act, state: State, key: jax.Array, repeats: int = 20) 
 
 
 def to_record(env: AerialObjectNav, tasks, rollout: Rollout, latency_s: float) -> EpisodeRecord:
-    """The `metrics.EpisodeRecord` of a rollout of `tasks` (host NumPy). Success is the paper's:
+    """The `EpisodeRecord` of a rollout of `tasks` (host NumPy). Success is the paper's:
     an estimate declared within the env's success radius of the goal instance; OSR counts the
     closest approach to the goal and, for a correct estimate, the flight to it (success implies
     oracle success)."""
@@ -503,3 +496,54 @@ def evaluate(
     first = jax.vmap(env.reset_to)(jnp.asarray(tasks[:1]), jax.random.split(key, 1))
     latency = decision_latency(act, first, key)
     return to_record(env, tasks, rollout, latency), rollout, np.concatenate(paths)
+
+
+def episode_rows(method: str, seed: int, tasks, record: EpisodeRecord, rollout, seen) -> list:
+    """JSON-ready per-episode rows of one method and seed (eval.py's episodes.jsonl, also the
+    agent runtime's episode log): `seen` bool per task, `rollout` for out_of_bounds."""
+    values = episode_values(record)
+    return [
+        {
+            "method": method,
+            "seed": seed,
+            "task": int(task),
+            "seen": bool(seen[i]),
+            "success": bool(record.success[i]),
+            "detected": bool(record.detected[i]),
+            "oracle": bool(record.oracle[i]),
+            "ne_m": float(values["NE"][i]),
+            "spl": float(values["SPL"][i]) / 100.0,
+            "path_m": float(record.path_length[i]),
+            "geodesic_m": float(record.geodesic[i]),
+            "collided": bool(record.collided[i]),
+            "out_of_bounds": bool(rollout.out_of_bounds[i]),
+            "safe_distance_m": float(record.safe_distance[i]),
+            "steps": int(record.steps[i]),
+            "latency_s": float(record.latency_s[i]),
+            "final_point": record.final_point[i].tolist(),
+        }
+        for i, task in enumerate(tasks)
+    ]
+
+
+def record_from_rows(rows: list, env, tasks) -> EpisodeRecord:
+    """The `EpisodeRecord` of one method and seed back from its `episode_rows` (same tasks)."""
+    by_task = {row["task"]: row for row in rows}
+    rows = [by_task[int(task)] for task in tasks]
+
+    def column(name, dtype):
+        return np.array([row[name] for row in rows], dtype)
+
+    return EpisodeRecord(
+        success=column("success", bool),
+        detected=column("detected", bool),
+        final_point=column("final_point", np.float64),
+        targets=np.asarray(env.arrays.tasks.goal)[tasks][:, None],
+        oracle=column("oracle", bool),
+        path_length=column("path_m", np.float64),
+        geodesic=column("geodesic_m", np.float64),
+        collided=column("collided", bool),
+        safe_distance=column("safe_distance_m", np.float64),
+        steps=column("steps", np.int64),
+        latency_s=column("latency_s", np.float64),
+    )

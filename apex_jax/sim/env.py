@@ -49,6 +49,7 @@ __all__ = [
     "EnvConfig",
     "NavState",
     "SceneArrays",
+    "policy_observation",
 ]
 
 SELF_STATE_SIZE = 6
@@ -157,6 +158,33 @@ class SceneArrays(NamedTuple):
     colours: jax.Array  # u8[S, C, 256] colour tables (Dataset.colour_tables)
     tasks: TaskBatch  # stacked task arrays
     offline_attr: jax.Array  # f32[T, *grid.shape]: per task (zeros if none were built)
+
+
+def policy_observation(
+    map_state: maps.MapState,
+    position: jax.Array,
+    origin: jax.Array,
+    yaw: jax.Array,
+    steps: jax.Array,
+    config: EnvConfig,
+) -> dict:
+    """The policy's input (paper sec. 3.4): the egocentric crops of the three maps rotated to
+    the heading (`maps.crop` with config.crop_spec) and the self state f32[6] = (position -
+    origin) / half the map extent, cos yaw, sin yaw, steps / config.step_scale.
+
+    map_state: the maps in the episode's map frame; position, origin f32[3] scene frame (m);
+    yaw f32[] radians; steps i32[] decisions so far. Returns {"attr", "expl", "obst", "state"}.
+    The env and the agent runtime (`agent.runtime`) both build observations here."""
+    map_pose = make_pose(position - origin, yaw)
+    crops = maps.crop(map_state, map_pose, config.grid, config.crop_spec)
+    half = 0.5 * jnp.asarray(config.grid.extent)
+    self_state = jnp.concatenate(
+        [
+            (position - origin) / half,
+            jnp.stack([jnp.cos(yaw), jnp.sin(yaw), steps / config.step_scale]),
+        ]
+    ).astype(jnp.float32)
+    return {"attr": crops.attr, "expl": crops.expl, "obst": crops.obst, "state": self_state}
 
 
 @jax.tree_util.register_pytree_node_class
@@ -347,7 +375,10 @@ class AerialObjectNav(Env):
         r_expl = rewards.exploration_reward(moved_nav.maps.expl, observed, params)
         dense = rewards.total_reward(r_attr, r_expl, 0.0, params)
         dense = jnp.where(refresh & ~done, dense, 0.0)
-        reward = dense + rewards.sparse_reward(success, failure, params)
+        progress = rewards.progress_reward(
+            self.goal_distance(nav.position, nav.task), distance, params
+        )
+        reward = dense + progress + rewards.sparse_reward(success, failure, params)
         flag = lambda x: x.astype(jnp.float32)  # noqa: E731
         info = {
             "truncation": flag(truncated),
@@ -412,10 +443,26 @@ class AerialObjectNav(Env):
             self.config.drone_radius,
         )
 
+    def fly_straight(self, task, start, goal, samples: int) -> tuple[jax.Array, jax.Array]:
+        """(end f32[3], metres flown) of a straight flight start -> goal (scene frame) in task
+        `task`'s scene that stops at the last clear one of `samples` evenly spaced samples
+        before the first blocked one: the flight to a grounded target (the target lies on an
+        object's surface, so the flight usually ends just short of it)."""
+        clear = self.swept_clear(task, start, goal, samples)
+        blocked = jnp.argmin(clear)  # first blocked sample (0 if none: then all are clear)
+        stop = jnp.where(jnp.all(clear), samples - 1, jnp.maximum(blocked - 1, 0))
+        fraction = stop / (samples - 1)
+        return start + fraction * (goal - start), fraction * jnp.linalg.norm(goal - start)
+
     def goal_distance(self, position, task) -> jax.Array:
         """f32[]: metres from `position` (scene frame) to the centre of task `task`'s goal
         instance (distractors of its category do not count)."""
         return jnp.linalg.norm(self.arrays.tasks.goal[task] - position)
+
+    def render_frame(self, nav: NavState, camera: Camera):
+        """(depth f32[H, W], labels u8[H, W], instances u8[H, W]) of `camera` at nav's pose: the
+        frames the env maps and grounds from (`agent.world.SimWorld` observes through it)."""
+        return self._render(nav, camera, True)
 
     def _render(self, nav: NavState, camera: Camera, instances: bool):
         """(depth, labels[, instances]) of the UAV's level camera `camera` at its pose."""
@@ -473,17 +520,9 @@ class AerialObjectNav(Env):
         return nav._replace(maps=merged), observed, frame
 
     def _obs(self, nav: NavState) -> dict:
-        cfg = self.config
-        map_pose = make_pose(nav.position - nav.origin, nav.yaw)
-        crops = maps.crop(nav.maps, map_pose, cfg.grid, cfg.crop_spec)
-        half = 0.5 * jnp.asarray(cfg.grid.extent)
-        self_state = jnp.concatenate(
-            [
-                (nav.position - nav.origin) / half,
-                jnp.stack([jnp.cos(nav.yaw), jnp.sin(nav.yaw), nav.steps / cfg.step_scale]),
-            ]
-        ).astype(jnp.float32)
-        return {"attr": crops.attr, "expl": crops.expl, "obst": crops.obst, "state": self_state}
+        return policy_observation(
+            nav.maps, nav.position, nav.origin, nav.yaw, nav.steps, self.config
+        )
 
     def _metrics(self, nav, observed) -> dict:
         # Per-step measurements only: the episode outcomes (success, collision, out of bounds,

@@ -1,0 +1,195 @@
+"""Fly one task of the suite with the APEX agent runtime and the oracle perception backend.
+
+    python -m apex_jax.agent.run --checkpoint runs/default --task 3            # asynchronous
+    python -m apex_jax.agent.run --checkpoint runs/default --task 3 --sync     # stop-and-think
+
+The world is the simulator (`agent.world.SimWorld`: the evaluation env's moves, collisions and
+frames), the models are `agent.perception.OraclePerception` with the given latencies, and the
+agent is `agent.runtime.Runtime` (three workers, or all in sequence with --sync). --clock
+scales every modelled second, flights and model calls alike (1: real time; 0.1: ten times
+faster). Prints the outcome, the step latency (time between consecutive actions, the paper's
+Table 3) and each module's rate; with --out, appends the episode to OUT/episodes.jsonl in
+eval.py's format and writes OUT/timings.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from apex_jax.agent.perception import Goal, Latency, OraclePerception
+from apex_jax.agent.policy import load_policy
+from apex_jax.agent.runtime import Runtime, RuntimeConfig
+from apex_jax.agent.world import FlightModel, SimWorld
+from apex_jax.core.config import Parser
+from apex_jax.experiments import evaluation
+from apex_jax.experiments.cli import eval_config, frame_side, positive_int
+from apex_jax.experiments.training import DEFAULT_DATASET
+from apex_jax.sim.env import EnvConfig
+from apex_jax.sim.splits import env_of, load_split
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (np.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"seconds must be a finite number >= 0, got {text!r}")
+    return value
+
+
+def parse_args(argv=None):
+    latency = Latency()
+    parser = Parser(
+        prog="python -m apex_jax.agent.run", description=(__doc__ or "").splitlines()[0]
+    )
+    parser.add_argument("--checkpoint", type=Path, required=True, help="a train.py run folder")
+    parser.add_argument(
+        "--task", type=positive_int("--task", 0), required=True, help="task index in the split"
+    )
+    parser.add_argument("--split", choices=("eval", "train"), default="eval", help="default: eval")
+    parser.add_argument(
+        "--dataset", type=Path, default=DEFAULT_DATASET, help=f"default: {DEFAULT_DATASET}"
+    )
+    parser.add_argument("--sync", action="store_true", help="stop-and-think instead of async")
+    parser.add_argument("--max-steps", type=positive_int("--max-steps"), default=200)
+    parser.add_argument(
+        "--camera", type=frame_side, default=64, help="mapping frame side (APEX: 256; default 64)"
+    )
+    parser.add_argument(
+        "--detector-camera",
+        type=frame_side,
+        default=256,
+        help="grounding frame side (APEX: 512; 0: the mapping frame; default 256)",
+    )
+    for role in ("describe", "segment", "detect"):
+        default = getattr(latency, f"{role}_s")
+        parser.add_argument(
+            f"--{role}-s",
+            type=_seconds,
+            default=default,
+            help=f"modelled seconds of one {role} call (default {default})",
+        )
+    parser.add_argument(
+        "--clock", type=_seconds, default=1.0, help="wall seconds per modelled second (default 1)"
+    )
+    parser.add_argument("--greedy", action="store_true", help="argmax actions of the policy")
+    parser.add_argument(
+        "--seed", type=positive_int("--seed", 0), default=0, help="perception noise and actions"
+    )
+    parser.add_argument("--out", type=Path, default=None, help="append the episode log here")
+    args = parser.parse_args(argv)
+    policy = args.checkpoint if args.checkpoint.suffix == ".npz" else args.checkpoint / "policy.npz"
+    if not policy.is_file():
+        parser.error(f"argument --checkpoint: {policy} does not exist (train.py --out RUN_DIR)")
+    return args
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    config = eval_config(args)
+    env_config = evaluation.eval_env_config(config, EnvConfig())
+    data = load_split(args.dataset, args.split, env_config, build=True)
+    env = env_of(data, env_config)
+    if args.task >= env.num_tasks:
+        raise SystemExit(
+            f"agent.run: error: argument --task: the {args.split} split has {env.num_tasks} "
+            f"tasks (0 to {env.num_tasks - 1}), got {args.task}"
+        )
+    tasks = env.arrays.tasks
+    goal = Goal(
+        data.dataset.descriptions(args.split)[args.task],
+        int(tasks.target[args.task]),
+        int(tasks.colour[args.task]),
+    )
+    scene = int(tasks.scene[args.task])
+    latency = Latency(
+        *(args.clock * getattr(args, f"{r}_s") for r in ("describe", "segment", "detect"))
+    )
+    perception = OraclePerception(
+        np.asarray(env.arrays.colours[scene]),
+        env_config.num_masks,
+        env_config.perception,
+        config.detector,
+        latency,
+        seed=args.seed,
+    )
+    policy, _ = load_policy(args.checkpoint)
+    world = SimWorld(
+        env,
+        args.task,
+        jax.random.PRNGKey(args.seed),
+        FlightModel(clock=args.clock),
+        config.flight_samples,
+    )
+    mode = "sync" if args.sync else "async"
+    runtime = Runtime(
+        world,
+        perception,
+        policy,
+        goal,
+        env_config,
+        RuntimeConfig(mode=mode, max_steps=args.max_steps, greedy=args.greedy, seed=args.seed),
+        log=print,
+    )
+    print(f"task {args.task} ({args.split}): {goal.text!r}, {mode}, clock {args.clock}", flush=True)
+    episode = runtime.run()
+    point = episode.point if episode.point is not None else episode.position
+    rollout = evaluation.Rollout(
+        *(
+            jnp.asarray([value])
+            for value in (
+                episode.detected,
+                point,
+                episode.position,
+                world.closest,
+                episode.path,
+                episode.safe,
+                episode.collided,
+                episode.out_of_bounds,
+                episode.steps,
+                world.episode_return,
+            )
+        )
+    )
+    latency_s = episode.step_latency_s() / args.clock if args.clock else float("nan")
+    record = evaluation.to_record(env, jnp.asarray([args.task]), rollout, latency_s)
+    seen = np.asarray(tasks.seen)[[args.task]]
+    row = evaluation.episode_rows(f"runtime-{mode}", args.seed, [args.task], record, rollout, seen)[
+        0
+    ]
+    rates = episode.rates_hz()
+    print(
+        f"success {row['success']}  detected {row['detected']}  collided {row['collided']}  "
+        f"steps {row['steps']}  NE {row['ne_m']:.1f} m  path {row['path_m']:.1f} m"
+    )
+    print(
+        f"step latency {latency_s:.2f} s (modelled; {episode.step_latency_s():.3f} s wall)  "
+        + "  ".join(f"{name} {rate * args.clock:.2f} Hz" for name, rate in rates.items())
+        + f"  errors {len(episode.errors)}"
+    )
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        with (args.out / "episodes.jsonl").open("a") as handle:
+            handle.write(json.dumps(row) + "\n")
+        timings = {
+            "task": args.task,
+            "mode": mode,
+            "clock": args.clock,
+            "wall_s": episode.wall_s,
+            "action_times_s": episode.action_times,
+            "timings_s": episode.timings,
+            "errors": episode.errors,
+        }
+        (args.out / "timings.json").write_text(json.dumps(timings) + "\n")
+    return row
+
+
+if __name__ == "__main__":
+    main()

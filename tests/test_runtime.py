@@ -1,0 +1,331 @@
+"""The agent runtime (`apex_jax.agent.runtime`): the shared map versions, the oracle perception
+against the simulator's, the sync runtime against `eval.py`'s runner, and the async workers
+under slow, failing and hanging backends."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from apex_jax.agent.exchange import Latest
+from apex_jax.agent.grounding import DetectorParams, detect
+from apex_jax.agent.perception import (
+    Frame,
+    Goal,
+    Latency,
+    OraclePerception,
+    Perception,
+    PerceptionError,
+    box_point,
+)
+from apex_jax.agent.policy import init_policy, load_policy, save_policy
+from apex_jax.agent.runtime import Runtime, RuntimeConfig
+from apex_jax.agent.world import FlightModel, SimWorld, World
+from apex_jax.core.geometry import Camera, make_pose
+from apex_jax.experiments import evaluation
+from apex_jax.experiments.training import policy_config
+from apex_jax.ppo import normalize
+from apex_jax.sim import relevance
+from apex_jax.sim.env import AerialObjectNav, EnvConfig
+from apex_jax.sim.relevance import PerceptionParams
+from apex_jax.sim.tasks import load_dataset
+
+CAMERA = Camera(width=32, height=32, fov_deg=90.0, max_depth=100.0)
+DETECTOR = Camera(width=48, height=48, fov_deg=90.0, max_depth=100.0)
+STEPS = 8
+EVAL = evaluation.EvalConfig(
+    max_steps=STEPS, camera=CAMERA, detector_camera=DETECTOR, detector=DetectorParams.exact()
+)
+
+
+@pytest.fixture(scope="module")
+def env(tiny_dir):
+    config = evaluation.eval_env_config(EVAL, EnvConfig(perception=PerceptionParams.exact()))
+    return AerialObjectNav(load_dataset(tiny_dir), "eval", config)
+
+
+def untrained_policy(env, folder, seed: int):
+    config = policy_config(env)
+    path = folder / f"policy{seed}.npz"
+    obs = env.reset(jax.random.PRNGKey(0)).obs
+    save_policy(
+        path, init_policy(jax.random.PRNGKey(seed), config), normalize.stats_init(obs), config, True
+    )
+    return load_policy(path)[0]
+
+
+@pytest.fixture(scope="module")
+def policy(env, tmp_path_factory):
+    return untrained_policy(env, tmp_path_factory.mktemp("policy"), 4)
+
+
+def goal_of(env, task: int) -> Goal:
+    tasks = env.arrays.tasks
+    return Goal(f"task {task}", int(tasks.target[task]), int(tasks.colour[task]))
+
+
+def oracle(env, task: int, **kwargs) -> OraclePerception:
+    scene = int(env.arrays.tasks.scene[task])
+    options = {"perception": env.config.perception, "detector": EVAL.detector, **kwargs}
+    return OraclePerception(np.asarray(env.arrays.colours[scene]), env.config.num_masks, **options)
+
+
+# ------------------------------------------------------------------------------------------
+# The shared maps
+# ------------------------------------------------------------------------------------------
+
+
+def test_readers_never_see_a_torn_version():
+    store = Latest({"values": np.zeros(4096, np.float32), "checksum": 0.0})
+    done = threading.Event()
+    torn, reads = [], [0]
+
+    def write():
+        for v in range(1, 3000):
+            values = np.full(4096, v, np.float32)
+            store.publish({"values": values, "checksum": float(values.sum())}, stamp=v)
+        done.set()
+
+    def read():
+        while not done.is_set():
+            version = store.latest()
+            value = version.value
+            if float(value["values"].sum()) != value["checksum"] or (
+                version.number and version.stamp != version.number
+            ):
+                torn.append(version.number)
+            reads[0] += 1
+
+    readers = [threading.Thread(target=read) for _ in range(3)]
+    for thread in readers:
+        thread.start()
+    write()
+    for thread in readers:
+        thread.join()
+    assert not torn and reads[0] > 0
+    assert store.latest().number == 2999
+
+
+def test_published_versions_are_frozen_and_have_one_writer():
+    store = Latest(np.zeros(3))
+    published = np.ones(3)
+    store.publish(published)
+    with pytest.raises(ValueError):
+        published[0] = 5.0  # the version a reader may hold cannot change under it
+    errors = []
+    other = threading.Thread(target=lambda: errors.append(_publish_error(store)))
+    other.start()
+    other.join()
+    assert errors == ["RuntimeError"]
+
+
+def _publish_error(store: Latest) -> str:
+    try:
+        store.publish(np.zeros(3))
+    except RuntimeError as error:
+        return type(error).__name__
+    return "none"
+
+
+# ------------------------------------------------------------------------------------------
+# The oracle backend is the simulator's perception
+# ------------------------------------------------------------------------------------------
+
+
+def test_oracle_masks_scores_and_boxes_equal_the_simulators(env):
+    world = SimWorld(env, 0, jax.random.PRNGKey(0))
+    mapping, grounding = world.observe()
+    goal = goal_of(env, 0)
+    for seed in (None, 5):
+        backend = oracle(env, 0, latency=Latency.zero(), seed=seed, perception=PerceptionParams())
+        captions = backend.describe(mapping, goal)
+        masks = backend.segment(mapping, captions)
+        key = identity = None
+        if seed is not None:
+            root = jax.random.PRNGKey(seed)
+            key, identity = jax.random.fold_in(jax.random.fold_in(root, 1), mapping.index), root
+        want_masks, want_scores = relevance.perceive(
+            mapping.labels,
+            mapping.instances,
+            mapping.depth,
+            backend.colour_table,
+            goal.class_id,
+            goal.colour_id,
+            key,
+            env.config.num_masks,
+            PerceptionParams(),
+            identity_key=identity,
+        )
+        np.testing.assert_array_equal(masks, np.asarray(want_masks))
+        np.testing.assert_array_equal([c.score for c in captions], np.asarray(want_scores))
+        assert all(c.text for c, m in zip(captions, masks, strict=True) if m.any())
+    boxes = oracle(env, 0, latency=Latency.zero()).detect(grounding, goal)
+    found = detect(
+        grounding.labels,
+        grounding.instances,
+        grounding.depth,
+        np.asarray(env.arrays.colours[int(env.arrays.tasks.scene[0])]),
+        goal.class_id,
+        goal.colour_id,
+        make_pose(grounding.position, grounding.yaw),
+        DETECTOR,
+        None,
+        EVAL.detector,
+    )
+    assert len(boxes) == int(found.found)
+    if boxes:
+        np.testing.assert_allclose(boxes[0].point, np.asarray(found.point))
+    assert isinstance(oracle(env, 0), Perception) and isinstance(world, World)
+
+
+def test_box_point_lands_on_the_object_in_the_box(env):
+    """RP of a plain box (no point from the backend) is within a voxel or two of the mean of
+    the object's own back-projected pixels, which is what the oracle's GD reports."""
+    for task in range(env.num_tasks):
+        world = SimWorld(env, task, jax.random.PRNGKey(0))
+        _, frame = world.observe()
+        boxes = oracle(env, task, latency=Latency.zero()).detect(frame, goal_of(env, task))
+        for box in boxes:
+            point = box_point(frame, box.bounds)
+            assert point is not None
+            assert np.linalg.norm(point - np.asarray(box.point)) < 3.0
+    blank = frame._replace(depth=np.full_like(frame.depth, np.nan))
+    assert box_point(blank, (0, 0, 5, 5)) is None
+
+
+# ------------------------------------------------------------------------------------------
+# The runtime is the evaluation's agent
+# ------------------------------------------------------------------------------------------
+
+
+# Untrained policies of these seeds fly the tiny suite's two tasks into every outcome between
+# them: one grounds its goal after one move, one hovers the whole budget, two crash.
+@pytest.mark.parametrize("seed", [1, 3])
+def test_sync_runtime_flies_the_tasks_as_eval_does(env, seed, tmp_path):
+    policy = untrained_policy(env, tmp_path, seed)
+    tasks = list(range(env.num_tasks))
+    act = evaluation.policy_actor(policy, greedy=True)
+    record, rollout, _ = evaluation.evaluate(env, act, tasks, jax.random.PRNGKey(1), EVAL)
+    for task in tasks:
+        world = SimWorld(env, task, jax.random.PRNGKey(2), FlightModel(clock=0.0))
+        runtime = Runtime(
+            world,
+            oracle(env, task, latency=Latency.zero()),
+            policy,
+            goal_of(env, task),
+            env.config,
+            RuntimeConfig(mode="sync", max_steps=STEPS),
+        )
+        episode = runtime.run()
+        assert episode.detected == bool(rollout.detected[task])
+        assert episode.steps == int(rollout.steps[task])
+        assert episode.collided == bool(rollout.collided[task])
+        assert episode.out_of_bounds == bool(rollout.out_of_bounds[task])
+        np.testing.assert_allclose(episode.position, rollout.position[task], atol=1e-4)
+        assert episode.path == pytest.approx(float(rollout.path[task]), abs=1e-3)
+        assert episode.safe == pytest.approx(float(rollout.safe[task]), abs=1e-3)
+        if episode.detected:
+            np.testing.assert_allclose(episode.point, rollout.point[task], atol=1e-4)
+
+
+# ------------------------------------------------------------------------------------------
+# Asynchrony under slow, failing and hanging backends
+# ------------------------------------------------------------------------------------------
+
+
+class Hanging(OraclePerception):
+    """describe blocks until close() (a model that never answers)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.release = threading.Event()
+
+    def describe(self, frame, goal):
+        self.release.wait()
+        raise PerceptionError("closed while waiting")
+
+    def close(self):
+        self.release.set()
+
+
+class Failing(OraclePerception):
+    def describe(self, frame, goal):
+        raise PerceptionError("server said 500")
+
+
+def no_detection(frame, goal):
+    return []
+
+
+def async_runtime(env, policy, backend, clock=0.01, steps=STEPS, task=0):
+    world = SimWorld(env, task, jax.random.PRNGKey(2), FlightModel(clock=clock))
+    config = RuntimeConfig(mode="async", max_steps=steps, retry_s=0.05, stop_timeout_s=1.0)
+    backend.detect = no_detection  # fly the whole budget: the test times the actions
+    return world, Runtime(world, backend, policy, goal_of(env, task), env.config, config)
+
+
+def flight_seconds(world: SimWorld, episode, clock: float) -> float:
+    """What the configured flight model makes the mean time between actions (all moves here
+    are forward (10 m) or turns; read them back from the path flown)."""
+    forward = episode.path / 10.0
+    turns = episode.steps - forward
+    return clock * (forward * 10.0 / 3.0 + turns * 2.0) / max(episode.steps, 1)
+
+
+def test_actions_keep_their_rate_while_describe_takes_two_seconds(env, policy):
+    clock = 0.02
+    backend = oracle(env, 0, latency=Latency(describe_s=2.0, segment_s=0.0, detect_s=0.0))
+    world, runtime = async_runtime(env, policy, backend, clock)
+    warm = Runtime(
+        SimWorld(env, 0, jax.random.PRNGKey(2), FlightModel(clock=0.0)),
+        oracle(env, 0, latency=Latency.zero()),
+        policy,
+        goal_of(env, 0),
+        env.config,
+        RuntimeConfig(mode="sync", max_steps=2),
+    )
+    warm.run()
+    episode = runtime.run()
+    if episode.steps < 3:
+        pytest.skip("the random policy crashed within two moves")
+    expected = flight_seconds(world, episode, clock)
+    measured = np.mean(np.diff(episode.action_times[1:]))  # the first includes compiling
+    assert measured == pytest.approx(expected, abs=0.04), (measured, expected)
+    assert len(episode.timings["mapping"]) <= 1 and not episode.errors
+
+
+def test_a_failing_describe_is_logged_and_the_uav_keeps_flying(env, policy):
+    world, runtime = async_runtime(env, policy, Failing(np.asarray(env.arrays.colours[0])))
+    episode = runtime.run()
+    assert episode.steps >= 1 and episode.errors
+    assert {worker for worker, _, _ in episode.errors} == {"mapping"}
+    assert "server said 500" in episode.errors[0][2]
+    assert not episode.timings["mapping"]
+
+
+def test_a_hanging_describe_does_not_stop_actions_and_stop_is_bounded(env, policy):
+    backend = Hanging(np.asarray(env.arrays.colours[0]))
+    world, runtime = async_runtime(env, policy, backend, clock=0.005)
+    started = time.perf_counter()
+    episode = runtime.run()
+    assert episode.steps >= 1 and not episode.timings["mapping"]
+    assert time.perf_counter() - started < 30.0
+    assert not [t for t in threading.enumerate() if t.name.startswith("apex-")]
+
+
+def test_runtime_config_is_checked():
+    with pytest.raises(ValueError, match="mode"):
+        RuntimeConfig(mode="fast")
+    with pytest.raises(ValueError, match="max_steps"):
+        RuntimeConfig(max_steps=0)
+    with pytest.raises(ValueError, match="clock"):
+        FlightModel(clock=-1.0)
+    with pytest.raises(ValueError, match="describe_s"):
+        Latency(describe_s=float("nan"))
+    frame = Frame(np.zeros((2, 2, 3), np.uint8), np.ones((2, 2)), np.zeros(3), 0.0, CAMERA)
+    with pytest.raises(PerceptionError, match="labels"):
+        OraclePerception(np.zeros((1, 1), np.uint8)).perceive(frame, Goal("x"))
