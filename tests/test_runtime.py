@@ -4,6 +4,7 @@ under slow, failing and hanging backends."""
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 
@@ -268,14 +269,6 @@ def async_runtime(env, policy, backend, clock=0.01, steps=STEPS, task=0):
     return world, Runtime(world, backend, policy, goal_of(env, task), env.config, config)
 
 
-def flight_seconds(world: SimWorld, episode, clock: float) -> float:
-    """What the configured flight model makes the mean time between actions (all moves here
-    are forward (10 m) or turns; read them back from the path flown)."""
-    forward = episode.path / 10.0
-    turns = episode.steps - forward
-    return clock * (forward * 10.0 / 3.0 + turns * 2.0) / max(episode.steps, 1)
-
-
 def test_actions_keep_their_rate_while_describe_takes_two_seconds(env, policy):
     clock = 0.02
     backend = oracle(env, 0, latency=Latency(describe_s=2.0, segment_s=0.0, detect_s=0.0))
@@ -292,9 +285,11 @@ def test_actions_keep_their_rate_while_describe_takes_two_seconds(env, policy):
     episode = runtime.run()
     if episode.steps < 3:
         pytest.skip("the random policy crashed within two moves")
-    expected = flight_seconds(world, episode, clock)
-    measured = np.mean(np.diff(episode.action_times[1:]))  # the first includes compiling
-    assert measured == pytest.approx(expected, abs=0.04), (measured, expected)
+    # Each gap between actions is the previous move's flight plus the decision's own compute
+    # (a few ms): the two-second describe calls never hold an action back.
+    gaps = np.diff(episode.action_times)
+    flights = clock * np.asarray(episode.flight_s[:-1])
+    assert np.all(gaps >= flights) and np.mean(gaps - flights) < 0.03, (gaps, flights)
     assert len(episode.timings["mapping"]) <= 1 and not episode.errors
 
 
@@ -329,3 +324,44 @@ def test_runtime_config_is_checked():
     frame = Frame(np.zeros((2, 2, 3), np.uint8), np.ones((2, 2)), np.zeros(3), 0.0, CAMERA)
     with pytest.raises(PerceptionError, match="labels"):
         OraclePerception(np.zeros((1, 1), np.uint8)).perceive(frame, Goal("x"))
+
+
+# ------------------------------------------------------------------------------------------
+# The command line and the benchmark
+# ------------------------------------------------------------------------------------------
+
+SMALL = ["--camera", "32", "--detector-camera", "48", "--clock", "0", "--max-steps", "3"]
+
+
+def test_run_cli_flies_a_task_and_logs_it_as_eval_does(tiny_dir, env, tmp_path, capsys):
+    from apex_jax.agent.run import __main__ as run_cli
+
+    untrained_policy(env, tmp_path, 1)
+    (tmp_path / "policy1.npz").rename(tmp_path / "policy.npz")
+    argv = ["--checkpoint", str(tmp_path), "--dataset", str(tiny_dir), *SMALL]
+    row = run_cli.main([*argv, "--task", "1", "--out", str(tmp_path / "log"), "--sync"])
+    keys = set(json.loads((tmp_path / "log" / "episodes.jsonl").read_text()))
+    assert keys == set(row) and row["method"] == "runtime-sync" and row["task"] == 1
+    assert {"success", "ne_m", "spl", "safe_distance_m", "latency_s", "final_point"} <= keys
+    assert "step latency" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="--task: the eval split has 2 tasks"):
+        run_cli.main([*argv, "--task", "7"])
+    with pytest.raises(SystemExit):
+        run_cli.main([*argv[:2], "--task", "0", "--clock", "-1"])
+    assert "--clock: seconds must be" in capsys.readouterr().err
+
+
+def test_async_benchmark_writes_both_modes(tiny_dir, env, tmp_path):
+    from benchmarks import async_bench
+
+    untrained_policy(env, tmp_path, 1)
+    (tmp_path / "policy1.npz").rename(tmp_path / "policy.npz")
+    out = tmp_path / "async.json"
+    small = [a if a != "0" else "0.001" for a in SMALL]  # the latency is wall / clock
+    async_bench.main(
+        ["--checkpoint", str(tmp_path), "--dataset", str(tiny_dir), "--tasks", "1", *small]
+        + ["--results", str(out)]
+    )
+    result = json.loads(out.read_text())
+    assert set(result["summary"]) == {"async", "sync"}
+    assert [row["method"] for row in result["rows"]] == ["runtime-async", "runtime-sync"]

@@ -83,8 +83,9 @@ class Episode(NamedTuple):
     position f32[3]: where the UAV ended. path: metres flown (the flight to the target
     included); safe: metres before the first collision. collided, out_of_bounds: how a failed
     move ended it. steps: decisions taken. action_times: wall seconds (from the start) of each
-    decision's action. timings: per worker, the seconds of each of its cycles. errors: (worker,
-    wall seconds, message) of each failed model call. wall_s: the episode's wall time."""
+    decision's action; flight_s: the world's modelled seconds of each move. timings: per
+    worker, the seconds of each of its cycles. errors: (worker, wall seconds, message) of each
+    failed model call. wall_s: the episode's wall time."""
 
     detected: bool
     point: np.ndarray | None
@@ -95,16 +96,17 @@ class Episode(NamedTuple):
     out_of_bounds: bool
     steps: int
     action_times: list[float]
+    flight_s: list[float]
     timings: dict[str, list[float]]
     errors: list[tuple[str, float, str]]
     wall_s: float
 
     def step_latency_s(self) -> float:
-        """Mean wall seconds between consecutive actions (the paper's Table 3 step latency);
-        NaN with fewer than two actions."""
-        if len(self.action_times) < 2:
-            return float("nan")
-        return float(np.mean(np.diff(self.action_times)))
+        """Mean wall seconds between consecutive actions, the first counted from the start of
+        the episode (the paper's Table 3 step latency); 0 for an episode without actions."""
+        if not self.action_times:
+            return 0.0
+        return float(np.mean(np.diff([0.0, *self.action_times])))
 
     def rates_hz(self) -> dict[str, float]:
         """Cycles per wall second of each worker."""
@@ -307,12 +309,14 @@ class Runtime:
             "out_of_bounds": False,
             "steps": 0,
             "action_times": [],
+            "flight_s": [],
         }
 
     def _move(self, flight: dict, action: int) -> bool:
         """Act; True when the move ended the episode (collision or leaving the map)."""
         flight["action_times"].append(time.perf_counter() - self._start)
         outcome = self.world.act(action)
+        flight["flight_s"].append(outcome.seconds)
         flight["steps"] += 1
         flight["position"] = np.asarray(outcome.position, np.float32)
         if outcome.collided:

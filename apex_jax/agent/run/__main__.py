@@ -18,17 +18,15 @@ import argparse
 import json
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from apex_jax.agent.perception import Goal, Latency, OraclePerception
+from apex_jax.agent.perception import Latency
 from apex_jax.agent.policy import load_policy
-from apex_jax.agent.runtime import Runtime, RuntimeConfig
-from apex_jax.agent.world import FlightModel, SimWorld
+from apex_jax.agent.runtime import RuntimeConfig
 from apex_jax.core.config import Parser
 from apex_jax.experiments import evaluation
 from apex_jax.experiments.cli import eval_config, frame_side, positive_int
+from apex_jax.experiments.runtime_eval import fly_task
 from apex_jax.experiments.training import DEFAULT_DATASET
 from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.splits import env_of, load_split
@@ -102,75 +100,21 @@ def main(argv=None) -> dict:
             f"agent.run: error: argument --task: the {args.split} split has {env.num_tasks} "
             f"tasks (0 to {env.num_tasks - 1}), got {args.task}"
         )
-    tasks = env.arrays.tasks
-    goal = Goal(
-        data.dataset.descriptions(args.split)[args.task],
-        int(tasks.target[args.task]),
-        int(tasks.colour[args.task]),
-    )
-    scene = int(tasks.scene[args.task])
-    latency = Latency(
-        *(args.clock * getattr(args, f"{r}_s") for r in ("describe", "segment", "detect"))
-    )
-    perception = OraclePerception(
-        np.asarray(env.arrays.colours[scene]),
-        env_config.num_masks,
-        env_config.perception,
-        config.detector,
-        latency,
-        seed=args.seed,
-    )
     policy, _ = load_policy(args.checkpoint)
-    world = SimWorld(
-        env,
-        args.task,
-        jax.random.PRNGKey(args.seed),
-        FlightModel(clock=args.clock),
-        config.flight_samples,
-    )
     mode = "sync" if args.sync else "async"
-    runtime = Runtime(
-        world,
-        perception,
-        policy,
-        goal,
-        env_config,
-        RuntimeConfig(mode=mode, max_steps=args.max_steps, greedy=args.greedy, seed=args.seed),
-        log=print,
+    runtime = RuntimeConfig(mode=mode, max_steps=args.max_steps, greedy=args.greedy, seed=args.seed)
+    latency = Latency(args.describe_s, args.segment_s, args.detect_s)
+    print(f"task {args.task} ({args.split}), {mode}, clock {args.clock}", flush=True)
+    row, episode = fly_task(
+        env, data, args.task, policy, config, runtime, latency, args.clock, print
     )
-    print(f"task {args.task} ({args.split}): {goal.text!r}, {mode}, clock {args.clock}", flush=True)
-    episode = runtime.run()
-    point = episode.point if episode.point is not None else episode.position
-    rollout = evaluation.Rollout(
-        *(
-            jnp.asarray([value])
-            for value in (
-                episode.detected,
-                point,
-                episode.position,
-                world.closest,
-                episode.path,
-                episode.safe,
-                episode.collided,
-                episode.out_of_bounds,
-                episode.steps,
-                world.episode_return,
-            )
-        )
-    )
-    latency_s = episode.step_latency_s() / args.clock if args.clock else float("nan")
-    record = evaluation.to_record(env, jnp.asarray([args.task]), rollout, latency_s)
-    seen = np.asarray(tasks.seen)[[args.task]]
-    row = evaluation.episode_rows(f"runtime-{mode}", args.seed, [args.task], record, rollout, seen)[
-        0
-    ]
-    rates = episode.rates_hz()
     print(
         f"success {row['success']}  detected {row['detected']}  collided {row['collided']}  "
         f"steps {row['steps']}  NE {row['ne_m']:.1f} m  path {row['path_m']:.1f} m"
     )
+    rates = episode.rates_hz()
     print(
-        f"step latency {latency_s:.2f} s (modelled; {episode.step_latency_s():.3f} s wall)  "
+        f"step latency {row['latency_s']:.2f} s (modelled; {episode.step_latency_s():.3f} s wall)  "
         + "  ".join(f"{name} {rate * args.clock:.2f} Hz" for name, rate in rates.items())
         + f"  errors {len(episode.errors)}"
     )
