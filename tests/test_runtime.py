@@ -15,6 +15,8 @@ import pytest
 from apex_jax.agent.exchange import Latest
 from apex_jax.agent.grounding import DetectorParams, detect
 from apex_jax.agent.perception import (
+    Caption,
+    Combined,
     Frame,
     Goal,
     Latency,
@@ -181,6 +183,22 @@ def test_oracle_masks_scores_and_boxes_equal_the_simulators(env):
     if boxes:
         np.testing.assert_allclose(boxes[0].point, np.asarray(found.point))
     assert isinstance(oracle(env, 0), Perception) and isinstance(world, World)
+
+
+def test_oracle_segments_another_models_captions_by_their_text(env):
+    """A served VLM's captions carry no ref: the oracle segments "<colour> <class>" texts to
+    the exact pixels of those objects, so Combined(VLM describe, oracle segment) maps."""
+    for task in range(env.num_tasks):
+        mapping, _ = SimWorld(env, task, jax.random.PRNGKey(0)).observe()
+        backend = oracle(env, task, latency=Latency.zero())
+        captions = [c for c in backend.describe(mapping, goal_of(env, task)) if c.text]
+        exact = backend.segment(mapping, captions)
+        combined = Combined(describe=backend, segment=backend, detect=backend)
+        by_text = combined.segment(mapping, [c._replace(ref=None) for c in captions])
+        for i, caption in enumerate(captions):
+            np.testing.assert_array_equal(by_text[i], exact[i], err_msg=caption.text)
+    assert any(len(c.text.split()) > 1 for c in captions), "coloured objects were in view"
+    assert not combined.segment(mapping, [Caption("a unicorn", 0.5)])[0].any()
 
 
 def test_box_point_lands_on_the_object_in_the_box(env):

@@ -20,6 +20,7 @@ bounds (row_min, col_min, row_max, col_max) like `grounding.Detection.box`.
 from __future__ import annotations
 
 import dataclasses
+import re
 import threading
 from collections.abc import Callable, Sequence
 from typing import NamedTuple, Protocol, runtime_checkable
@@ -36,6 +37,7 @@ from apex_jax.sim.scenes import CLASSES, COLOURS
 __all__ = [
     "Box",
     "Caption",
+    "Combined",
     "Frame",
     "Goal",
     "Latency",
@@ -111,6 +113,40 @@ class Perception(Protocol):
     def segment(self, frame: Frame, captions: Sequence[Caption]) -> np.ndarray: ...
 
     def detect(self, frame: Frame, goal: Goal) -> list[Box]: ...
+
+
+def _mentions(text: str, name: str) -> bool:
+    return re.search(rf"\b{re.escape(name)}\b", text) is not None
+
+
+class Combined:
+    """A `Perception` whose roles come from different backends: e.g. a served VLM's describe
+    and detect (`agent.openai_perception.OpenAIPerception`) with a segmenter's segment.
+    `close` and `prepare` reach every backend that has them."""
+
+    def __init__(self, describe: Perception, segment: Perception, detect: Perception):
+        self.roles = {"describe": describe, "segment": segment, "detect": detect}
+
+    def describe(self, frame: Frame, goal: Goal) -> list[Caption]:
+        return self.roles["describe"].describe(frame, goal)
+
+    def segment(self, frame: Frame, captions: Sequence[Caption]) -> np.ndarray:
+        return self.roles["segment"].segment(frame, captions)
+
+    def detect(self, frame: Frame, goal: Goal) -> list[Box]:
+        return self.roles["detect"].detect(frame, goal)
+
+    def _each(self, method: str, *args) -> None:
+        for backend in {id(b): b for b in self.roles.values()}.values():
+            call = getattr(backend, method, None)
+            if callable(call):
+                call(*args)
+
+    def prepare(self, mapping: Frame, grounding: Frame, goal: Goal) -> None:
+        self._each("prepare", mapping, grounding, goal)
+
+    def close(self) -> None:
+        self._each("close")
 
 
 def box_point(frame: Frame, bounds: tuple[int, int, int, int]) -> np.ndarray | None:
@@ -254,13 +290,28 @@ class OraclePerception:
         return captions
 
     def segment(self, frame: Frame, captions: Sequence[Caption]) -> np.ndarray:
-        """bool[len(captions), H, W]: the masks describe made for this frame (by `ref`)."""
+        """bool[len(captions), H, W]: for a caption of this backend's describe (`ref` set), the
+        mask it made for this frame; for another model's caption (ref None, e.g. a served
+        VLM's "red tent"), the exact pixels of every object whose class name the text contains
+        and whose colour it names (any colour when it names none): SEG as an oracle."""
         self._sleep(self.latency.segment_s)
-        if self._masks is None or self._masks[0] != frame.index:
-            raise PerceptionError("OraclePerception.segment needs describe on the same frame")
-        masks = self._masks[1]
-        empty = np.zeros(masks.shape[1:], bool)
-        return np.stack([masks[c.ref] if c.ref is not None else empty for c in captions])
+        labels, instances = self._truth(frame)
+        cached = self._masks[1] if self._masks and self._masks[0] == frame.index else None
+        masks = np.zeros((len(captions), *labels.shape), bool)
+        colours = self.colour_table[labels, instances]
+        for i, caption in enumerate(captions):
+            if caption.ref is not None:
+                if cached is None:
+                    raise PerceptionError("OraclePerception.segment: describe another frame?")
+                masks[i] = cached[caption.ref]
+                continue
+            text = caption.text.lower()
+            named = [c for c, name in enumerate(COLOURS) if c and _mentions(text, name)]
+            for cls, name in enumerate(CLASSES):
+                if cls and _mentions(text, name):
+                    here = labels == cls
+                    masks[i] |= here & np.isin(colours, named) if named else here
+        return masks
 
     def detect(self, frame: Frame, goal: Goal) -> list[Box]:
         """The accepted box of `agent.grounding.detect` (none or one), its RP point included."""
