@@ -57,6 +57,21 @@ def test_attraction_reward_hand_values():
     assert float(attraction_reward(attr, info, params)) == pytest.approx(14.0 / 3.0, rel=1e-6)
 
 
+def test_attraction_once_pays_each_voxels_gain_once():
+    before = jnp.array([0.5, 0.0, 0.9, 0.0]).reshape(4, 1, 1)
+    after = jnp.array([0.5, 1.0, 0.9, 0.7]).reshape(4, 1, 1)
+    info = _info(VISIBLE, DISTANCE)
+    params = RewardParams(attr_once=True)
+    # only voxel 1 gained (1.0) and is visible and near: 1.0 * (1 - 20/30)
+    r = attraction_reward(after, info, params, attr_before=before)
+    assert float(r) == pytest.approx(1.0 / 3.0, rel=1e-6)
+    assert float(attraction_reward(after, info, params, attr_before=after)) == 0.0
+    lower = attraction_reward(before, info, params, attr_before=after)  # a drop pays nothing
+    assert float(lower) == 0.0
+    with pytest.raises(ValueError, match="attr_before"):
+        attraction_reward(after, info, params)
+
+
 def test_key_bonus_threshold_is_inclusive():
     attr = jnp.array([0.75, 0.7499]).reshape(2, 1, 1)
     info = _info([[[True]], [[True]]], [[[15.0]], [[15.0]]])

@@ -39,6 +39,10 @@ class RewardParams:
     saturation point earns 0 instead of a penalty that grows with every look (eq. 6 as printed
     is unbounded below: re-seen voxels can outweigh the -50 crash penalty and make crashing
     early pay). Off by default (the paper's equation); a named option for training.
+    attr_once: count in eq. 5 only the attraction a voxel gains in this update (its new score
+    minus the old, at least 0), so that each voxel pays once instead of at every look: eq. 5 as
+    printed pays for staring at an attractive object, step after step, more than reaching it
+    (+50, which ends the episode) does. Off by default (the paper's equation).
     progress_weight: reward per metre the UAV comes closer to the goal instance's centre in a
     step (negative when it moves away): potential-based shaping with potential -distance (Ng,
     Harada and Russell 1999, which leaves the optimal policies unchanged; Habitat's ObjectNav
@@ -55,6 +59,7 @@ class RewardParams:
     key_bonus: float = 0.0
     key_score: float = 0.9
     saturate_expl: bool = False
+    attr_once: bool = False
     progress_weight: float = 0.0
 
 
@@ -64,11 +69,21 @@ def _decay(info: UpdateInfo, params: RewardParams) -> jax.Array:
     return jnp.where(near, 1.0 - info.distance / params.d_thresh, 0.0)
 
 
-def attraction_reward(attr: jax.Array, info: UpdateInfo, params: RewardParams) -> jax.Array:
+def attraction_reward(
+    attr: jax.Array, info: UpdateInfo, params: RewardParams, attr_before: jax.Array | None = None
+) -> jax.Array:
     """Eq. 5: attr_weight * sum_v M_attr(v) (1 - d_v / d_thresh) over near visible voxels.
 
-    attr: f32[X, Y, Z], the attraction map after the update. Returns f32[].
+    attr: f32[X, Y, Z], the attraction map after the update; attr_before: the map before it
+    (needed with params.attr_once, where M_attr(v) is replaced by the voxel's gain). Returns
+    f32[].
     """
+    if params.attr_once:
+        if attr_before is None:
+            raise ValueError("attraction_reward with attr_once needs attr_before")
+        gain = jnp.maximum(attr - attr_before, 0.0)
+        bonus = jnp.where((attr >= params.key_score) & (gain > 0), params.key_bonus, 0.0)
+        return params.attr_weight * jnp.sum((gain + bonus) * _decay(info, params))
     bonus = jnp.where(attr >= params.key_score, params.key_bonus, 0.0)
     return params.attr_weight * jnp.sum((attr + bonus) * _decay(info, params))
 

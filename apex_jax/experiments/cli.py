@@ -32,6 +32,7 @@ TRAIN_FLAGS = (
     "stage1_steps",
     "env.reward_params.alpha",
     "env.reward_params.saturate_expl",
+    "env.reward_params.attr_once",
     "env.reward_params.progress_weight",
     "ppo.num_epochs",
     "ppo.num_minibatches",

@@ -371,7 +371,9 @@ class AerialObjectNav(Env):
         next_nav, observed, frame = self._observe(next_nav, refresh)
 
         params = cfg.reward_params
-        r_attr = rewards.attraction_reward(next_nav.maps.attr, observed, params)
+        r_attr = rewards.attraction_reward(
+            next_nav.maps.attr, observed, params, attr_before=moved_nav.maps.attr
+        )
         r_expl = rewards.exploration_reward(moved_nav.maps.expl, observed, params)
         dense = rewards.total_reward(r_attr, r_expl, 0.0, params)
         dense = jnp.where(refresh & ~done, dense, 0.0)
