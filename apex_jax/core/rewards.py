@@ -38,16 +38,18 @@ class RewardParams:
     saturate_expl: use (epsilon - min(M_expl, epsilon)) in eq. 6, so a voxel explored past the
     saturation point earns 0 instead of a penalty that grows with every look (eq. 6 as printed
     is unbounded below: re-seen voxels can outweigh the -50 crash penalty and make crashing
-    early pay). Off by default (the paper's equation); a named option for training.
+    early pay). False here (the paper's equation); the default training budget turns it on
+    (`experiments.training.QUICK_REWARD`).
     attr_once: count in eq. 5 only the attraction a voxel gains in this update (its new score
     minus the old, at least 0), so that each voxel pays once instead of at every look: eq. 5 as
     printed pays for staring at an attractive object, step after step, more than reaching it
-    (+50, which ends the episode) does. Off by default (the paper's equation).
+    (+50, which ends the episode) does. False here (the paper's equation); on in the default
+    training budget.
     progress_weight: reward per metre the UAV comes closer to the goal instance's centre in a
     step (negative when it moves away): potential-based shaping with potential -distance (Ng,
     Harada and Russell 1999, which leaves the optimal policies unchanged; Habitat's ObjectNav
-    reward has this form with geodesic distance). The paper has no such term: 0 by default; the
-    quick-start training budget turns it on (`experiments.training.TrainConfig`).
+    reward has this form with geodesic distance). The paper has no such term: 0 here; the
+    default training budget sets 1.
     """
 
     d_thresh: float = 30.0

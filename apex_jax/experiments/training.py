@@ -33,6 +33,7 @@ import numpy as np
 
 from apex_jax.agent.policy import PolicyConfig, apply_policy, init_policy, save_policy
 from apex_jax.core.config import diff, from_dict
+from apex_jax.core.rewards import RewardParams
 from apex_jax.experiments import curriculum
 from apex_jax.experiments.logs import MetricsLog, ProgressBar
 from apex_jax.ppo import checkpoint
@@ -42,6 +43,7 @@ from apex_jax.sim.splits import open_env
 
 __all__ = [
     "DEFAULT_DATASET",
+    "QUICK_REWARD",
     "RUN_FILES",
     "compile_stage",
     "policy_config",
@@ -51,6 +53,14 @@ __all__ = [
 ]
 
 DEFAULT_DATASET = Path("data/apex")
+
+QUICK_REWARD = RewardParams(saturate_expl=True, attr_once=True, progress_weight=1.0)
+"""The training reward of the default (CPU) budget: the paper's eq. 5-7 with bounded dense
+terms (eq. 6 saturated, eq. 5 paid once per voxel) and 1 per metre gained on the goal. As
+printed, eq. 6 grows more negative with every look and eq. 5 pays every look at an attractive
+object, so a short run learns to crash early (an early -50 beats a long negative stream);
+bounded, it learns to fly without crashing. The paper's reward:
+`--no-saturate-expl --no-attr-once --progress-weight 0`."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,7 +78,8 @@ class TrainConfig:
     minibatches of 64, SB3's batch size: 320 gradient steps per 2048 env steps; its num_updates
     is set to this run's total_updates). env: the training simulator
     (`sim.env.EnvConfig`, APEX's training setting); its reward_params are stage 2's full reward
-    (alpha 0.2, the paper's best), stage 1 zeroes attraction and success (`curriculum`).
+    (alpha 0.2, the paper's best; `QUICK_REWARD`'s bounded terms and goal progress for this
+    budget), stage 1 zeroes attraction, success and progress (`curriculum`).
     """
 
     total_steps: int = 16_384
@@ -77,7 +88,7 @@ class TrainConfig:
     checkpoint_every: int = 10
     map_strides: tuple[int, ...] = PolicyConfig().map_strides
     ppo: PPOConfig = PPOConfig(num_envs=64, num_steps=32, num_minibatches=32)
-    env: EnvConfig = EnvConfig()
+    env: EnvConfig = EnvConfig(reward_params=QUICK_REWARD)
 
     def __post_init__(self):
         if not isinstance(self.total_steps, int) or self.total_steps < 1:
