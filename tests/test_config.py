@@ -19,7 +19,7 @@ from apex_jax.core.geometry import DETECTOR_CAMERA, EVAL_CAMERA, TRAIN_CAMERA, C
 from apex_jax.core.rewards import RewardParams
 from apex_jax.experiments import evaluation, metrics
 from apex_jax.experiments.cli import parse_train_args
-from apex_jax.experiments.training import TrainConfig
+from apex_jax.experiments.training import QUICK_REWARD, TrainConfig
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import motion, offline, render
 from apex_jax.sim.env import EnvConfig
@@ -181,3 +181,10 @@ def test_no_literal_copies_of_the_shared_values():
                 defaults += [k.value for k in node.keywords if k.arg == "default"]
             for value in defaults:
                 assert not isinstance(value, ast.Constant), f"{path}:{value.lineno}"
+
+
+def test_the_default_budget_trains_with_bounded_terms_and_paper_reward_restores_eq_5_to_7():
+    assert parse_train_args([])[0].env.reward_params == QUICK_REWARD
+    assert parse_train_args(["--paper-reward"])[0].env.reward_params == RewardParams()
+    alpha = parse_train_args(["--paper-reward", "--alpha", "0.5"])[0].env.reward_params
+    assert alpha == RewardParams(alpha=0.5)

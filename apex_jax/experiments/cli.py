@@ -9,9 +9,10 @@ import dataclasses
 import re
 from pathlib import Path
 
-from apex_jax.core.config import Parser, add_flags, flag_name, parse_flags
+from apex_jax.core.config import Parser, add_flags, flag_name, parse_flags, replace_path
 from apex_jax.core.geometry import EVAL_CAMERA, Camera
 from apex_jax.core.raycast import BACKENDS
+from apex_jax.core.rewards import RewardParams
 from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.experiments.training import DEFAULT_DATASET, TrainConfig
 
@@ -87,7 +88,7 @@ def train_parser(
     description: str = "Train APEX's action policy with PPO",
 ) -> argparse.ArgumentParser:
     """The parser of `train.py`: TRAIN_FLAGS, then --out, --dataset, --resume, --overwrite,
-    --no-progress."""
+    --compare-episodes, --paper-reward, --no-progress."""
     parser = Parser(description=description)
     add_flags(parser, TrainConfig(), TRAIN_FLAGS, choices={"env.backend": BACKENDS})
     parser.add_argument(
@@ -120,6 +121,13 @@ def train_parser(
         help="episodes per training task that the trained and a random policy fly at the end, "
         "to show what was learned (0: skip; default: 2)",
     )
+    parser.add_argument(
+        "--paper-reward",
+        action="store_true",
+        help="train with the paper's eq. 5-7 as printed: --no-saturate-expl --no-attr-once "
+        "--progress-weight 0 (the default budget's reward bounds them: "
+        "experiments.training.QUICK_REWARD)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -131,6 +139,11 @@ def parse_train_args(
     A bad value exits with one line naming the flag (`core.config.parse_flags`)."""
     parser = train_parser(description) if description else train_parser()
     config, args = parse_flags(parser, TrainConfig(), TRAIN_FLAGS, argv)
+    if args.paper_reward:
+        printed = RewardParams(alpha=config.env.reward_params.alpha)
+        for name in ("saturate_expl", "attr_once", "progress_weight"):
+            path = f"env.reward_params.{name}"
+            config = replace_path(config, path, getattr(printed, name))
     if args.compare_episodes < 0:
         parser.error("argument --compare-episodes: must be >= 0")
     if args.resume and args.overwrite:
