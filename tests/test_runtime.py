@@ -280,9 +280,9 @@ def no_detection(frame, goal):
     return []
 
 
-def async_runtime(env, policy, backend, clock=0.01, steps=STEPS, task=0):
+def async_runtime(env, policy, backend, clock=0.01, steps=STEPS, task=0, mode="async"):
     world = SimWorld(env, task, jax.random.PRNGKey(2), FlightModel(clock=clock))
-    config = RuntimeConfig(mode="async", max_steps=steps, retry_s=0.05, stop_timeout_s=1.0)
+    config = RuntimeConfig(mode=mode, max_steps=steps, retry_s=0.05, stop_timeout_s=1.0)
     backend.detect = no_detection  # fly the whole budget: the test times the actions
     return world, Runtime(world, backend, policy, goal_of(env, task), env.config, config)
 
@@ -311,8 +311,10 @@ def test_actions_keep_their_rate_while_describe_takes_two_seconds(env, policy):
     assert len(episode.timings["mapping"]) <= 1 and not episode.errors
 
 
-def test_a_failing_describe_is_logged_and_the_uav_keeps_flying(env, policy):
-    world, runtime = async_runtime(env, policy, Failing(np.asarray(env.arrays.colours[0])))
+@pytest.mark.parametrize("mode", ["async", "sync"])
+def test_a_failing_describe_is_logged_and_the_uav_keeps_flying(env, policy, mode):
+    backend = Failing(np.asarray(env.arrays.colours[0]))
+    world, runtime = async_runtime(env, policy, backend, mode=mode)
     episode = runtime.run()
     assert episode.steps >= 1 and episode.errors
     assert {worker for worker, _, _ in episode.errors} == {"mapping"}

@@ -182,6 +182,12 @@ class Runtime:
         )
         return updated
 
+    def _obstacles(self, obst: jax.Array, frame: Frame) -> jax.Array:
+        """`maps.update_obstacles` with the newest depth (the action decision module's map)."""
+        cfg = self.env_config
+        depth = jnp.asarray(frame.depth, jnp.float32)
+        return maps.update_obstacles(obst, depth, self._local_pose(frame), cfg.camera, cfg.grid)
+
     def _ground_frame(self, frame: Frame) -> np.ndarray | None:
         """detect -> the target point of the best accepted box, or None."""
         boxes = self.perception.detect(frame, self.goal)
@@ -281,7 +287,7 @@ class Runtime:
             jnp.asarray(masks),
             jnp.asarray(scores),
         )
-        maps.update_obstacles(state.obst, depth, pose, cfg.camera, cfg.grid)
+        self._obstacles(state.obst, mapping)
         self._act(state, mapping, 0)
 
     def stop(self) -> None:
@@ -340,11 +346,19 @@ class Runtime:
         while True:
             mapping, grounding = self.world.observe()
             started = time.perf_counter()
-            state = self._map_frame(state, mapping)
-            self._timings["mapping"].append(time.perf_counter() - started)
+            try:
+                state = self._map_frame(state, mapping)
+                self._timings["mapping"].append(time.perf_counter() - started)
+            except Exception as error:  # stale semantic maps, fresh obstacles: fly on
+                self._error("mapping", error)
+                state = state._replace(obst=self._obstacles(state.obst, mapping))
             started = time.perf_counter()
-            point = self._ground_frame(grounding)
-            self._timings["grounding"].append(time.perf_counter() - started)
+            point = None
+            try:
+                point = self._ground_frame(grounding)
+                self._timings["grounding"].append(time.perf_counter() - started)
+            except Exception as error:
+                self._error("grounding", error)
             if point is not None:
                 return self._finish(flight, point)
             if flight["steps"] >= self.config.max_steps or self._stop.is_set():
@@ -404,14 +418,7 @@ class Runtime:
                 return flight
             started = time.perf_counter()
             frame = self.world.observe()[0]
-            cfg = self.env_config
-            self._obst = maps.update_obstacles(
-                self._obst,
-                jnp.asarray(frame.depth, jnp.float32),
-                self._local_pose(frame),
-                cfg.camera,
-                cfg.grid,
-            )
+            self._obst = self._obstacles(self._obst, frame)
             semantic = self._semantic.latest().value
             state = semantic._replace(obst=self._obst)
             action = self._act(state, frame, flight["steps"])
