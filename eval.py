@@ -31,7 +31,13 @@ from apex_jax.core.config import Parser, add_flags
 from apex_jax.core.geometry import EVAL_CAMERA
 from apex_jax.core.raycast import BACKENDS
 from apex_jax.experiments import evaluation, metrics
-from apex_jax.experiments.cli import eval_config, frame_side, positive_int
+from apex_jax.experiments.cli import (
+    add_compile_cache_flag,
+    eval_config,
+    frame_side,
+    positive_int,
+    use_compile_cache,
+)
 from apex_jax.experiments.training import DEFAULT_DATASET
 from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.splits import env_of, load_split
@@ -117,6 +123,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         "--overwrite", action="store_true", help="replace the evaluation already in --out"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress line")
+    add_compile_cache_flag(parser)
     args = parser.parse_args(argv)
     try:
         eval_config(args)
@@ -223,6 +230,7 @@ def write_results(out: Path, args, config, rows, results, timing, tasks, seen) -
 
 def main(argv=None) -> None:
     args = parse_args(argv)
+    use_compile_cache(args)
     try:
         run(args)
     except (FileNotFoundError, ValueError) as error:  # a bad file: one line, no traceback

@@ -1,12 +1,13 @@
 """Train APEX's action policy with PPO on the batched simulator (two-stage curriculum).
 
     python train.py --num-envs 64                        # small CPU default (minutes)
-    python train.py --num-envs 4096 --total-steps 1000000 --out runs/paper   # on a GPU
+    python train.py --num-envs 4096 --total-steps 1000000 --paper-reward --out runs/paper  # GPU
 
 Writes config.json, checkpoint.npz, policy.npz, metrics.jsonl/.csv, tb/ and learning_curve.png
-under --out; --resume continues a run exactly (or, with a larger --total-steps, extends it). The
-dataset (APEX's splits and offline attraction maps) is built under --dataset on first use.
-Every flag but the last four is a field of `experiments.training.TrainConfig`'s tree, its help
+under --out; --resume continues a run exactly (or, with a larger --total-steps, extends it). A
+--dataset other than the shipped data/apex is built there on first use.
+JAX's persistent compilation cache is on (`--compile-cache`, `--no-compile-cache`). Every flag
+but the last ones is a field of `experiments.training.TrainConfig`'s tree, its help
 and default read from there (`experiments.cli`).
 """
 
@@ -22,7 +23,7 @@ from apex_jax.sim.splits import open_env
 
 
 def main(argv=None) -> None:
-    config, args = parse_train_args(argv, (__doc__ or "").splitlines()[0])
+    config, args = parse_train_args(argv, (__doc__ or "").splitlines()[0], compile_cache=True)
     try:
         _, rows = train(
             config,

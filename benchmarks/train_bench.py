@@ -43,7 +43,7 @@ def bench(
         num_epochs=epochs,
         num_minibatches=max(num_envs * num_steps // minibatch, 1),
     )
-    env = curriculum.stage_env(full, 2, full.config.reward_params)
+    env = curriculum.stage_env(full, 2)
     update, init = training.compile_stage(ppo, training.policy_config(env, map_strides))
     state = jax.block_until_ready(init(env, jax.random.PRNGKey(0)))
     timing, (_, metrics) = time_steps(lambda out: update(env, out[0]), (state, None), repeats)

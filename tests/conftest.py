@@ -1,14 +1,19 @@
-"""Shared test setup: import paths, float32 JAX, the hypothesis profile, the `slow` marker and
-the tiny on-disk dataset fixture."""
+"""Shared test setup: import paths, float32 JAX, the hypothesis profile, the `slow` marker, the
+tiny on-disk dataset fixture, and a compilation cache of the session's own (train.py and eval.py
+turn JAX's persistent cache on; tests must not fill the user's)."""
 
 from __future__ import annotations
 
+import os
 import sys
+import tempfile
 from pathlib import Path
 
-import jax
-import pytest
-from hypothesis import HealthCheck, settings
+os.environ["APEX_JAX_COMPILE_CACHE"] = tempfile.mkdtemp(prefix="apex-jax-test-cache-")
+
+import jax  # noqa: E402  (after the cache directory is chosen)
+import pytest  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
 
 _TESTS = Path(__file__).resolve().parent
 for _path in (_TESTS, _TESTS.parent):  # `import reference` and `import apex_jax` without install

@@ -188,3 +188,18 @@ def test_the_default_budget_trains_with_bounded_terms_and_paper_reward_restores_
     assert parse_train_args(["--paper-reward"])[0].env.reward_params == RewardParams()
     alpha = parse_train_args(["--paper-reward", "--alpha", "0.5"])[0].env.reward_params
     assert alpha == RewardParams(alpha=0.5)
+
+
+def test_compile_cache_flags(tmp_path):
+    import jax
+
+    from apex_jax.experiments.cli import COMPILE_CACHE, use_compile_cache
+
+    _, args = parse_train_args(["--no-compile-cache"], compile_cache=True)
+    assert args.no_compile_cache and args.compile_cache == COMPILE_CACHE
+    before = jax.config.jax_compilation_cache_dir
+    use_compile_cache(args)
+    assert jax.config.jax_compilation_cache_dir == before
+    _, args = parse_train_args(["--compile-cache", str(tmp_path)], compile_cache=True)
+    assert jax.config.jax_compilation_cache_dir == str(tmp_path)
+    assert "compile_cache" not in vars(parse_train_args([])[1])  # the benchmarks time compiles

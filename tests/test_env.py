@@ -230,12 +230,15 @@ def test_curriculum_stage_one_drops_attraction_and_success_rewards(dataset):
 
     target = (39.9, 48.0, 8.0)  # reached by the first forward move
     env = make_env(hand(ground_scene(), (20.0, 48.0, 8.0), 0.0, target))
-    stage_one = curriculum.stage_env(env, 1, RewardParams())
+    stage_one = curriculum.stage_env(env, 1)
     assert stage_one.arrays is env.arrays  # no scene copied
+    # one static config: both stages are one compiled step
+    assert stage_one.config == env.config
+    assert jax.tree.structure(stage_one) == jax.tree.structure(env)
     (full,) = run(env, [FORWARD])
     (first,) = run(stage_one, [FORWARD])
     assert float(full.info["success"]) == float(first.info["success"]) == 1.0
     assert float(full.reward) == pytest.approx(50.0) and float(first.reward) == 0.0
-    assert stage_one.config.reward_params.attr_weight == 0.0
+    assert curriculum.stage_reward(1, RewardParams()).attr_weight == 0.0
     with pytest.raises(ValueError, match="camera"):
         env.with_config(camera=Camera(width=8, height=8))

@@ -106,10 +106,16 @@ def progress_reward(before: jax.Array, after: jax.Array, params: RewardParams) -
     return params.progress_weight * (before - after)
 
 
-def sparse_reward(success: jax.Array, failure: jax.Array, params: RewardParams) -> jax.Array:
-    """R_sparse: success_reward on success, failure_penalty on collision / out of bounds, else 0."""
+def sparse_reward(
+    success: jax.Array,
+    failure: jax.Array,
+    params: RewardParams,
+    success_scale: jax.Array | float = 1.0,
+) -> jax.Array:
+    """R_sparse: success_reward (times success_scale) on success, failure_penalty on collision /
+    out of bounds, else 0."""
     failed = jnp.where(failure, params.failure_penalty, 0.0)
-    return jnp.where(success, params.success_reward, failed)
+    return jnp.where(success, params.success_reward * success_scale, failed)
 
 
 def total_reward(

@@ -6,8 +6,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import re
 from pathlib import Path
+
+import jax
 
 from apex_jax.core.config import Parser, add_flags, flag_name, parse_flags, replace_path
 from apex_jax.core.geometry import EVAL_CAMERA, Camera
@@ -17,12 +20,15 @@ from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.experiments.training import DEFAULT_DATASET, TrainConfig
 
 __all__ = [
+    "COMPILE_CACHE",
     "TRAIN_FLAGS",
+    "add_compile_cache_flag",
     "eval_config",
     "frame_side",
     "parse_train_args",
     "positive_int",
     "train_parser",
+    "use_compile_cache",
     "user_error",
 ]
 
@@ -46,6 +52,33 @@ TRAIN_FLAGS = (
     "checkpoint_every",
 )
 """The `TrainConfig` fields the command line sets (dotted paths; the flag is the last name)."""
+
+
+COMPILE_CACHE = Path(os.environ.get("APEX_JAX_COMPILE_CACHE", "~/.cache/apex_jax/jax")).expanduser()
+"""JAX's persistent compilation cache of `train.py` and `eval.py` (env APEX_JAX_COMPILE_CACHE
+overrides it): a second run of the same shapes loads its executables instead of compiling."""
+
+
+def add_compile_cache_flag(parser: argparse.ArgumentParser) -> None:
+    """--compile-cache DIR (default COMPILE_CACHE) and --no-compile-cache."""
+    parser.add_argument(
+        "--compile-cache",
+        type=Path,
+        default=COMPILE_CACHE,
+        help=f"JAX's persistent compilation cache (default: {COMPILE_CACHE})",
+    )
+    parser.add_argument(
+        "--no-compile-cache", action="store_true", help="compile everything anew, cache nothing"
+    )
+
+
+def use_compile_cache(args: argparse.Namespace) -> None:
+    """Turn JAX's persistent compilation cache on in args.compile_cache unless
+    args.no_compile_cache (every executable that took over a second to compile is kept)."""
+    if args.no_compile_cache:
+        return
+    jax.config.update("jax_compilation_cache_dir", str(args.compile_cache))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def positive_int(name: str, minimum: int = 1):
@@ -85,10 +118,11 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
 
 
 def train_parser(
-    description: str = "Train APEX's action policy with PPO",
+    description: str = "Train APEX's action policy with PPO", compile_cache: bool = False
 ) -> argparse.ArgumentParser:
     """The parser of `train.py`: TRAIN_FLAGS, then --out, --dataset, --resume, --overwrite,
-    --compare-episodes, --paper-reward, --no-progress."""
+    --compare-episodes, --paper-reward, --no-progress, and with compile_cache the cache flags
+    (`add_compile_cache_flag`; the benchmarks, which time compiles, leave them out)."""
     parser = Parser(description=description)
     add_flags(parser, TrainConfig(), TRAIN_FLAGS, choices={"env.backend": BACKENDS})
     parser.add_argument(
@@ -129,15 +163,18 @@ def train_parser(
         "experiments.training.QUICK_REWARD)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    if compile_cache:
+        add_compile_cache_flag(parser)
     return parser
 
 
 def parse_train_args(
-    argv=None, description: str | None = None
+    argv=None, description: str | None = None, compile_cache: bool = False
 ) -> tuple[TrainConfig, argparse.Namespace]:
     """(the `TrainConfig` the flags describe, the parsed namespace) of `argv` (None: sys.argv).
-    A bad value exits with one line naming the flag (`core.config.parse_flags`)."""
-    parser = train_parser(description) if description else train_parser()
+    A bad value exits with one line naming the flag (`core.config.parse_flags`). With
+    compile_cache, the cache flags are parsed too and the cache is turned on."""
+    parser = train_parser(description or "Train APEX's action policy with PPO", compile_cache)
     config, args = parse_flags(parser, TrainConfig(), TRAIN_FLAGS, argv)
     if args.paper_reward:
         printed = RewardParams(alpha=config.env.reward_params.alpha)
@@ -152,6 +189,8 @@ def parse_train_args(
         path = getattr(args, name)
         if path.exists() and not path.is_dir():
             parser.error(f"argument --{name}: {path} is a file, not a directory")
+    if compile_cache:
+        use_compile_cache(args)
     return config, args
 
 

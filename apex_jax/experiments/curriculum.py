@@ -17,7 +17,8 @@ __all__ = ["begin_stage_two", "stage_env", "stage_reward"]
 
 
 def stage_reward(stage: int, full: RewardParams) -> RewardParams:
-    """Reward constants of curriculum stage 1 (exploration + safety) or 2 (the full reward)."""
+    """Reward constants of curriculum stage 1 (exploration + safety) or 2 (the full reward): what
+    `stage_env`'s factors make of `full`."""
     if stage == 1:
         return dataclasses.replace(full, attr_weight=0.0, success_reward=0.0, progress_weight=0.0)
     if stage == 2:
@@ -25,9 +26,14 @@ def stage_reward(stage: int, full: RewardParams) -> RewardParams:
     raise ValueError(f"stage must be 1 or 2, got {stage}")
 
 
-def stage_env(env: AerialObjectNav, stage: int, full: RewardParams) -> AerialObjectNav:
-    """`env` (same scenes and tasks) with the reward of `stage`."""
-    return env.with_config(reward_params=stage_reward(stage, full))
+def stage_env(env: AerialObjectNav, stage: int) -> AerialObjectNav:
+    """`env` (same scenes, tasks and static config) with the reward of `stage`: stage 1 scales
+    attraction, success and progress by 0 (`stage_reward`), stage 2 by 1. The factors are env
+    leaves, so both stages run one compiled update."""
+    if stage not in (1, 2):
+        raise ValueError(f"stage must be 1 or 2, got {stage}")
+    on = float(stage == 2)
+    return env.with_reward_scale(on, on, on)
 
 
 def begin_stage_two(state: TrainState) -> TrainState:

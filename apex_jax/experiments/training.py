@@ -299,8 +299,7 @@ def train(
             checkpoint.read_meta(ckpt_path).get("config") or {}, config, ckpt_path
         )
     full_env = open_env(dataset_dir, "train", config.env, build=True, log=log)
-    full_reward = config.env.reward_params
-    envs = {stage: curriculum.stage_env(full_env, stage, full_reward) for stage in (1, 2)}
+    envs = {stage: curriculum.stage_env(full_env, stage) for stage in (1, 2)}
     policy = policy_config(full_env, config.map_strides)
     update_fn, init = compile_stage(config.ppo, policy)
 
@@ -321,15 +320,15 @@ def train(
             if until_update is None
             else min(until_update, config.total_updates)
         )
-        compiled = set()
+        compiled = False
         while (update := int(state.update)) < last:
             if config.stage_of(update) == 2 and stage == 1:
                 state, stage = curriculum.begin_stage_two(state), 2
-            if stage not in compiled:
-                compiled.add(stage)
+            if not compiled:
+                compiled = True
                 log(
-                    f"compiling curriculum stage {stage}'s PPO update (about 20 s on a 2-core "
-                    "CPU; its first update includes it) ..."
+                    "compiling the PPO update, one for both curriculum stages (about 20 s on a "
+                    "2-core CPU; the first update includes it) ..."
                 )
             start = time.perf_counter()
             state, metrics = jax.block_until_ready(update_fn(envs[stage], state))

@@ -235,18 +235,28 @@ class AerialObjectNav(Env):
             tasks=jax.tree.map(jnp.asarray, tasks),
             offline_attr=jnp.asarray(offline_attr),
         )
+        self.reward_scale = jnp.ones(3, jnp.float32)
         self.action_names, self._moves = ACTION_SETS[config.action_set]
 
     def tree_flatten(self):
-        return (self.arrays,), (self.config, self.split, self.scene_grid, self.descriptions)
+        static = (self.config, self.split, self.scene_grid, self.descriptions)
+        return (self.arrays, self.reward_scale), static
 
     @classmethod
     def tree_unflatten(cls, static, children):
         env = object.__new__(cls)
         env.config, env.split, env.scene_grid, env.descriptions = static
-        env.arrays = children[0]
+        env.arrays, env.reward_scale = children
         env.action_names, env._moves = ACTION_SETS[env.config.action_set]
         return env
+
+    def with_reward_scale(self, attraction: float, success: float, progress: float):
+        """The same env with the attraction (eq. 5), success and goal-progress terms of
+        config.reward_params multiplied by these factors. They are array leaves, not static
+        configuration, so envs that differ only here share one compiled step (the curriculum's
+        two stages: `experiments.curriculum.stage_env`)."""
+        scale = jnp.asarray([attraction, success, progress], jnp.float32)
+        return AerialObjectNav.tree_unflatten(self.tree_flatten()[1], (self.arrays, scale))
 
     def with_config(self, **changes) -> AerialObjectNav:
         """The same scenes and tasks under an `EnvConfig` with `changes` (no arrays copied), e.g.
@@ -259,7 +269,7 @@ class AerialObjectNav(Env):
             self.scene_grid,
             self.descriptions,
         )
-        return AerialObjectNav.tree_unflatten(static, (self.arrays,))
+        return AerialObjectNav.tree_unflatten(static, (self.arrays, self.reward_scale))
 
     # --- brax Env interface -------------------------------------------------------------------
     @property
@@ -371,16 +381,18 @@ class AerialObjectNav(Env):
         next_nav, observed, frame = self._observe(next_nav, refresh)
 
         params = cfg.reward_params
-        r_attr = rewards.attraction_reward(
+        scale = self.reward_scale  # (attraction, success, progress): the curriculum's stage
+        r_attr = scale[0] * rewards.attraction_reward(
             next_nav.maps.attr, observed, params, attr_before=moved_nav.maps.attr
         )
         r_expl = rewards.exploration_reward(moved_nav.maps.expl, observed, params)
         dense = rewards.total_reward(r_attr, r_expl, 0.0, params)
         dense = jnp.where(refresh & ~done, dense, 0.0)
-        progress = rewards.progress_reward(
+        progress = scale[2] * rewards.progress_reward(
             self.goal_distance(nav.position, nav.task), distance, params
         )
-        reward = dense + progress + rewards.sparse_reward(success, failure, params)
+        sparse = rewards.sparse_reward(success, failure, params, success_scale=scale[1])
+        reward = dense + progress + sparse
         flag = lambda x: x.astype(jnp.float32)  # noqa: E731
         info = {
             "truncation": flag(truncated),
