@@ -327,8 +327,9 @@ def train(
             if not compiled:
                 compiled = True
                 log(
-                    "compiling the PPO update, one for both curriculum stages (about 20 s on a "
-                    "2-core CPU; the first update includes it) ..."
+                    "compiling the PPO update, one for both curriculum stages (about 10 s on a "
+                    "2-core CPU, less with a warm compilation cache; the first update includes "
+                    "it) ..."
                 )
             start = time.perf_counter()
             state, metrics = jax.block_until_ready(update_fn(envs[stage], state))
