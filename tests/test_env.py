@@ -242,3 +242,16 @@ def test_curriculum_stage_one_drops_attraction_and_success_rewards(dataset):
     assert curriculum.stage_reward(1, RewardParams()).attr_weight == 0.0
     with pytest.raises(ValueError, match="camera"):
         env.with_config(camera=Camera(width=8, height=8))
+
+
+def test_envs_of_one_dataset_build_its_render_structure_once(dataset):
+    from apex_jax.sim import render
+
+    first = make_env(dataset)
+    again = make_env(dataset, max_steps=7)
+    assert again.arrays.accel is first.arrays.accel
+    np.testing.assert_array_equal(first.arrays.accel, render.build_accel(dataset.labels))
+    other = make_env(hand(ground_scene(), (20.0, 48.0, 8.0), 0.0, (39.9, 48.0, 8.0)))
+    assert other.arrays.accel is not first.arrays.accel
+    labels = np.asarray(other.arrays.labels)
+    np.testing.assert_array_equal(other.arrays.accel, render.build_accel(labels))

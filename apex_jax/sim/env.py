@@ -26,6 +26,7 @@ before that last move's frame.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from typing import NamedTuple
 
 import jax
@@ -50,6 +51,7 @@ __all__ = [
     "NavState",
     "SceneArrays",
     "policy_observation",
+    "scene_accel",
 ]
 
 SELF_STATE_SIZE = 6
@@ -160,6 +162,23 @@ class SceneArrays(NamedTuple):
     offline_attr: jax.Array  # f32[T, *grid.shape]: per task (zeros if none were built)
 
 
+_ACCEL: dict[bytes, jax.Array] = {}  # content digest of a scene stack -> its accel
+
+
+def scene_accel(labels: np.ndarray) -> jax.Array:
+    """`render.build_accel` of a scene stack u8[S, X, Y, Z] as a device array, kept for the
+    stack last asked for: a process that builds several envs of one dataset (train.py's
+    training and its closing comparison; the curriculum's stages share arrays anyway) builds
+    the structure once (about 1.5 s a scene on a 2-core CPU). Keyed by a digest of the labels'
+    bytes, so another stack is built anew."""
+    labels = np.ascontiguousarray(labels)
+    digest = hashlib.blake2b(labels.data, digest_size=16).digest() + repr(labels.shape).encode()
+    if digest not in _ACCEL:
+        _ACCEL.clear()  # one stack at a time: it is hundreds of MB
+        _ACCEL[digest] = jnp.asarray(render.build_accel(labels))
+    return _ACCEL[digest]
+
+
 def policy_observation(
     map_state: maps.MapState,
     position: jax.Array,
@@ -229,7 +248,7 @@ class AerialObjectNav(Env):
         self.descriptions = dataset.descriptions(split)
         self.arrays = SceneArrays(
             labels=jnp.asarray(dataset.labels),
-            accel=jnp.asarray(render.build_accel(dataset.labels)),
+            accel=scene_accel(dataset.labels),
             instances=jnp.asarray(dataset.instances),
             colours=jnp.asarray(dataset.colour_tables),
             tasks=jax.tree.map(jnp.asarray, tasks),
