@@ -16,18 +16,17 @@ Writes --results (default runs/benchmarks/async-<device>.json): provenance, per-
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 
-from apex_jax.agent.perception import Latency
 from apex_jax.agent.policy import load_policy
 from apex_jax.agent.runtime import MODES, RuntimeConfig
+from apex_jax.core.config import Parser
 from apex_jax.experiments import evaluation
 from apex_jax.experiments.benchmarking import provenance, result_path
-from apex_jax.experiments.cli import eval_config, frame_side, positive_int
+from apex_jax.experiments.cli import add_runtime_flags, eval_config, latency_of, positive_int
 from apex_jax.experiments.runtime_eval import fly_task
 from apex_jax.experiments.training import DEFAULT_DATASET
 from apex_jax.sim.env import EnvConfig
@@ -35,20 +34,12 @@ from apex_jax.sim.splits import env_of, load_split
 
 
 def main(argv=None) -> None:
-    latency = Latency()
-    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser = Parser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--checkpoint", type=Path, required=True)
     parser.add_argument("--dataset", type=Path, default=DEFAULT_DATASET)
     parser.add_argument("--tasks", type=positive_int("--tasks"), default=6)
     parser.add_argument("--task-stride", type=positive_int("--task-stride"), default=10)
-    parser.add_argument("--max-steps", type=positive_int("--max-steps"), default=40)
-    parser.add_argument("--camera", type=frame_side, default=64)
-    parser.add_argument("--detector-camera", type=frame_side, default=256)
-    parser.add_argument("--describe-s", type=float, default=latency.describe_s)
-    parser.add_argument("--segment-s", type=float, default=latency.segment_s)
-    parser.add_argument("--detect-s", type=float, default=latency.detect_s)
-    parser.add_argument("--clock", type=float, default=0.2)
-    parser.add_argument("--greedy", action="store_true")
+    add_runtime_flags(parser, max_steps=40, clock=0.2)
     parser.add_argument("--results", type=Path, default=None)
     args = parser.parse_args(argv)
     config = eval_config(args)
@@ -56,7 +47,7 @@ def main(argv=None) -> None:
     data = load_split(args.dataset, "eval", env_config, build=True)
     env = env_of(data, env_config)
     policy, _ = load_policy(args.checkpoint)
-    latency = Latency(args.describe_s, args.segment_s, args.detect_s)
+    latency = latency_of(args)
     tasks = list(range(0, env.num_tasks, args.task_stride))[: args.tasks]
     rows, timings = [], []
     for task in tasks:

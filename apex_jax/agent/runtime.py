@@ -28,6 +28,7 @@ centred on the first pose, exactly as in training and evaluation.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import threading
 import time
 from collections.abc import Callable
@@ -123,6 +124,17 @@ def _pad(captions_masks: np.ndarray, scores: np.ndarray, count: int, shape):
     return masks, padded
 
 
+@functools.partial(jax.jit, static_argnames=("config", "greedy"))
+def _decide(policy, state, position, origin, yaw, steps, key, config: EnvConfig, greedy: bool):
+    """The policy's action on `state` (one env; jitted once per process and config, so every
+    episode's runtime shares it)."""
+    obs = policy_observation(state, position, origin, yaw, steps, config)
+    logits = policy(jax.tree.map(lambda x: x[None], obs))[0][0]
+    if greedy:
+        return jnp.argmax(logits)
+    return jax.random.categorical(key, logits)
+
+
 class Runtime:
     """One episode of the APEX agent (module docstring).
 
@@ -147,7 +159,7 @@ class Runtime:
         self.policy, self.env_config, self.config = policy, env_config, config
         self._log = log or (lambda line: None)
         self._stop = threading.Event()
-        self._target: tuple[np.ndarray, int] | None = None  # (point, frame index)
+        self._target: np.ndarray | None = None  # the grounded point, scene frame
         self._threads: list[threading.Thread] = []
         self._timings: dict[str, list[float]] = {"mapping": [], "action": [], "grounding": []}
         self._errors: list[tuple[str, float, str]] = []
@@ -157,7 +169,6 @@ class Runtime:
         empty = maps.init(env_config.grid)
         self._semantic: Latest[maps.MapState] = Latest(empty, stamp=-1)
         self._obst = empty.obst
-        self._decide = jax.jit(self._decision, static_argnames="greedy")
 
     # --- pieces shared by both modes --------------------------------------------------------
     def _local_pose(self, frame: Frame):
@@ -168,6 +179,10 @@ class Runtime:
         captions = self.perception.describe(frame, self.goal)
         masks = np.asarray(self.perception.segment(frame, captions), bool)
         scores = np.array([c.score for c in captions], np.float32)
+        return self._fold(state, frame, masks, scores)
+
+    def _fold(self, state: maps.MapState, frame: Frame, masks, scores) -> maps.MapState:
+        """`maps.update` with the captions' masks and scores, padded to K as in the env."""
         masks, scores = _pad(masks, scores, self.env_config.num_masks, frame.depth.shape)
         cfg = self.env_config
         updated, _ = maps.update(
@@ -210,22 +225,17 @@ class Runtime:
             and min(r1 - r0 + 1, c1 - c0 + 1) >= side
         )
 
-    def _decision(self, policy, state, position, yaw, steps, key, greedy: bool):
-        obs = policy_observation(state, position, self.origin, yaw, steps, self.env_config)
-        logits = policy(jax.tree.map(lambda x: x[None], obs))[0][0]
-        if greedy:
-            return jnp.argmax(logits)
-        return jax.random.categorical(key, logits)
-
     def _act(self, state: maps.MapState, frame: Frame, steps: int):
         key = jax.random.fold_in(jax.random.PRNGKey(self.config.seed), steps)
-        action = self._decide(
+        action = _decide(
             self.policy,
             state,
             jnp.asarray(frame.position, jnp.float32),
+            self.origin,
             jnp.float32(frame.yaw),
             jnp.int32(steps),
             key,
+            config=self.env_config,
             greedy=self.config.greedy,
         )
         return int(action)
@@ -271,22 +281,9 @@ class Runtime:
         prepare = getattr(self.perception, "prepare", None)
         if callable(prepare):
             prepare(mapping, grounding, self.goal)
-        cfg = self.env_config
-        state = maps.init(cfg.grid)
-        masks = np.zeros((cfg.num_masks, *mapping.depth.shape), bool)
-        scores = np.full(cfg.num_masks, 0.1, np.float32)
-        pose = self._local_pose(mapping)
-        depth = jnp.asarray(mapping.depth, jnp.float32)
-        maps.update(
-            state,
-            depth,
-            pose,
-            cfg.camera,
-            cfg.grid,
-            cfg.map_params,
-            jnp.asarray(masks),
-            jnp.asarray(scores),
-        )
+        state = maps.init(self.env_config.grid)
+        no_captions = np.zeros((0, *mapping.depth.shape), bool)
+        self._fold(state, mapping, no_captions, np.zeros(0, np.float32))
         self._obstacles(state.obst, mapping)
         self._act(state, mapping, 0)
 
@@ -406,14 +403,14 @@ class Runtime:
                 continue
             self._timings["grounding"].append(time.perf_counter() - started)
             if point is not None:
-                self._target = (point, frame.index)
+                self._target = point
                 self._log(f"grounding: target at {np.round(point, 1).tolist()}")
 
     def _action_loop(self) -> dict:
         flight = self._flight()
         while not self._stop.is_set():
             if self._target is not None:
-                return self._finish(flight, self._target[0])
+                return self._finish(flight, self._target)
             if flight["steps"] >= self.config.max_steps:
                 return flight
             started = time.perf_counter()

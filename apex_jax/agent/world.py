@@ -96,8 +96,9 @@ class SimWorld:
     """`World` over one episode of task `task` of `env` (built with
     `experiments.evaluation.eval_env_config`: frames exposed, no proximity termination).
 
-    The mapping frame is rendered with env.config.camera at the current pose (what the env
-    maps), the grounding frame is the env's exposed frame (its detector camera); both carry
+    The grounding frame is the env's exposed frame (its detector camera); the mapping frame is
+    rendered with env.config.camera at the current pose (what the env maps), or is the same
+    frame when the env has no detector camera; both carry
     labels and instances for `perception.OraclePerception`, and an RGB picture
     (`sim.picture.frame_rgb`). key: the episode's reset key (as `run_episodes` draws it).
     flight_samples: samples of the straight flight to a target (`EvalConfig.flight_samples`).
@@ -138,19 +139,15 @@ class SimWorld:
 
     def _set_state(self, state) -> None:
         nav: NavState = state.pipeline_state  # pyright: ignore[reportAssignmentType]
-        depth, labels, instances = (np.asarray(x) for x in _frames(self.env, state))
         position, yaw = np.asarray(nav.position), float(nav.yaw)
         cfg = self.env.config
-        mapping = self._frame(depth, labels, instances, position, yaw, cfg.camera)
         info = state.info
-        ground = self._frame(
-            np.asarray(info["depth"]),
-            np.asarray(info["labels"]),
-            np.asarray(info["instances"]),
-            position,
-            yaw,
-            cfg.detector_camera or cfg.camera,
-        )
+        exposed = (np.asarray(info[k]) for k in ("depth", "labels", "instances"))
+        ground = self._frame(*exposed, position, yaw, cfg.detector_camera or cfg.camera)
+        mapping = ground  # the env exposes its mapping frame when grounding reads no other
+        if cfg.detector_camera is not None:
+            mapping_images = (np.asarray(x) for x in _frames(self.env, state))
+            mapping = self._frame(*mapping_images, position, yaw, cfg.camera)
         self.state = state
         self._frames = (mapping, ground)  # one reference: observers see both or neither
         self._count += 1

@@ -255,23 +255,29 @@ def _update_batch_core(state, depth, pose, masks, scores, offline_attr, *, camer
 _update_batch_jit = jax.jit(_update_batch_core, static_argnames=_STATIC)
 
 
-def _validate(state, depth, pose, masks, scores, offline_attr, camera, grid, batch):
-    """Check every argument's shape and dtype before tracing; returns them as arrays."""
-    if not isinstance(state, MapState):
-        raise ValueError(f"state must be a MapState, got {type(state).__name__}")
+def _validate_frame(depth, pose, camera: Camera, lead: tuple) -> tuple:
+    """(depth, pose) as arrays after checking their shapes and dtypes (leading axes `lead`)."""
     if not isinstance(pose, Pose):
         raise ValueError(f"pose must be a geometry.Pose, got {type(pose).__name__}")
-    lead = batch
-    # NumPy or jax arrays (checked below, then traced): not yet the jax.Arrays of the fields
-    state = MapState(*map(as_array, state))  # pyright: ignore[reportArgumentType]
     pose = Pose(*map(as_array, pose))  # pyright: ignore[reportArgumentType]
     depth = as_array(depth)
-    for field, kind in zip(MapState._fields, "fffb", strict=True):
-        check_array(f"state.{field}", getattr(state, field), lead + grid.shape, kind)
     check_array("depth", depth, lead + (camera.height, camera.width), "f")
     check_array("pose.position", pose.position, lead + (3,), "f")
     check_array("pose.yaw", pose.yaw, lead, "f")
     check_array("pose.pitch", pose.pitch, lead, "f")
+    return depth, pose
+
+
+def _validate(state, depth, pose, masks, scores, offline_attr, camera, grid, batch):
+    """Check every argument's shape and dtype before tracing; returns them as arrays."""
+    if not isinstance(state, MapState):
+        raise ValueError(f"state must be a MapState, got {type(state).__name__}")
+    lead = batch
+    # NumPy or jax arrays (checked below, then traced): not yet the jax.Arrays of the fields
+    state = MapState(*map(as_array, state))  # pyright: ignore[reportArgumentType]
+    for field, kind in zip(MapState._fields, "fffb", strict=True):
+        check_array(f"state.{field}", getattr(state, field), lead + grid.shape, kind)
+    depth, pose = _validate_frame(depth, pose, camera, lead)
     if masks is not None and offline_attr is not None:
         raise ValueError("give either masks/scores (online attraction) or offline_attr, not both")
     if (masks is None) != (scores is None):
@@ -324,14 +330,8 @@ def update_obstacles(
     every frame while the slower mapping module updates the other two maps (paper sec. 3.6).
     depth, pose, camera, grid: as `update` (bad pixels and non-finite poses mark nothing)."""
     check_array("obst", as_array(obst), grid.shape, "b")
-    state = MapState(
-        attr=jnp.zeros(grid.shape, jnp.float32),
-        attr_depth=jnp.zeros(grid.shape, jnp.float32),
-        expl=jnp.zeros(grid.shape, jnp.float32),
-        obst=jnp.asarray(obst),
-    )
-    checked, frame, at, *_ = _validate(state, depth, pose, None, None, None, camera, grid, ())
-    return _obstacles_jit(checked.obst, frame, at, camera=camera, grid=grid)
+    frame, at = _validate_frame(depth, pose, camera, ())
+    return _obstacles_jit(jnp.asarray(obst), frame, at, camera=camera, grid=grid)
 
 
 def update_batch(

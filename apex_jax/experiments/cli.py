@@ -1,17 +1,20 @@
 """The command lines' shared parts: a training run's flags (`train.py`, and the benchmarks that
 train) made from the `TrainConfig` tree's fields (`core.config.add_flags`), so no default is
-copied here; and the argument types of the evaluation CLIs (`eval.py`, `agent.run`)."""
+copied here; and the argument types and shared flags of the evaluation CLIs (`eval.py`,
+`agent.run`, `benchmarks/async_bench.py`)."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import re
 from pathlib import Path
 
 import jax
 
+from apex_jax.agent.perception import Latency
 from apex_jax.core.config import Parser, add_flags, flag_name, parse_flags, replace_path
 from apex_jax.core.geometry import EVAL_CAMERA, Camera
 from apex_jax.core.raycast import BACKENDS
@@ -23,10 +26,13 @@ __all__ = [
     "COMPILE_CACHE",
     "TRAIN_FLAGS",
     "add_compile_cache_flag",
+    "add_runtime_flags",
     "eval_config",
     "frame_side",
+    "latency_of",
     "parse_train_args",
     "positive_int",
+    "seconds",
     "train_parser",
     "use_compile_cache",
     "user_error",
@@ -115,6 +121,61 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
     return EvalConfig(
         max_steps=args.max_steps, camera=camera(args.camera), detector_camera=detector
     )
+
+
+def seconds(text: str) -> float:
+    """An argparse type: a finite number of seconds >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"seconds must be a finite number >= 0, got {text!r}")
+    return value
+
+
+def add_runtime_flags(
+    parser: argparse.ArgumentParser, max_steps: int, clock: float, latency: Latency = Latency()
+) -> None:
+    """The flags of a runtime flight (`agent.run`, `benchmarks/async_bench.py`): --max-steps,
+    --camera (64) and --detector-camera (256) as `eval_config` reads them, the oracle's
+    --describe-s / --segment-s / --detect-s (modelled seconds, `latency`'s), --clock (wall
+    seconds per modelled second) and --greedy. `latency_of(args)` reads the latencies back."""
+    parser.add_argument(
+        "--max-steps",
+        type=positive_int("--max-steps"),
+        default=max_steps,
+        help=f"decisions per episode (default {max_steps})",
+    )
+    parser.add_argument(
+        "--camera", type=frame_side, default=64, help="mapping frame side (APEX: 256; default 64)"
+    )
+    parser.add_argument(
+        "--detector-camera",
+        type=frame_side,
+        default=256,
+        help="grounding frame side (APEX: 512; 0: the mapping frame; default 256)",
+    )
+    for role in ("describe", "segment", "detect"):
+        default = getattr(latency, f"{role}_s")
+        parser.add_argument(
+            f"--{role}-s",
+            type=seconds,
+            default=default,
+            help=f"modelled seconds of one {role} call (default {default})",
+        )
+    parser.add_argument(
+        "--clock",
+        type=seconds,
+        default=clock,
+        help=f"wall seconds per modelled second (default {clock})",
+    )
+    parser.add_argument("--greedy", action="store_true", help="argmax actions of the policy")
+
+
+def latency_of(args: argparse.Namespace) -> Latency:
+    """The oracle `Latency` of `add_runtime_flags`' flags."""
+    return Latency(args.describe_s, args.segment_s, args.detect_s)
 
 
 def train_parser(

@@ -14,36 +14,21 @@ eval.py's format and writes OUT/timings.json.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-
-from apex_jax.agent.perception import Latency
 from apex_jax.agent.policy import load_policy
 from apex_jax.agent.runtime import RuntimeConfig
 from apex_jax.core.config import Parser
 from apex_jax.experiments import evaluation
-from apex_jax.experiments.cli import eval_config, frame_side, positive_int
+from apex_jax.experiments.cli import add_runtime_flags, eval_config, latency_of, positive_int
 from apex_jax.experiments.runtime_eval import fly_task
 from apex_jax.experiments.training import DEFAULT_DATASET
 from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.splits import env_of, load_split
 
 
-def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not (np.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"seconds must be a finite number >= 0, got {text!r}")
-    return value
-
-
 def parse_args(argv=None):
-    latency = Latency()
     parser = Parser(
         prog="python -m apex_jax.agent.run", description=(__doc__ or "").splitlines()[0]
     )
@@ -56,28 +41,7 @@ def parse_args(argv=None):
         "--dataset", type=Path, default=DEFAULT_DATASET, help=f"default: {DEFAULT_DATASET}"
     )
     parser.add_argument("--sync", action="store_true", help="stop-and-think instead of async")
-    parser.add_argument("--max-steps", type=positive_int("--max-steps"), default=200)
-    parser.add_argument(
-        "--camera", type=frame_side, default=64, help="mapping frame side (APEX: 256; default 64)"
-    )
-    parser.add_argument(
-        "--detector-camera",
-        type=frame_side,
-        default=256,
-        help="grounding frame side (APEX: 512; 0: the mapping frame; default 256)",
-    )
-    for role in ("describe", "segment", "detect"):
-        default = getattr(latency, f"{role}_s")
-        parser.add_argument(
-            f"--{role}-s",
-            type=_seconds,
-            default=default,
-            help=f"modelled seconds of one {role} call (default {default})",
-        )
-    parser.add_argument(
-        "--clock", type=_seconds, default=1.0, help="wall seconds per modelled second (default 1)"
-    )
-    parser.add_argument("--greedy", action="store_true", help="argmax actions of the policy")
+    add_runtime_flags(parser, max_steps=200, clock=1.0)
     parser.add_argument(
         "--seed", type=positive_int("--seed", 0), default=0, help="perception noise and actions"
     )
@@ -103,7 +67,7 @@ def main(argv=None) -> dict:
     policy, _ = load_policy(args.checkpoint)
     mode = "sync" if args.sync else "async"
     runtime = RuntimeConfig(mode=mode, max_steps=args.max_steps, greedy=args.greedy, seed=args.seed)
-    latency = Latency(args.describe_s, args.segment_s, args.detect_s)
+    latency = latency_of(args)
     print(f"task {args.task} ({args.split}), {mode}, clock {args.clock}", flush=True)
     row, episode = fly_task(
         env, data, args.task, policy, config, runtime, latency, args.clock, print
