@@ -142,12 +142,13 @@ class SimWorld:
         position, yaw = np.asarray(nav.position), float(nav.yaw)
         cfg = self.env.config
         info = state.info
-        exposed = (np.asarray(info[k]) for k in ("depth", "labels", "instances"))
-        ground = self._frame(*exposed, position, yaw, cfg.detector_camera or cfg.camera)
+        depth, labels, instances = (np.asarray(info[k]) for k in ("depth", "labels", "instances"))
+        camera = cfg.detector_camera or cfg.camera
+        ground = self._frame(depth, labels, instances, position, yaw, camera)
         mapping = ground  # the env exposes its mapping frame when grounding reads no other
         if cfg.detector_camera is not None:
-            mapping_images = (np.asarray(x) for x in _frames(self.env, state))
-            mapping = self._frame(*mapping_images, position, yaw, cfg.camera)
+            depth, labels, instances = (np.asarray(x) for x in _frames(self.env, state))
+            mapping = self._frame(depth, labels, instances, position, yaw, cfg.camera)
         self.state = state
         self._frames = (mapping, ground)  # one reference: observers see both or neither
         self._count += 1
