@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from apex_jax.core import maps
+from apex_jax.core.geometry import make_pose
 from apex_jax.core.raycast import BACKENDS
 from apex_jax.experiments.benchmarking import provenance, result_path, time_steps
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
@@ -72,6 +74,69 @@ def bench(dataset, batch, backend, num_steps, repeats):
     }
 
 
+def copy_bandwidth(megabytes: int = 1024, repeats: int = 5) -> dict:
+    """Measured device memory bandwidth: a jitted elementwise op over `megabytes` of f32 reads
+    and writes each byte once (2 x megabytes moved per call)."""
+    values = jnp.ones(megabytes * 2**20 // 4, jnp.float32)
+    scale = jax.jit(lambda x: x * 1.0001)
+    timing, _ = time_steps(lambda x: scale(x), values, repeats)
+    moved = 2 * values.size * 4
+    return {
+        "bytes_moved": moved,
+        "median_s": timing.median_s,
+        "gb_per_s": moved / timing.median_s / 1e9,
+    }
+
+
+def breakdown(dataset, batch: int, backend: str, repeats: int) -> dict:
+    """Milliseconds of each part of one vmapped step at `batch` envs, each jitted alone on the
+    same reset state: the whole step, the swept collision check, the render, maps.update, the
+    render + update + merges (`_observe`), and one observation's crops."""
+    config = EnvConfig(backend=backend)
+    tasks = dataset.train_tasks.num_tasks
+    offline = np.random.default_rng(0).uniform(0, 1, (tasks, *config.grid.shape))
+    env = AerialObjectNav(dataset, "train", config, offline_attr=offline.astype(np.float32))
+    state = jax.jit(lambda e, k: jax.vmap(e.reset)(k))(
+        env, jax.random.split(jax.random.PRNGKey(0), batch)
+    )
+    nav = state.pipeline_state
+    actions = jnp.zeros(batch, jnp.int32)
+    refresh = jnp.ones(batch, bool)
+
+    def render_depth(e, n):
+        return e._render(n, e.config.camera, False)[0]
+
+    depth = jax.jit(jax.vmap(render_depth, in_axes=(None, 0)))(env, nav)
+
+    def update(e, n, d):
+        pose = make_pose(n.position - n.origin, n.yaw)
+        return maps.update(
+            n.maps,
+            d,
+            pose,
+            e.config.camera,
+            e.config.grid,
+            e.config.map_params,
+            offline_attr=e.arrays.offline_attr[n.task],
+        )
+
+    parts = {
+        "step": (lambda e, s: e.step(s, actions[0]), (env, state)),
+        "collide": (lambda e, n: e._collides(n.task, n.position, n.position + 10.0), (env, nav)),
+        "render": (render_depth, (env, nav)),
+        "map_update": (update, (env, nav, depth)),
+        "observe": (lambda e, n: e._observe(n, refresh[0]), (env, nav)),
+        "crops": (lambda e, n: e._obs(n), (env, nav)),
+    }
+    row = {"backend": backend, "batch": batch}
+    for name, (fn, args) in parts.items():
+        run = jax.jit(jax.vmap(fn, in_axes=(None,) + (0,) * (len(args) - 1)))
+        timing, _ = time_steps(lambda _, run=run, args=args: run(*args), None, repeats)
+        row[f"{name}_ms"] = timing.median_s * 1e3
+    row["map_state_bytes"] = sum(x.nbytes for x in jax.tree.leaves(nav.maps))
+    return row
+
+
 def main() -> None:
     on_cpu = jax.devices()[0].platform == "cpu"
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -83,6 +148,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3 if on_cpu else 5)
     parser.add_argument("--dataset", type=Path, default=None, help="default: build one")
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument(
+        "--breakdown", action="store_true", help="also time the step's parts and the bandwidth"
+    )
     args = parser.parse_args()
 
     if args.dataset is None:
@@ -105,6 +173,12 @@ def main() -> None:
                     }
                 )
             print(json.dumps(rows[-1]), flush=True)
+    parts = []
+    if args.breakdown:
+        for batch in args.batches:
+            for backend in args.backends:
+                parts.append(breakdown(dataset, batch, backend, args.repeats))
+                print(json.dumps(parts[-1]), flush=True)
     config = EnvConfig()
     result = provenance(
         config,
@@ -112,6 +186,7 @@ def main() -> None:
         map=list(config.grid.shape),
         scene=list(dataset.labels.shape[1:]),
         rows=rows,
+        **({"breakdown": parts, "copy_bandwidth": copy_bandwidth()} if args.breakdown else {}),
     )
     out = args.out or result_path("env")
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -126,6 +201,14 @@ def main() -> None:
             f"{r['backend']:8} {r['batch']:>6} {r['compile_plus_first_s']:9.1f} "
             f"{r['median_s'] / r['steps_per_call'] * 1e3:9.2f} {r['env_steps_per_s']:12.0f}"
         )
+    for part in parts:
+        print(
+            "  ".join(
+                f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in part.items()
+            )
+        )
+    if args.breakdown:
+        print(f"copy bandwidth {result['copy_bandwidth']['gb_per_s']:.0f} GB/s")
 
 
 if __name__ == "__main__":
