@@ -9,7 +9,7 @@ import pytest
 
 from apex_jax.core import maps
 from apex_jax.core.geometry import Camera, GridSpec, make_pose
-from apex_jax.core.raycast import max_traversal_steps, visible_mask
+from apex_jax.core.raycast import mark_frame, max_traversal_steps, visible_mask
 
 pytest.importorskip("warp")
 
@@ -34,6 +34,27 @@ def test_visible_mask_backends_agree(seed):
     slow = jax.jit(lambda o, e: visible_mask(o, e, GRID, steps, "jax"))(origin, ends)
     assert int(slow.sum()) > 0
     np.testing.assert_array_equal(np.asarray(fast), np.asarray(slow))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_mark_frame_backends_agree(seed):
+    """The one-pass kernel marks what the three XLA functions mark, out-of-range voxels and
+    repeated voxels (the atomic min) included."""
+    rng = np.random.default_rng(seed)
+    origin, ends = random_segments(rng, 400)
+    voxel = rng.integers(0, GRID.num_voxels + 5, 400).astype(np.int32)  # >= V: none
+    voxel[:100] = voxel[100:200]  # many rays land in one voxel: the min decides
+    depth = rng.uniform(0.5, 90.0, 400).astype(np.float32)
+    steps = max_traversal_steps(GRID, 60.0)
+    fast, slow = (
+        jax.jit(lambda o, e, v, d, b=b: mark_frame(o, e, v, d, GRID, steps, b))(
+            origin, ends, voxel, depth
+        )
+        for b in ("warp", "jax")
+    )
+    assert int(slow[1].sum()) > 0 and bool(np.isfinite(np.asarray(slow[2])).any())
+    for a, b in zip(fast, slow, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_batched_update_backends_agree():

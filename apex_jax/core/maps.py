@@ -26,7 +26,13 @@ import numpy as np
 from apex_jax.core import geometry
 from apex_jax.core.checks import as_array, check_array
 from apex_jax.core.geometry import Camera, GridSpec, Pose
-from apex_jax.core.raycast import DEFAULT_BACKEND, mark_voxels, max_traversal_steps, visible_mask
+from apex_jax.core.raycast import (
+    DEFAULT_BACKEND,
+    mark_frame,
+    mark_voxels,
+    max_traversal_steps,
+    min_per_slot,
+)
 
 __all__ = [
     "crop",
@@ -49,7 +55,7 @@ class MapParams:
     decay: lambda of eq. 2, per metre. 0.06 is the authors' ray version (exp(-3 d / 50)).
     gain: scale of eq. 2's increment; the paper's equation has none, so 1.0.
     max_range: metres; rays are clipped to this length (the authors' ray version stops at 50 m).
-    backend: traversal kernel, "jax" (pure XLA, the reference) or "warp" (`raycast.visible_mask`).
+    backend: traversal kernel, "jax" (pure XLA, the reference) or "warp" (`raycast.mark_frame`).
     """
 
     decay: float = 0.06
@@ -117,18 +123,6 @@ def _flat_voxels(points: jax.Array, active: jax.Array, grid: GridSpec) -> jax.Ar
     return jnp.where(active & inside, geometry.ravel_voxel(ijk, grid), grid.num_voxels)
 
 
-def _min_per_slot(flat: jax.Array, values: jax.Array, size: int) -> jax.Array:
-    """f32[size]: min of the positive `values` landing in each slot, +inf where none does.
-
-    Positive floats order like their int32 bit patterns, so this is an integer scatter-min,
-    which every backend does natively (a float scatter-min can lower to a compare-and-swap loop).
-    """
-    bits = jax.lax.bitcast_convert_type(values.astype(jnp.float32), jnp.int32)
-    empty = jax.lax.bitcast_convert_type(jnp.float32(jnp.inf), jnp.int32)
-    best = jnp.full(size, empty, jnp.int32).at[flat.ravel()].min(bits.ravel(), mode="drop")
-    return jax.lax.bitcast_convert_type(best, jnp.float32)
-
-
 def _center_distances(position: jax.Array, grid: GridSpec) -> jax.Array:
     """f32[num_voxels]: |voxel centre - position|, summed axis by axis (no [V, 3] centre array)."""
     squares = [
@@ -159,7 +153,7 @@ def _owned_observation(
     slot = jnp.where(member, slot, grid.num_voxels * num_masks)
     size = grid.num_voxels * num_masks
     counts = jnp.zeros(size, jnp.int32).at[slot.ravel()].add(1, mode="drop")
-    closest = _min_per_slot(slot, jnp.broadcast_to(depth, slot.shape), size)
+    closest = min_per_slot(slot, jnp.broadcast_to(depth, slot.shape), size)
     counts = counts.reshape(grid.num_voxels, num_masks)
     closest = closest.reshape(grid.num_voxels, num_masks)
     owner = jnp.argmax(counts, axis=1)
@@ -205,16 +199,17 @@ def _update_core(
     hit, no_return, pose_ok, position, rays, safe_depth, point_voxel = _depth_points(
         depth, pose, camera, grid
     )
-    hit_voxels = mark_voxels(point_voxel, grid.num_voxels)  # obstacle (eq. 4)
-
     # Exploration (eq. 1-3): segments to the depth point (or to max_depth for no return), clipped
     # to max_range metres; a pixel that casts no ray gets a NaN end, which the walk skips.
+    # One pass over the rays also marks the obstacles (eq. 4) and each voxel's closest point.
     casts = hit | no_return
     planar_reach = jnp.where(hit, depth, camera.max_depth)
     planar_reach = jnp.minimum(planar_reach, params.max_range / jnp.linalg.norm(rays, axis=-1))
     ends = jnp.where(casts[..., None], position + planar_reach[..., None] * rays, jnp.nan)
     steps = max_traversal_steps(grid, params.max_range)
-    visible = visible_mask(position, ends, grid, steps, params.backend)
+    visible, hit_voxels, closest_point = mark_frame(
+        position, ends, point_voxel, safe_depth, grid, steps, params.backend
+    )
     distance = jnp.where(pose_ok, _center_distances(position, grid), jnp.inf)
     gain = jnp.where(visible, params.gain * jnp.exp(-params.decay * distance), 0.0)
 
@@ -225,7 +220,7 @@ def _update_core(
         s_new, d_new = _owned_observation(point_voxel, hit, depth, masks, scores, grid)
     elif offline_attr is not None:
         s_new = jnp.nan_to_num(offline_attr.ravel(), nan=0.0, posinf=0.0, neginf=0.0)
-        d_new = _min_per_slot(point_voxel, safe_depth, grid.num_voxels)
+        d_new = closest_point
     else:
         s_new, d_new = attr, attr_depth
     closer = d_new < attr_depth

@@ -32,7 +32,9 @@ __all__ = [
     "DEFAULT_BACKEND",
     "advance_walk",
     "mark_voxels",
+    "mark_frame",
     "max_traversal_steps",
+    "min_per_slot",
     "start_walk",
     "traverse",
     "visible_mask",
@@ -202,6 +204,49 @@ def visible_mask(
     # Marking inside the loop keeps memory at one mask instead of rays x steps indices.
     seen = jnp.zeros(grid.num_voxels, jnp.bool_)
     return jax.lax.scan(body, (walk, seen), jnp.arange(max_steps))[0][1]
+
+
+def mark_frame(
+    origin: jax.Array,
+    ends: jax.Array,
+    point_voxel: jax.Array,
+    point_depth: jax.Array,
+    grid: GridSpec,
+    max_steps: int,
+    backend: str = DEFAULT_BACKEND,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """What one frame marks in the grid, each flat (C order) f32 / bool[num_voxels]:
+    (visible: `visible_mask` of the segments origin -> ends, hit: `mark_voxels` of point_voxel,
+    closest: `min_per_slot` of point_depth over point_voxel).
+
+    ends f32[..., 3] (world, m; a non-finite end casts nothing); point_voxel i32[...] (the flat
+    voxel of each ray's depth point, num_voxels for none) and point_depth f32[...] (positive m)
+    share the rays' leading shape. backend "warp" does all three in one pass over the rays
+    (`backends.warp_raycast.mark_frame`), with no scatter left to XLA; "jax" composes the three
+    functions.
+    """
+    if backend == "warp":
+        from apex_jax.core.backends import warp_raycast
+
+        return warp_raycast.mark_frame(origin, ends, point_voxel, point_depth, grid, max_steps)
+    return (
+        visible_mask(origin, ends, grid, max_steps, backend),
+        mark_voxels(point_voxel, grid.num_voxels),
+        min_per_slot(point_voxel, point_depth, grid.num_voxels),
+    )
+
+
+def min_per_slot(flat: jax.Array, values: jax.Array, size: int) -> jax.Array:
+    """f32[size]: min of the positive `values` landing in each slot of `flat` (same shape;
+    out-of-range slots are dropped), +inf where none does.
+
+    Positive floats order like their int32 bit patterns, so this is an integer scatter-min,
+    which every backend does natively (a float scatter-min can lower to a compare-and-swap loop).
+    """
+    bits = jax.lax.bitcast_convert_type(values.astype(jnp.float32), jnp.int32)
+    empty = jax.lax.bitcast_convert_type(jnp.float32(jnp.inf), jnp.int32)
+    best = jnp.full(size, empty, jnp.int32).at[flat.ravel()].min(bits.ravel(), mode="drop")
+    return jax.lax.bitcast_convert_type(best, jnp.float32)
 
 
 def mark_voxels(flat: jax.Array, size: int) -> jax.Array:

@@ -1,8 +1,11 @@
-"""Warp kernel for the exploration visibility of `core.raycast` (same walk, one thread per ray).
+"""Warp kernel for what a frame marks in the grid (`core.raycast.mark_frame`: exploration
+visibility, obstacle hits, closest depth point per voxel), one thread per ray.
 
 The pure-JAX walk runs every ray for the full step bound (it is vectorised across rays); here each
 ray walks only as far as it goes and stores straight into the visibility mask (an idempotent
-store, so races between rays are harmless). Same clipping, same counted walk, same tie rule
+store, so races between rays are harmless). The same thread marks its depth point's voxel as hit
+and lowers that voxel's closest depth with an atomic min, so a frame costs one pass over its
+rays and no XLA scatter. Same clipping, same counted walk, same tie rule
 (lowest axis first) as `raycast.walk_voxels`; the tests hold the two to the same visible sets.
 Runs inside `jax.jit` on CPU and CUDA through `warp.jax_kernel`; batches under `jax.vmap`
 (Warp folds vmapped axes into the first launch dimension).
@@ -19,7 +22,7 @@ import warp as wp
 from apex_jax.core.backends import init_warp
 from apex_jax.core.geometry import GridSpec, segment_in_grid
 
-__all__ = ["visible_mask"]
+__all__ = ["mark_frame", "visible_mask"]
 
 init_warp()
 
@@ -56,16 +59,24 @@ def _next_face(voxel: int, step: int, p: float, d: float) -> float:
 
 
 @wp.kernel
-def _mark_visible(
+def _mark_frame(
     directions: wp.array2d(dtype=wp.vec3),
     origins: wp.array(dtype=wp.vec3),
+    point_voxel: wp.array2d(dtype=wp.int32),
+    point_depth: wp.array2d(dtype=wp.float32),
     visible: wp.array2d(dtype=wp.uint8),
+    hit: wp.array2d(dtype=wp.uint8),
+    closest: wp.array2d(dtype=wp.float32),
     nx: int,
     ny: int,
     nz: int,
     max_steps: int,
 ):
     env, ray = wp.tid()
+    point = point_voxel[env, ray]
+    if point >= 0 and point < nx * ny * nz:
+        hit[env, point] = wp.uint8(1)
+        wp.atomic_min(closest, env, point, point_depth[env, ray])
     p0 = origins[env]
     d = directions[env, ray]
     for axis in range(3):
@@ -114,18 +125,37 @@ def _mark_visible(
 
 @functools.cache
 def _kernel():
-    return wp.jax_kernel(_mark_visible, num_outputs=1, in_out_argnames=["visible"])
+    return wp.jax_kernel(_mark_frame, num_outputs=3, in_out_argnames=["visible", "hit", "closest"])
 
 
-def visible_mask(origin: jax.Array, ends: jax.Array, grid: GridSpec, max_steps: int) -> jax.Array:
-    """Warp version of `raycast.visible_mask` (same arguments, same result)."""
+def mark_frame(
+    origin: jax.Array,
+    ends: jax.Array,
+    point_voxel: jax.Array,
+    point_depth: jax.Array,
+    grid: GridSpec,
+    max_steps: int,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Warp version of `raycast.mark_frame` (same arguments, same result)."""
     start, directions = segment_in_grid(origin, ends, grid)
-    blank = jnp.zeros((1, grid.num_voxels), jnp.uint8)
-    (marks,) = _kernel()(
+    size = grid.num_voxels
+    visible, hit, closest = _kernel()(
         directions.reshape(1, -1, 3),
         start.reshape(1, 3),
-        blank,
+        point_voxel.reshape(1, -1).astype(jnp.int32),
+        point_depth.reshape(1, -1).astype(jnp.float32),
+        jnp.zeros((1, size), jnp.uint8),
+        jnp.zeros((1, size), jnp.uint8),
+        jnp.full((1, size), jnp.inf, jnp.float32),
         *grid.shape,
         max_steps,
     )
-    return marks[0] > 0
+    return visible[0] > 0, hit[0] > 0, closest[0]
+
+
+def visible_mask(origin: jax.Array, ends: jax.Array, grid: GridSpec, max_steps: int) -> jax.Array:
+    """Warp version of `raycast.visible_mask` (same arguments, same result): `mark_frame` with
+    no depth points."""
+    rays = ends.shape[:-1]
+    none = jnp.full(rays, grid.num_voxels, jnp.int32)
+    return mark_frame(origin, ends, none, jnp.zeros(rays), grid, max_steps)[0]
