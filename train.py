@@ -32,6 +32,7 @@ def main(argv=None) -> None:
             resume=args.resume,
             progress=not args.no_progress,
             overwrite=args.overwrite,
+            devices=args.devices or None,
         )
     except (FileExistsError, FileNotFoundError, ValueError) as error:
         raise SystemExit(f"train.py: error: {user_error(error)}") from None
@@ -40,7 +41,7 @@ def main(argv=None) -> None:
         f"{last['env_steps']} env steps in {last['wall_s']:.0f} s: return "
         f"{last['episode_return']:.2f}, success {last['success_rate']:.2f} -> {args.out}"
     )
-    if args.compare_episodes:
+    if args.compare_episodes and jax.process_index() == 0:
         print(
             f"\nthe trained policy and random actions, {args.compare_episodes} episodes per "
             "training task (full reward, 100 steps):",

@@ -182,7 +182,8 @@ def train_parser(
     description: str = "Train APEX's action policy with PPO", compile_cache: bool = False
 ) -> argparse.ArgumentParser:
     """The parser of `train.py`: TRAIN_FLAGS, then --out, --dataset, --resume, --overwrite,
-    --compare-episodes, --paper-reward, --no-progress, and with compile_cache the cache flags
+    --compare-episodes, --paper-reward, --no-progress, --devices, --distributed, and with
+    compile_cache the cache flags
     (`add_compile_cache_flag`; the benchmarks, which time compiles, leave them out)."""
     parser = Parser(description=description)
     add_flags(parser, TrainConfig(), TRAIN_FLAGS, choices={"env.backend": BACKENDS})
@@ -224,6 +225,21 @@ def train_parser(
         "experiments.training.QUICK_REWARD)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--devices",
+        type=positive_int("devices", minimum=0),
+        default=1,
+        help="devices the environments are split over, one global batch (0: all visible "
+        "devices, of every process with --distributed; --num-envs must divide by it; default: 1)",
+    )
+    parser.add_argument(
+        "--distributed",
+        action="store_true",
+        help="one process of a multi-process run: call jax.distributed.initialize() first "
+        "(it reads the coordinator, process count and id from the cluster's environment: SLURM, "
+        "Open MPI, or JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID); "
+        "--devices then counts all processes' devices (default 0: all)",
+    )
     if compile_cache:
         add_compile_cache_flag(parser)
     return parser
@@ -252,6 +268,8 @@ def parse_train_args(
             parser.error(f"argument --{name}: {path} is a file, not a directory")
     if compile_cache:
         use_compile_cache(args)
+    if args.distributed:
+        jax.distributed.initialize()  # before anything else touches the devices
     return config, args
 
 

@@ -12,12 +12,16 @@ __all__ = ["MetricsLog", "ProgressBar"]
 
 
 class MetricsLog:
-    """Append-only per-update rows to metrics.jsonl, metrics.csv and TensorBoard (if present)."""
+    """Append-only per-update rows to metrics.jsonl, metrics.csv and TensorBoard (if present).
+    With files=False (the processes of a multi-process run other than the first) the rows are
+    kept in memory only: the resumed run's rows are read, nothing is written."""
 
-    def __init__(self, out_dir: Path, resume: bool):
+    def __init__(self, out_dir: Path, resume: bool, files: bool = True):
         self.jsonl = out_dir / "metrics.jsonl"
         self.csv = out_dir / "metrics.csv"
-        if not resume:
+        self.files = files
+        self.tb = None
+        if files and not resume:
             self.jsonl.unlink(missing_ok=True)
             self.csv.unlink(missing_ok=True)
         self.rows = (
@@ -25,15 +29,19 @@ class MetricsLog:
             if self.jsonl.is_file()
             else []
         )
+        if not files:
+            return
         try:
             from tensorboardX import SummaryWriter
 
             self.tb = SummaryWriter(str(out_dir / "tb"))
         except ImportError:
-            self.tb = None
+            pass
 
     def write(self, row: dict) -> None:
         self.rows.append(row)
+        if not self.files:
+            return
         with self.jsonl.open("a") as handle:
             handle.write(json.dumps(row) + "\n")
         new = not self.csv.is_file()

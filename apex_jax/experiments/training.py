@@ -30,14 +30,16 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from jax.experimental import multihost_utils
+from jax.sharding import Mesh
 
 from apex_jax.agent.policy import PolicyConfig, apply_policy, init_policy, save_policy
 from apex_jax.core.config import diff, from_dict
 from apex_jax.core.rewards import RewardParams
 from apex_jax.experiments import curriculum
 from apex_jax.experiments.logs import MetricsLog, ProgressBar
-from apex_jax.ppo import checkpoint
-from apex_jax.ppo.ppo import PPOConfig, TrainState, make_train
+from apex_jax.ppo import checkpoint, sharding
+from apex_jax.ppo.ppo import PPOConfig, TrainState, make_train, state_sharding
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.splits import open_env
 
@@ -179,11 +181,12 @@ def policy_config(
 
 
 @functools.lru_cache(maxsize=8)
-def compile_stage(ppo: PPOConfig, policy: PolicyConfig):
+def compile_stage(ppo: PPOConfig, policy: PolicyConfig, mesh: Mesh | None = None):
     """(update, init): jit(env, state) -> (state, metrics) of one PPO update and
     jit(env, key) -> TrainState. The env is an argument, not a constant, so its scenes are not
-    baked into the executable; a stage's reward is static, so each stage compiles once (and
-    runs of the same configs in one process share the executables)."""
+    baked into the executable; the curriculum stage is an env leaf (`curriculum.stage_env`), so
+    both stages share one executable (and runs of the same configs in one process share it).
+    mesh: the devices the environments are split over (`ppo.sharding`; None: one device)."""
 
     def init_fn(key):
         return init_policy(key, policy)
@@ -192,10 +195,10 @@ def compile_stage(ppo: PPOConfig, policy: PolicyConfig):
         return apply_policy(params, obs, policy)
 
     def update(env, state):
-        return make_train(ppo, env, init_fn, apply_fn).update_many(state, 1)
+        return make_train(ppo, env, init_fn, apply_fn, mesh).update_many(state, 1)
 
     def init(env, key):
-        return make_train(ppo, env, init_fn, apply_fn).init(key)
+        return make_train(ppo, env, init_fn, apply_fn, mesh).init(key)
 
     return jax.jit(update), jax.jit(init)
 
@@ -257,6 +260,27 @@ def resumed_config(
     return dataclasses.replace(config, stage1_steps=min(stage1_steps, config.total_steps))
 
 
+def _save_run(
+    out_dir: Path, state, policy: PolicyConfig, config: TrainConfig, meta: dict, writer: bool
+) -> None:
+    """checkpoint.npz (the whole state, whole arrays) and policy.npz; in a multi-process run
+    every process gathers its shards and the writer alone writes."""
+    if jax.process_count() > 1:
+        state = multihost_utils.process_allgather(state, tiled=True)
+    if not writer:
+        return
+    checkpoint.save(out_dir / "checkpoint.npz", state, {**meta, "config": config.to_json()})
+    save_policy(
+        out_dir / "policy.npz",
+        state.params,
+        state.obs_stats,
+        policy,
+        config.ppo.normalize_obs,
+        update=int(state.update),
+        config=config.to_json(),
+    )
+
+
 def train(
     config: TrainConfig,
     out_dir,
@@ -266,6 +290,7 @@ def train(
     log: Callable = print,
     until_update: int | None = None,
     overwrite: bool = False,
+    devices: int | None = 1,
 ) -> tuple[TrainState, list[dict]]:
     """Run (or with `resume`, continue) the two-stage schedule; returns (final state, rows).
 
@@ -276,9 +301,15 @@ def train(
     compiles. until_update: stop after this update with a checkpoint (a time-sliced job), to be
     continued with resume=True. A directory that already holds a run is refused (FileExistsError)
     unless `resume` continues it or `overwrite` deletes it first (its `RUN_FILES`).
+    devices: how many of `jax.devices()` the environments are split over (`ppo.sharding`; None:
+    all; one global batch, so the run is the same up to reduction order; config.ppo.num_envs
+    must divide by it). Checkpoints hold whole arrays, so a run resumes on any device count. In a
+    multi-process run (`jax.distributed.initialize` first) every process calls this and process
+    0 writes the files.
     """
     out_dir = Path(out_dir)
     ckpt_path = out_dir / "checkpoint.npz"
+    writer = jax.process_index() == 0
     if resume and not ckpt_path.is_file():
         raise FileNotFoundError(f"{ckpt_path}: nothing to resume")
     existing = [name for name in RUN_FILES if (out_dir / name).exists()]
@@ -288,31 +319,40 @@ def train(
                 f"{out_dir} already holds a run ({', '.join(existing)}): pass --resume to "
                 "continue it or --overwrite to replace it"
             )
-        for name in existing:
+        for name in existing if writer else ():
             if (out_dir / name).is_dir():
                 shutil.rmtree(out_dir / name)
             else:
                 (out_dir / name).unlink()
+    if jax.process_count() > 1:  # every process has looked before the first one writes
+        multihost_utils.sync_global_devices("apex_jax: run directory checked")
     out_dir.mkdir(parents=True, exist_ok=True)
     if resume:
         config = resumed_config(
             checkpoint.read_meta(ckpt_path).get("config") or {}, config, ckpt_path
         )
+    mesh = None
+    if devices != 1 or jax.process_count() > 1:
+        mesh = sharding.device_mesh(devices)
+        sharding.check_envs(config.ppo.num_envs, mesh)
     full_env = open_env(dataset_dir, "train", config.env, build=True, log=log)
     envs = {stage: curriculum.stage_env(full_env, stage) for stage in (1, 2)}
     policy = policy_config(full_env, config.map_strides)
-    update_fn, init = compile_stage(config.ppo, policy)
+    update_fn, init = compile_stage(config.ppo, policy, mesh)
 
     state = init(envs[1], jax.random.PRNGKey(config.seed))
     stage = 1
     if resume:
         state, meta = checkpoint.load(ckpt_path, state)
+        if mesh is not None:
+            state = jax.device_put(state, state_sharding(state, mesh))
         stage = int(meta["stage"])
         log(f"resuming at update {int(state.update)} (stage {stage})")
-    (out_dir / "config.json").write_text(json.dumps(config.to_json(), indent=2) + "\n")
+    if writer:
+        (out_dir / "config.json").write_text(json.dumps(config.to_json(), indent=2) + "\n")
 
-    metrics_log = MetricsLog(out_dir, resume)
-    bar = ProgressBar(config.total_updates * config.steps_per_update, progress)
+    metrics_log = MetricsLog(out_dir, resume, files=writer)
+    bar = ProgressBar(config.total_updates * config.steps_per_update, progress and writer)
     wall = metrics_log.rows[-1]["wall_s"] if metrics_log.rows else 0.0
     try:
         last = (
@@ -339,29 +379,18 @@ def train(
             metrics_log.write(row)
             bar.show(row["env_steps"], row)
             if (update + 1) % config.checkpoint_every == 0 or update + 1 == last:
-                checkpoint.save(
-                    ckpt_path,
+                _save_run(
+                    out_dir,
                     state,
-                    {
-                        "stage": stage,
-                        "update": update + 1,
-                        "env_steps": row["env_steps"],
-                        "config": config.to_json(),
-                    },
-                )
-                save_policy(
-                    out_dir / "policy.npz",
-                    state.params,
-                    state.obs_stats,
                     policy,
-                    config.ppo.normalize_obs,
-                    update=int(state.update),
-                    config=config.to_json(),
+                    config,
+                    {"stage": stage, "update": update + 1, "env_steps": row["env_steps"]},
+                    writer,
                 )
     finally:
         bar.close()
         metrics_log.close()
-    if metrics_log.rows:
+    if metrics_log.rows and writer:
         from apex_jax.experiments.viz import plot_learning_curve
 
         plot_learning_curve(metrics_log.rows, out_dir / "learning_curve.png")

@@ -20,8 +20,9 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.sharding import Mesh
 
-from apex_jax.ppo import losses, normalize
+from apex_jax.ppo import losses, normalize, sharding
 from apex_jax.ppo.adam import (
     AdamState,
     adam_init,
@@ -35,6 +36,7 @@ __all__ = [
     "Learner",
     "make_train",
     "PPOConfig",
+    "state_sharding",
     "TrainState",
     "Transition",
     "truncated_values",
@@ -117,6 +119,21 @@ class TrainState(NamedTuple):
     update: jax.Array  # i32[]: updates done
 
 
+def state_sharding(state: TrainState, mesh: Mesh) -> TrainState:
+    """The shardings of a `TrainState` over `mesh` (`sharding`): the env states, episode
+    counters and the reward normaliser's per-env returns split along their env axis, everything
+    else replicated. `jax.device_put(state, state_sharding(state, mesh))` places a state (a
+    loaded checkpoint, on any number of devices before) on the mesh."""
+    whole, split = sharding.replicated(mesh), sharding.sharded_envs(mesh)
+    placed = jax.tree.map(lambda _: whole, state)
+    return placed._replace(
+        env_state=jax.tree.map(lambda _: split, state.env_state),
+        episode_return=split,
+        episode_length=split,
+        reward_scaler=placed.reward_scaler._replace(discounted=split),
+    )
+
+
 def truncated_values(
     apply_fn: Callable, params, final_obs, truncated: jax.Array, capacity: int
 ) -> jax.Array:
@@ -169,11 +186,26 @@ class Learner(NamedTuple):
     train: Callable
 
 
-def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable) -> Learner:
+def make_train(
+    config: PPOConfig, env, init_fn: Callable, apply_fn: Callable, mesh: Mesh | None = None
+) -> Learner:
     """The learner for `env` (a brax-style env; see module docstring): a `Learner`.
 
     init_fn(key) -> params; apply_fn(params, obs) -> (logits f32[B, A], value f32[B]) on a batch.
+    mesh: None (one device), or a 1-D mesh (`sharding.device_mesh`) the environments are split
+    over, one global batch: the same update as on one device, up to reduction order
+    (`sharding`); num_envs must divide by its size.
     """
+    if mesh is not None:
+        sharding.check_envs(config.num_envs, mesh)
+    reset_envs = sharding.per_env(env.reset, mesh)
+    step_envs = sharding.per_env(env.step, mesh)
+
+    def placed(state: TrainState) -> TrainState:
+        if mesh is None:
+            return state
+        return jax.lax.with_sharding_constraint(state, state_sharding(state, mesh))
+
     batch = config.num_envs * config.num_steps
     minibatch = batch // config.num_minibatches
     total = max(config.num_updates * config.num_epochs * config.num_minibatches, 1)
@@ -184,19 +216,21 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable) ->
     def init(key) -> TrainState:
         key_params, key_env, key_next = jax.random.split(key, 3)
         params = init_fn(key_params)
-        env_state = jax.vmap(env.reset)(jax.random.split(key_env, config.num_envs))
+        env_state = reset_envs(jax.random.split(key_env, config.num_envs))
         obs_stats = normalize.stats_init(jax.tree.map(lambda x: x[0], env_state.obs))
         zeros = jnp.zeros(config.num_envs)
-        return TrainState(
-            params,
-            adam_init(params),
-            env_state,
-            zeros,
-            zeros,
-            obs_stats,
-            normalize.scaler_init(config.num_envs),
-            key_next,
-            jnp.zeros((), jnp.int32),
+        return placed(
+            TrainState(
+                params,
+                adam_init(params),
+                env_state,
+                zeros,
+                zeros,
+                obs_stats,
+                normalize.scaler_init(config.num_envs),
+                key_next,
+                jnp.zeros((), jnp.int32),
+            )
         )
 
     def prepare(obs_stats, obs):
@@ -209,7 +243,7 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable) ->
             carry
         )
         action = losses.sample(key, logits)
-        next_state = jax.vmap(env.step)(env_state, action)
+        next_state = step_envs(env_state, action)
         truncated = next_state.info["truncation"]
         done = next_state.done
         # Normalised after the gather: only the envs whose value is needed are touched.
@@ -345,7 +379,7 @@ def make_train(config: PPOConfig, env, init_fn: Callable, apply_fn: Callable) ->
             key,
             state.update + 1,
         )
-        return new_state, metrics
+        return placed(new_state), metrics
 
     def update_many(state: TrainState, num_updates: int):
         return jax.lax.scan(update_step, state, None, length=num_updates)

@@ -1,0 +1,105 @@
+"""Data-parallel training (`ppo.sharding`) on four forced host devices (conftest): one update on
+four devices is the one-device update up to reduction order, a checkpoint written on four
+resumes on one, and `train.py --devices 4` runs end to end."""
+
+from __future__ import annotations
+
+import shutil
+
+import jax
+import numpy as np
+import pytest
+
+import train as train_cli
+from apex_jax.core.geometry import Camera, GridSpec
+from apex_jax.experiments.training import TrainConfig, train
+from apex_jax.ppo import sharding
+from apex_jax.ppo.ppo import PPOConfig
+from apex_jax.sim import offline
+from apex_jax.sim.env import EnvConfig
+from apex_jax.sim.tasks import load_dataset
+
+CONFIG = TrainConfig(
+    total_steps=96,
+    stage1_steps=32,
+    checkpoint_every=1,
+    env=EnvConfig(camera=Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0), max_steps=6),
+    ppo=PPOConfig(num_envs=8, num_steps=4, num_epochs=2, num_minibatches=2),
+)
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(tiny_dir, tmp_path_factory):
+    path = tmp_path_factory.mktemp("dataset") / "data"
+    shutil.copytree(tiny_dir, path)
+    rng = np.random.default_rng(0)
+    attr = rng.uniform(0.1, 1.0, (load_dataset(path).train_tasks.num_tasks, *GridSpec().shape))
+    offline.save_offline_maps(path, "train", attr, offline.CoverageConfig())
+    return path
+
+
+def run(dataset_dir, out, **kwargs):
+    return train(CONFIG, out, dataset_dir, progress=False, log=lambda *_: None, **kwargs)
+
+
+def assert_same_learning(a, b):
+    """Parameters, optimiser and normalisers equal up to reduction-order rounding."""
+    for name in ("params", "opt", "obs_stats", "reward_scaler"):
+        leaves = (jax.tree.leaves(getattr(state, name)) for state in (a, b))
+        for x, y in zip(*leaves, strict=True):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=2e-4, atol=2e-6)
+    assert int(a.update) == int(b.update)
+
+
+@pytest.fixture(scope="module")
+def one_device(dataset_dir, tmp_path_factory):
+    return run(dataset_dir, tmp_path_factory.mktemp("one"))[0]
+
+
+def test_four_devices_are_there():
+    assert jax.device_count() >= 4, "conftest forces four host devices"
+
+
+def test_four_devices_learn_what_one_does(dataset_dir, one_device, tmp_path):
+    state, rows = run(dataset_dir, tmp_path, devices=4)
+    assert len(state.env_state.done.sharding.device_set) == 4  # the envs are split
+    assert len(jax.tree.leaves(state.params)[0].sharding.device_set) == 4  # replicated
+    assert_same_learning(state, one_device)
+    assert rows[-1]["stage"] == 2
+
+
+def test_checkpoint_written_on_four_resumes_on_one(dataset_dir, one_device, tmp_path):
+    run(dataset_dir, tmp_path, devices=4, until_update=2)
+    state, _ = run(dataset_dir, tmp_path, devices=1, resume=True)
+    assert_same_learning(state, one_device)
+
+
+def test_train_cli_on_four_devices(dataset_dir, tmp_path, capsys):
+    train_cli.main(
+        [
+            "--num-envs", "8", "--num-steps", "4", "--num-minibatches", "2", "--num-epochs",
+            "1", "--total-steps", "64", "--stage1-steps", "32",
+            "--dataset", str(dataset_dir), "--out", str(tmp_path / "run"), "--devices", "4",
+            "--compare-episodes", "0", "--no-progress", "--no-compile-cache",
+        ]
+    )  # fmt: skip
+    assert "64 env steps" in capsys.readouterr().out
+    assert (tmp_path / "run" / "checkpoint.npz").is_file()
+
+
+@pytest.mark.parametrize(
+    ("devices", "message"), [(3, "divisible by the number of devices"), (99, "devices must be")]
+)
+def test_bad_device_counts_are_refused(dataset_dir, tmp_path, devices, message):
+    with pytest.raises(ValueError, match=message):
+        run(dataset_dir, tmp_path, devices=devices)
+
+
+def test_per_env_without_mesh_is_vmap():
+    fn = sharding.per_env(lambda x: x * 2, None)
+    np.testing.assert_array_equal(np.asarray(fn(np.arange(4.0))), [0, 2, 4, 6])
+
+
+def test_mesh_spans_the_first_devices():
+    mesh = sharding.device_mesh(2)
+    assert mesh.size == 2 and mesh.axis_names == (sharding.AXIS,)
