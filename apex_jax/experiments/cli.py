@@ -235,11 +235,17 @@ def train_parser(
     parser.add_argument(
         "--distributed",
         action="store_true",
-        help="one process of a multi-process run: call jax.distributed.initialize() first "
-        "(it reads the coordinator, process count and id from the cluster's environment: SLURM, "
-        "Open MPI, or JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID); "
-        "--devices then counts all processes' devices (default 0: all)",
+        help="one process of a multi-process run: call jax.distributed.initialize() first, "
+        "which finds the coordinator, process count and id in the cluster's environment "
+        "(SLURM, Open MPI, ...) unless the three flags below give them; --devices then counts "
+        "the devices of all processes",
     )
+    for flag, kind, text in (
+        ("--coordinator", str, "host:port of process 0's coordinator service"),
+        ("--num-processes", positive_int("num-processes"), "processes in the run"),
+        ("--process-id", positive_int("process-id", minimum=0), "this process's index"),
+    ):
+        parser.add_argument(flag, type=kind, default=None, help=f"with --distributed: {text}")
     if compile_cache:
         add_compile_cache_flag(parser)
     return parser
@@ -268,8 +274,10 @@ def parse_train_args(
             parser.error(f"argument --{name}: {path} is a file, not a directory")
     if compile_cache:
         use_compile_cache(args)
-    if args.distributed:
-        jax.distributed.initialize()  # before anything else touches the devices
+    if args.distributed:  # before anything else touches the devices
+        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+    elif {args.coordinator, args.num_processes, args.process_id} != {None}:
+        parser.error("--coordinator, --num-processes and --process-id need --distributed")
     return config, args
 
 
