@@ -31,6 +31,9 @@ ARCHITECTURES = {
         map_channels=(16, 32, 64), map_strides=(1, 2, 2)
     ),
     "2 convs (32,64), strides (2,2)": PolicyConfig(map_channels=(32, 64), map_strides=(2, 2)),
+    "default, bf16": PolicyConfig(compute_dtype="bfloat16"),
+    "default, fused map encoders": PolicyConfig(fuse_maps=True),
+    "default, bf16, fused map encoders": PolicyConfig(compute_dtype="bfloat16", fuse_maps=True),
 }
 SCAN_STEPS = 8
 

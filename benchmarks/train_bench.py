@@ -18,6 +18,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from apex_jax.agent.policy import COMPUTE_DTYPES, PolicyConfig
 from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 from apex_jax.experiments import curriculum, training
 from apex_jax.experiments.benchmarking import provenance, result_path, time_steps
@@ -32,7 +33,7 @@ def bench(
     num_steps: int,
     minibatch: int,
     epochs: int,
-    map_strides: tuple[int, ...],
+    network: dict,
     repeats: int,
 ) -> dict:
     """One row: `repeats` PPO updates of `num_envs` envs after a compiling one, the training
@@ -44,7 +45,7 @@ def bench(
         num_minibatches=max(num_envs * num_steps // minibatch, 1),
     )
     env = curriculum.stage_env(full, 2)
-    update, init = training.compile_stage(ppo, training.policy_config(env, map_strides))
+    update, init = training.compile_stage(ppo, training.policy_config(env, **network))
     state = jax.block_until_ready(init(env, jax.random.PRNGKey(0)))
     timing, (_, metrics) = time_steps(lambda out: update(env, out[0]), (state, None), repeats)
     median = timing.median_s
@@ -55,7 +56,9 @@ def bench(
         "backend": full.config.backend,
         "minibatch": steps // ppo.num_minibatches,
         "epochs": ppo.num_epochs,
-        "map_strides": list(map_strides),
+        "map_strides": list(network["map_strides"]),
+        "compute_dtype": network["compute_dtype"],
+        "fuse_maps": network["fuse_maps"],
         "compile_plus_first_s": timing.compile_s,
         "median_update_s": median,
         "repeats": repeats,
@@ -86,12 +89,21 @@ def main() -> None:
         default=training.TrainConfig().map_strides,
         help="conv strides of the attraction / exploration encoders",
     )
+    parser.add_argument(
+        "--compute-dtype", default=PolicyConfig().compute_dtype, choices=COMPUTE_DTYPES
+    )
+    parser.add_argument("--fuse-maps", action="store_true", help="PolicyConfig.fuse_maps")
     parser.add_argument("--backend", default=DEFAULT_BACKEND, choices=BACKENDS)
     parser.add_argument("--repeats", type=int, default=2 if on_cpu else 5)
     parser.add_argument("--dataset", type=Path, default=training.DEFAULT_DATASET)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
 
+    network = {
+        "map_strides": tuple(args.map_strides),
+        "compute_dtype": args.compute_dtype,
+        "fuse_maps": args.fuse_maps,
+    }
     full = open_env(args.dataset, "train", EnvConfig(backend=args.backend), build=True, log=print)
     rows = []
     for num_envs in args.batches:
@@ -103,7 +115,7 @@ def main() -> None:
                     args.num_steps,
                     args.minibatch,
                     args.num_epochs,
-                    tuple(args.map_strides),
+                    network,
                     args.repeats,
                 )
             )
@@ -112,7 +124,7 @@ def main() -> None:
                 {"num_envs": num_envs, "error": f"{type(error).__name__}: {str(error)[:200]}"}
             )
         print(json.dumps(rows[-1]), flush=True)
-    policy = training.policy_config(full, tuple(args.map_strides))
+    policy = training.policy_config(full, **network)
     result = provenance(policy, policy=policy, rows=rows)
     out = args.out or result_path("train")
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -339,3 +340,40 @@ def test_config_defaults_match_env_crops():
     assert CONFIG.obst_shape == (spec.obst_levels, spec.obst_side, spec.obst_side)
     assert CONFIG.state_size == 6 and CONFIG.num_actions == 6
     hash(CONFIG)  # usable as a static jit argument
+
+
+def test_fused_map_encoders_compute_the_same(params):
+    """fuse_maps changes how the two map encoders run, not what they compute."""
+    obs = _random_obs(2, 5)
+    fused = dataclasses.replace(CONFIG, fuse_maps=True)
+    for a, b in zip(apply_jit(params, obs, CONFIG), apply_jit(params, obs, fused), strict=True):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-5, atol=1e-6)
+
+
+def test_bfloat16_forward_pass_on_float32_weights(params):
+    """bf16 compute: outputs and gradients f32, close to the f32 pass (bf16 keeps 8 bits)."""
+    obs = _random_obs(3, 16)
+    half = dataclasses.replace(CONFIG, compute_dtype="bfloat16", fuse_maps=True)
+    logits, value = apply_jit(params, obs, half)
+    assert logits.dtype == jnp.float32 and value.dtype == jnp.float32
+    exact = apply_jit(params, obs, CONFIG)
+    np.testing.assert_allclose(np.asarray(logits), np.asarray(exact[0]), atol=0.02)
+    np.testing.assert_allclose(np.asarray(value), np.asarray(exact[1]), rtol=0.05, atol=0.05)
+
+    def loss(p, config):
+        return jnp.sum(policy.apply_policy(p, obs, config)[1])
+
+    grads = jax.grad(loss)(params, half)
+    exact_grads = jax.grad(loss)(params, CONFIG)
+    for g, e in zip(jax.tree.leaves(grads), jax.tree.leaves(exact_grads), strict=True):
+        assert g.dtype == jnp.float32 and g.shape == e.shape
+        assert np.all(np.isfinite(np.asarray(g)))
+    flat = np.concatenate([np.ravel(g) for g in jax.tree.leaves(grads)])
+    flat_exact = np.concatenate([np.ravel(e) for e in jax.tree.leaves(exact_grads)])
+    cosine = flat @ flat_exact / (np.linalg.norm(flat) * np.linalg.norm(flat_exact))
+    assert cosine > 0.99
+
+
+def test_unknown_compute_dtype_is_refused():
+    with pytest.raises(ValueError, match="compute_dtype"):
+        policy.PolicyConfig(compute_dtype="float16")

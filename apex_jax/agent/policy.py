@@ -40,6 +40,7 @@ from jax.tree_util import Partial
 from apex_jax.ppo import checkpoint, nn, normalize
 
 __all__ = [
+    "COMPUTE_DTYPES",
     "MAPS",
     "apply_policy",
     "check_obs",
@@ -52,6 +53,9 @@ __all__ = [
 ]
 
 MAPS = ("attr", "expl", "obst")
+
+
+COMPUTE_DTYPES = ("float32", "bfloat16")
 
 
 @dataclass(frozen=True)
@@ -73,6 +77,11 @@ class PolicyConfig:
     hidden: widths of the tanh layers of both the actor and the critic MLP (64, 64).
     num_actions: number of discrete actions (6); actor_scale / critic_scale: orthogonal scale
         of the final actor (0.01) and critic (1.0) layers.
+    compute_dtype: dtype of the forward pass ("float32"; "bfloat16" runs convolutions and
+        matmuls in bf16 on f32 master weights: parameters are cast inside `apply_policy`,
+        gradients come back in f32, logits and values are returned as f32).
+    fuse_maps: run the attraction and exploration encoders (same architecture, own weights)
+        as one vmapped encoder over the two maps instead of two (False: two).
     """
 
     attr_shape: tuple[int, int, int] = (10, 20, 20)
@@ -90,8 +99,14 @@ class PolicyConfig:
     num_actions: int = 6
     actor_scale: float = 0.01
     critic_scale: float = 1.0
+    compute_dtype: str = "float32"
+    fuse_maps: bool = False
 
     def __post_init__(self):
+        if self.compute_dtype not in COMPUTE_DTYPES:
+            raise ValueError(
+                f"compute_dtype must be one of {COMPUTE_DTYPES}, got {self.compute_dtype!r}"
+            )
         if len(self.map_channels) != len(self.map_strides):
             raise ValueError("map_channels and map_strides must have the same length")
         if len(self.obst_channels) != len(self.obst_strides):
@@ -211,15 +226,28 @@ def encode(params: dict, obs: dict, config: PolicyConfig = PolicyConfig()) -> di
     """Per-block features of a batched observation dict.
 
     Returns {"attr": f32[B, map_features], "expl": f32[B, map_features],
-    "obst": f32[B, obst_features], "state": f32[B, state_size]}; each map block depends only
-    on its own map.
+    "obst": f32[B, obst_features], "state": f32[B, state_size]} (config.compute_dtype); each
+    map block depends only on its own map.
     """
     check_obs(obs, config)
+    dtype = jnp.dtype(config.compute_dtype)
+
+    def cast(tree):
+        return jax.tree.map(lambda x: jnp.asarray(x, jnp.float32).astype(dtype), tree)
+
     feats = {}
-    for name in MAPS:
+    separate = ("obst",) if config.fuse_maps else MAPS
+    if config.fuse_maps:
+        pair = ("attr", "expl")
+        stacked = jax.tree.map(lambda *p: jnp.stack(p), *(params[n] for n in pair))
+        maps_in = jnp.stack([jnp.asarray(obs[n], jnp.float32) for n in pair])
+        apply = partial(_encoder_apply, strides=config.map_strides)
+        both = jax.vmap(apply)(cast(stacked), cast(maps_in))
+        feats.update(zip(pair, both, strict=True))
+    for name in separate:
         _, _, strides, _ = config.encoder_spec(name)
-        feats[name] = _encoder_apply(params[name], jnp.asarray(obs[name], jnp.float32), strides)
-    feats["state"] = jnp.asarray(obs["state"], jnp.float32)
+        feats[name] = _encoder_apply(cast(params[name]), cast(obs[name]), strides)
+    feats["state"] = cast(obs["state"])
     return feats
 
 
@@ -232,8 +260,10 @@ def apply_policy(
     """
     feats = encode(params, obs, config)
     x = jnp.concatenate([feats["attr"], feats["expl"], feats["obst"], feats["state"]], axis=-1)
-    logits = _mlp_apply(params["actor"], x)
-    value = _mlp_apply(params["critic"], x)[:, 0]
+    dtype = x.dtype
+    heads = jax.tree.map(lambda p: p.astype(dtype), (params["actor"], params["critic"]))
+    logits = _mlp_apply(heads[0], x).astype(jnp.float32)
+    value = _mlp_apply(heads[1], x)[:, 0].astype(jnp.float32)
     return logits, value
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import jax
 
 from apex_jax.agent.perception import Latency
+from apex_jax.agent.policy import COMPUTE_DTYPES
 from apex_jax.core.config import Parser, add_flags, flag_name, parse_flags, replace_path
 from apex_jax.core.geometry import EVAL_CAMERA, Camera
 from apex_jax.core.raycast import BACKENDS
@@ -53,6 +54,8 @@ TRAIN_FLAGS = (
     "ppo.anneal_lr",
     "ppo.entropy_coef",
     "map_strides",
+    "compute_dtype",
+    "fuse_maps",
     "seed",
     "env.backend",
     "checkpoint_every",
@@ -186,7 +189,12 @@ def train_parser(
     compile_cache the cache flags
     (`add_compile_cache_flag`; the benchmarks, which time compiles, leave them out)."""
     parser = Parser(description=description)
-    add_flags(parser, TrainConfig(), TRAIN_FLAGS, choices={"env.backend": BACKENDS})
+    add_flags(
+        parser,
+        TrainConfig(),
+        TRAIN_FLAGS,
+        choices={"env.backend": BACKENDS, "compute_dtype": COMPUTE_DTYPES},
+    )
     parser.add_argument(
         "--out",
         type=Path,

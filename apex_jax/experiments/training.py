@@ -75,7 +75,10 @@ class TrainConfig:
     num_steps). stage1_steps: env steps of curriculum stage 1 (None: 60% of the total, the
     paper's 600k of 1M). seed: PRNG seed of the policy's initialisation, the environments and
     the learner. checkpoint_every: updates between checkpoints (and at the end). map_strides:
-    conv strides of the attraction / exploration encoders (`agent.policy.PolicyConfig`). ppo:
+    conv strides of the attraction / exploration encoders; compute_dtype: the network's
+    forward-pass dtype ("float32", or "bfloat16" on f32 master weights); fuse_maps: one
+    vmapped encoder for the attraction and exploration maps (all three:
+    `agent.policy.PolicyConfig`). ppo:
     the learner's hyper-parameters (authors' PPO constants; 64 envs x 32 steps per update in
     minibatches of 64, SB3's batch size: 320 gradient steps per 2048 env steps; its num_updates
     is set to this run's total_updates). env: the training simulator
@@ -89,6 +92,8 @@ class TrainConfig:
     seed: int = 0
     checkpoint_every: int = 10
     map_strides: tuple[int, ...] = PolicyConfig().map_strides
+    compute_dtype: str = PolicyConfig().compute_dtype
+    fuse_maps: bool = PolicyConfig().fuse_maps
     ppo: PPOConfig = PPOConfig(num_envs=64, num_steps=32, num_minibatches=32)
     env: EnvConfig = EnvConfig(reward_params=QUICK_REWARD)
 
@@ -112,11 +117,20 @@ class TrainConfig:
                 f"{(self.stage1_updates + 1) * self.steps_per_update}, or set stage1_steps to "
                 "total_steps for stage 1 alone"
             )
-        PolicyConfig(map_strides=tuple(self.map_strides))  # one stride per conv, or an error
+        PolicyConfig(**self.network)  # one stride per conv, a known dtype, or an error
         # The learner's horizon (LR annealing) is this run's length, whatever ppo says.
         object.__setattr__(
             self, "ppo", dataclasses.replace(self.ppo, num_updates=self.total_updates)
         )
+
+    @property
+    def network(self) -> dict:
+        """The `agent.policy.PolicyConfig` fields this config sets (`policy_config`)."""
+        return {
+            "map_strides": tuple(self.map_strides),
+            "compute_dtype": self.compute_dtype,
+            "fuse_maps": self.fuse_maps,
+        }
 
     @property
     def steps_per_update(self) -> int:
@@ -164,11 +178,9 @@ RUN_FILES = (
 """What `train` writes in a run directory (module docstring)."""
 
 
-def policy_config(
-    env: AerialObjectNav, map_strides: tuple[int, ...] = PolicyConfig().map_strides
-) -> PolicyConfig:
-    """The paper's CNN policy sized for `env`'s observations and actions, with map encoder
-    strides `map_strides`."""
+def policy_config(env: AerialObjectNav, **network) -> PolicyConfig:
+    """The paper's CNN policy sized for `env`'s observations and actions, with the other
+    `PolicyConfig` fields given in `network` (`TrainConfig.network`: strides, dtype, fusion)."""
     shapes = env.observation_size
     return PolicyConfig(
         attr_shape=shapes["attr"],
@@ -176,7 +188,7 @@ def policy_config(
         obst_shape=shapes["obst"],
         state_size=shapes["state"][0],
         num_actions=env.action_size,
-        map_strides=tuple(map_strides),
+        **network,
     )
 
 
@@ -337,7 +349,7 @@ def train(
         sharding.check_envs(config.ppo.num_envs, mesh)
     full_env = open_env(dataset_dir, "train", config.env, build=True, log=log)
     envs = {stage: curriculum.stage_env(full_env, stage) for stage in (1, 2)}
-    policy = policy_config(full_env, config.map_strides)
+    policy = policy_config(full_env, **config.network)
     update_fn, init = compile_stage(config.ppo, policy, mesh)
 
     state = init(envs[1], jax.random.PRNGKey(config.seed))
