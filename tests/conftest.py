@@ -10,6 +10,7 @@ import tempfile
 from pathlib import Path
 
 os.environ["APEX_JAX_COMPILE_CACHE"] = tempfile.mkdtemp(prefix="apex-jax-test-cache-")
+os.environ["APEX_JAX_ACCEL_CACHE"] = tempfile.mkdtemp(prefix="apex-jax-test-accel-")
 # Four CPU devices, so the data-parallel tests (test_sharding.py) run in the suite's processes;
 # every other test uses the first device, as on a one-device machine.
 os.environ["XLA_FLAGS"] = " ".join(

@@ -255,3 +255,22 @@ def test_envs_of_one_dataset_build_its_render_structure_once(dataset):
     assert other.arrays.accel is not first.arrays.accel
     labels = np.asarray(other.arrays.labels)
     np.testing.assert_array_equal(other.arrays.accel, render.build_accel(labels))
+
+
+def test_scene_accel_files_are_read_back(tmp_path, monkeypatch):
+    """With `keep_scene_accel` a built structure is written once and later read, not rebuilt."""
+    from apex_jax.sim import env as env_module
+    from apex_jax.sim import render
+
+    labels = np.zeros((1, 6, 5, 4), np.uint8)
+    labels[0, 2, 2, 1] = 3
+    env_module.keep_scene_accel(tmp_path)
+    try:
+        built = np.asarray(env_module.scene_accel(labels))
+        assert len(list(tmp_path.glob("accel-*.npy"))) == 1
+        env_module._ACCEL.clear()  # a new process: nothing in memory
+        monkeypatch.setattr(render, "build_accel", lambda *_: pytest.fail("rebuilt"))
+        np.testing.assert_array_equal(np.asarray(env_module.scene_accel(labels)), built)
+    finally:
+        env_module.keep_scene_accel(None)
+        env_module._ACCEL.clear()

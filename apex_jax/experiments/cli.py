@@ -22,6 +22,7 @@ from apex_jax.core.raycast import BACKENDS
 from apex_jax.core.rewards import RewardParams
 from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.experiments.training import DEFAULT_DATASET, TrainConfig
+from apex_jax.sim.env import keep_scene_accel
 
 __all__ = [
     "COMPILE_CACHE",
@@ -68,6 +69,12 @@ COMPILE_CACHE = Path(os.environ.get("APEX_JAX_COMPILE_CACHE", "~/.cache/apex_jax
 overrides it): a second run of the same shapes loads its executables instead of compiling."""
 
 
+ACCEL_CACHE = Path(os.environ.get("APEX_JAX_ACCEL_CACHE", "~/.cache/apex_jax/accel")).expanduser()
+"""Where train.py and eval.py keep the scenes' render structures (`render.build_accel`, about
+1.5 s a scene to build; env APEX_JAX_ACCEL_CACHE overrides it; --no-compile-cache turns it off
+with the compilation cache)."""
+
+
 def add_compile_cache_flag(parser: argparse.ArgumentParser) -> None:
     """--compile-cache DIR (default COMPILE_CACHE) and --no-compile-cache."""
     parser.add_argument(
@@ -83,11 +90,14 @@ def add_compile_cache_flag(parser: argparse.ArgumentParser) -> None:
 
 def use_compile_cache(args: argparse.Namespace) -> None:
     """Turn JAX's persistent compilation cache on in args.compile_cache unless
-    args.no_compile_cache (every executable that took over a second to compile is kept)."""
+    args.no_compile_cache (every executable that took over a second to compile is kept), and
+    with it the files of the scenes' render structures (`sim.env.keep_scene_accel`, in
+    ACCEL_CACHE)."""
     if args.no_compile_cache:
         return
     jax.config.update("jax_compilation_cache_dir", str(args.compile_cache))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    keep_scene_accel(ACCEL_CACHE)
 
 
 def positive_int(name: str, minimum: int = 1):

@@ -27,6 +27,9 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import os
+import tempfile
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -51,6 +54,7 @@ __all__ = [
     "NavState",
     "SceneArrays",
     "policy_observation",
+    "keep_scene_accel",
     "scene_accel",
 ]
 
@@ -162,21 +166,46 @@ class SceneArrays(NamedTuple):
     offline_attr: jax.Array  # f32[T, *grid.shape]: per task (zeros if none were built)
 
 
-_ACCEL: dict[bytes, jax.Array] = {}  # content digest of a scene stack -> its accel
+_ACCEL: dict[str, jax.Array] = {}  # content digest of a scene stack -> its accel
+_ACCEL_DIR: list[Path] = []  # where `scene_accel` keeps its files (`keep_scene_accel`)
+
+
+def keep_scene_accel(folder: Path | None) -> None:
+    """Keep the structures `scene_accel` builds as files in `folder` (None: in memory only,
+    the default), so that later processes load them instead of building them. train.py and
+    eval.py turn this on beside JAX's compilation cache (`experiments.cli.use_compile_cache`)."""
+    _ACCEL_DIR[:] = [] if folder is None else [Path(folder)]
 
 
 def scene_accel(labels: np.ndarray) -> jax.Array:
     """`render.build_accel` of a scene stack u8[S, X, Y, Z] as a device array, kept for the
     stack last asked for: a process that builds several envs of one dataset (train.py's
     training and its closing comparison; the curriculum's stages share arrays anyway) builds
-    the structure once (about 1.5 s a scene on a 2-core CPU). Keyed by a digest of the labels'
-    bytes, so another stack is built anew."""
+    the structure once (about 1.5 s a scene on a 2-core CPU), and with `keep_scene_accel` a
+    later process reads it from a file. Keyed by a digest of the labels' bytes, so another
+    stack is built anew."""
     labels = np.ascontiguousarray(labels)
-    digest = hashlib.blake2b(labels.data, digest_size=16).digest() + repr(labels.shape).encode()
-    if digest not in _ACCEL:
+    digest = hashlib.blake2b(labels.data, digest_size=16)
+    digest.update(repr(labels.shape).encode())
+    key = digest.hexdigest()
+    if key not in _ACCEL:
         _ACCEL.clear()  # one stack at a time: it is hundreds of MB
-        _ACCEL[digest] = jnp.asarray(render.build_accel(labels))
-    return _ACCEL[digest]
+        _ACCEL[key] = jnp.asarray(_built_or_read(labels, key))
+    return _ACCEL[key]
+
+
+def _built_or_read(labels: np.ndarray, key: str) -> np.ndarray:
+    if not _ACCEL_DIR:
+        return render.build_accel(labels)
+    path = _ACCEL_DIR[0] / f"accel-{key}.npy"
+    if path.is_file():
+        return np.load(path)
+    accel = render.build_accel(labels)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as handle:
+        np.save(handle, accel)
+    os.replace(handle.name, path)  # whole or absent, as processes may share the folder
+    return accel
 
 
 def policy_observation(

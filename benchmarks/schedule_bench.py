@@ -1,0 +1,91 @@
+"""Wall clock of a whole training schedule from a cold and from a warm compilation cache.
+
+    python -m benchmarks.schedule_bench                      # the CPU quick start's schedule
+    python -m benchmarks.schedule_bench -- --num-envs 4096 --num-steps 16 --num-minibatches 16 \
+        --total-steps 1000000                                # the paper's 1M steps on a GPU
+
+Runs `train.py` (with the flags after `--`) twice in fresh processes, both with one new
+compilation-cache directory (and scene-structure cache, `sim.env.keep_scene_accel`): the first
+compiles, builds and fills them (cold), the second loads from them (warm). Each row is the
+process's wall time (start-up, dataset and env build, compile, training, checkpoints; no
+closing comparison) and the training time train.py reports (compile and updates).
+Writes runs/benchmarks/schedule-<device>.json (or --out) and prints a table last.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from apex_jax.experiments.benchmarking import REPO_ROOT, provenance, result_path
+
+_REPORT = re.compile(r"(\d+) env steps in (\d+) s")
+
+
+def run_schedule(train_args: list[str], cache: Path, out: Path) -> dict:
+    """One train.py process; returns its wall time and what it reported."""
+    command = [
+        sys.executable,
+        str(REPO_ROOT / "train.py"),
+        *train_args,
+        "--out",
+        str(out),
+        "--compile-cache",
+        str(cache),
+        "--compare-episodes",
+        "0",
+        "--no-progress",
+    ]
+    environment = {**os.environ, "APEX_JAX_ACCEL_CACHE": str(cache / "accel")}
+    start = time.perf_counter()
+    done = subprocess.run(command, capture_output=True, text=True, check=False, env=environment)
+    wall = time.perf_counter() - start
+    if done.returncode:
+        raise SystemExit(f"train.py failed ({done.returncode}):\n{done.stderr[-3000:]}")
+    report = _REPORT.search(done.stdout)
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    return {
+        "process_wall_s": wall,
+        "env_steps": int(report.group(1)) if report else None,
+        "training_s": rows[-1]["wall_s"],
+        "first_update_s": rows[0]["wall_s"],
+        "later_updates_s": rows[-1]["wall_s"] - rows[0]["wall_s"],
+        "updates": len(rows),
+        "final_return": rows[-1]["episode_return"],
+        "final_success_rate": rows[-1].get("success_rate"),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("train_args", nargs="*", help="train.py flags (after --)")
+    args = parser.parse_args()
+    scratch = Path(tempfile.mkdtemp(prefix="schedule-bench-"))
+    cache = scratch / "compile-cache"
+    rows = {}
+    for name in ("cold", "warm"):
+        rows[name] = run_schedule(args.train_args, cache, scratch / name)
+        print(name, json.dumps(rows[name]), flush=True)
+    result = provenance(None, train_args=args.train_args, rows=rows)
+    out = args.out or result_path("schedule")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"\n{result['device']}  jax {result['jax_version']}  -> {out}")
+    print(f"{'cache':6} {'process s':>9} {'training s':>10} {'1st update s':>12} {'rest s':>7}")
+    for name, r in rows.items():
+        print(
+            f"{name:6} {r['process_wall_s']:9.1f} {r['training_s']:10.1f} "
+            f"{r['first_update_s']:12.1f} {r['later_updates_s']:7.1f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
