@@ -9,5 +9,6 @@ Modules:
     losses  -- GAE and the clipped PPO objective.
     normalize -- running observation / reward normalisers.
     ppo     -- `make_train`: rollout, GAE, epochs and minibatches as scans.
+    sharding -- the environments split over a mesh of devices, one global batch.
     checkpoint -- atomic save / load of train states.
 """
