@@ -66,10 +66,13 @@ def run_schedule(train_args: list[str], cache: Path, out: Path) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument(
+        "--runs", type=Path, default=None, help="keep the two runs here (default: a temp dir)"
+    )
     parser.add_argument("train_args", nargs="*", help="train.py flags (after --)")
     args = parser.parse_args()
-    scratch = Path(tempfile.mkdtemp(prefix="schedule-bench-"))
-    cache = scratch / "compile-cache"
+    scratch = args.runs or Path(tempfile.mkdtemp(prefix="schedule-bench-"))
+    cache = Path(tempfile.mkdtemp(prefix="schedule-bench-cache-"))
     rows = {}
     for name in ("cold", "warm"):
         rows[name] = run_schedule(args.train_args, cache, scratch / name)
