@@ -363,8 +363,8 @@ def test_bfloat16_forward_pass_on_float32_weights(params):
     def loss(p, config):
         return jnp.sum(policy.apply_policy(p, obs, config)[1])
 
-    grads = jax.grad(loss)(params, half)
-    exact_grads = jax.grad(loss)(params, CONFIG)
+    grad = jax.jit(jax.grad(loss), static_argnums=1)
+    grads, exact_grads = grad(params, half), grad(params, CONFIG)
     for g, e in zip(jax.tree.leaves(grads), jax.tree.leaves(exact_grads), strict=True):
         assert g.dtype == jnp.float32 and g.shape == e.shape
         assert np.all(np.isfinite(np.asarray(g)))

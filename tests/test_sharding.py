@@ -11,21 +11,26 @@ import numpy as np
 import pytest
 
 import train as train_cli
-from apex_jax.core.geometry import Camera, GridSpec
+from apex_jax.core.geometry import GridSpec
+from apex_jax.experiments.cli import parse_train_args
 from apex_jax.experiments.training import TrainConfig, train
 from apex_jax.ppo import sharding
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import offline
-from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.tasks import load_dataset
 
+FLAGS = (
+    "--num-envs", "8", "--num-steps", "4", "--num-minibatches", "2", "--num-epochs", "1",
+    "--total-steps", "64", "--stage1-steps", "32", "--checkpoint-every", "1",
+)  # fmt: skip
 CONFIG = TrainConfig(
-    total_steps=96,
+    total_steps=64,
     stage1_steps=32,
     checkpoint_every=1,
-    env=EnvConfig(camera=Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0), max_steps=6),
-    ppo=PPOConfig(num_envs=8, num_steps=4, num_epochs=2, num_minibatches=2),
+    ppo=PPOConfig(num_envs=8, num_steps=4, num_epochs=1, num_minibatches=2),
 )
+"""What FLAGS give train.py (the default env, Warp kernels included): the CLI test then reuses
+the executables the other tests compiled."""
 
 
 @pytest.fixture(scope="module")
@@ -43,11 +48,25 @@ def run(dataset_dir, out, **kwargs):
 
 
 def assert_same_learning(a, b):
-    """Parameters, optimiser and normalisers equal up to reduction-order rounding."""
-    for name in ("params", "opt", "obs_stats", "reward_scaler"):
+    """The same update up to reduction-order rounding. Statistics agree to float rounding.
+    Adam divides each gradient by its own scale, so a parameter whose gradient is nearly zero
+    can step by up to lr either way on a rounding difference: parameters and moments must agree
+    to 1e-5 but for a few of them, and none may be further apart than those steps allow."""
+    for name in ("obs_stats", "reward_scaler"):
         leaves = (jax.tree.leaves(getattr(state, name)) for state in (a, b))
         for x, y in zip(*leaves, strict=True):
-            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=2e-4, atol=2e-6)
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+    steps = CONFIG.total_updates * CONFIG.ppo.num_epochs * CONFIG.ppo.num_minibatches
+    for name in ("params", "opt"):
+        leaves = (jax.tree.leaves(getattr(state, name)) for state in (a, b))
+        gaps = np.concatenate(
+            [
+                np.abs(np.asarray(x, np.float64) - np.asarray(y)).ravel()
+                for x, y in zip(*leaves, strict=True)
+            ]
+        )
+        assert np.mean(gaps > 1e-5) < 1e-3, (name, np.mean(gaps > 1e-5))
+        assert gaps.max() <= 2 * CONFIG.ppo.lr * steps, (name, gaps.max())
     assert int(a.update) == int(b.update)
 
 
@@ -69,22 +88,23 @@ def test_four_devices_learn_what_one_does(dataset_dir, one_device, tmp_path):
 
 
 def test_checkpoint_written_on_four_resumes_on_one(dataset_dir, one_device, tmp_path):
-    run(dataset_dir, tmp_path, devices=4, until_update=2)
+    run(dataset_dir, tmp_path, devices=4, until_update=1)
     state, _ = run(dataset_dir, tmp_path, devices=1, resume=True)
     assert_same_learning(state, one_device)
 
 
 def test_train_cli_on_four_devices(dataset_dir, tmp_path, capsys):
+    out = tmp_path / "run"
     train_cli.main(
-        [
-            "--num-envs", "8", "--num-steps", "4", "--num-minibatches", "2", "--num-epochs",
-            "1", "--total-steps", "64", "--stage1-steps", "32",
-            "--dataset", str(dataset_dir), "--out", str(tmp_path / "run"), "--devices", "4",
-            "--compare-episodes", "0", "--no-progress", "--no-compile-cache",
-        ]
-    )  # fmt: skip
+        [*FLAGS, "--dataset", str(dataset_dir), "--out", str(out), "--devices", "4"]
+        + ["--compare-episodes", "0", "--no-progress", "--no-compile-cache"]
+    )
     assert "64 env steps" in capsys.readouterr().out
-    assert (tmp_path / "run" / "checkpoint.npz").is_file()
+    assert (out / "checkpoint.npz").is_file()
+
+
+def test_flags_give_the_tests_config():
+    assert parse_train_args(list(FLAGS))[0] == CONFIG
 
 
 @pytest.mark.parametrize(
