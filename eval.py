@@ -291,7 +291,7 @@ def run(args: argparse.Namespace) -> None:
             seed = args.seed + run
             kept = [row for row in earlier if row["method"] == name and row["seed"] == seed]
             if {row["task"] for row in kept} >= set(tasks.tolist()):
-                records.append(evaluation.record_from_rows(kept, env, tasks))
+                records.append(evaluation.record_from_rows(kept, env.arrays.tasks.goal, tasks))
                 rows += [row for row in kept if row["task"] in set(tasks.tolist())]
                 continue
             if uses_policy:

@@ -526,8 +526,9 @@ def episode_rows(method: str, seed: int, tasks, record: EpisodeRecord, rollout, 
     ]
 
 
-def record_from_rows(rows: list, env, tasks) -> EpisodeRecord:
-    """The `EpisodeRecord` of one method and seed back from its `episode_rows` (same tasks)."""
+def record_from_rows(rows: list, goals, tasks) -> EpisodeRecord:
+    """The `EpisodeRecord` of one method and seed back from its `episode_rows` (same tasks);
+    goals: f32[T, 3], every task's goal in the split (`AerialObjectNav.arrays.tasks.goal`)."""
     by_task = {row["task"]: row for row in rows}
     rows = [by_task[int(task)] for task in tasks]
 
@@ -538,7 +539,7 @@ def record_from_rows(rows: list, env, tasks) -> EpisodeRecord:
         success=column("success", bool),
         detected=column("detected", bool),
         final_point=column("final_point", np.float64),
-        targets=np.asarray(env.arrays.tasks.goal)[tasks][:, None],
+        targets=np.asarray(goals)[tasks][:, None],
         oracle=column("oracle", bool),
         path_length=column("path_m", np.float64),
         geodesic=column("geodesic_m", np.float64),

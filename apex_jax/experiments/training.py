@@ -303,6 +303,7 @@ def train(
     until_update: int | None = None,
     overwrite: bool = False,
     devices: int | None = 1,
+    stop_at: float | None = None,
 ) -> tuple[TrainState, list[dict]]:
     """Run (or with `resume`, continue) the two-stage schedule; returns (final state, rows).
 
@@ -311,7 +312,8 @@ def train(
     RNG and stage switch) where the checkpoint left off; with a larger `total_steps` it extends
     the run (`resumed_config`). Any other change is refused (ValueError) before anything
     compiles. until_update: stop after this update with a checkpoint (a time-sliced job), to be
-    continued with resume=True. A directory that already holds a run is refused (FileExistsError)
+    continued with resume=True; stop_at: likewise, after the first update that ends past this
+    `time.monotonic()` instant. A directory that already holds a run is refused (FileExistsError)
     unless `resume` continues it or `overwrite` deletes it first (its `RUN_FILES`).
     devices: how many of `jax.devices()` the environments are split over (`ppo.sharding`; None:
     all; one global batch, so the run is the same up to reduction order; config.ppo.num_envs
@@ -390,6 +392,8 @@ def train(
             row = _row(metrics, update + 1, stage, config, wall, seconds)
             metrics_log.write(row)
             bar.show(row["env_steps"], row)
+            if stop_at is not None and time.monotonic() >= stop_at:
+                last = update + 1  # out of time: checkpoint this update and stop
             if (update + 1) % config.checkpoint_every == 0 or update + 1 == last:
                 _save_run(
                     out_dir,

@@ -1,0 +1,120 @@
+"""The paper pipeline (`experiments.paper`) on a tiny dataset and budget: every cell runs once,
+a rerun skips finished cells, an interrupted training resumes from its checkpoint, and the
+report refuses missing or corrupt cells."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from apex_jax.core.geometry import Camera, GridSpec
+from apex_jax.experiments import paper
+from apex_jax.experiments.evaluation import EvalConfig
+from apex_jax.experiments.training import TrainConfig
+from apex_jax.ppo import checkpoint
+from apex_jax.ppo.ppo import PPOConfig
+from apex_jax.sim import offline
+from apex_jax.sim.env import EnvConfig
+from apex_jax.sim.tasks import load_dataset
+
+CAMERA = Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0)
+CONFIG = paper.PaperConfig(
+    train=TrainConfig(
+        total_steps=64,
+        stage1_steps=32,
+        checkpoint_every=1,
+        env=EnvConfig(camera=CAMERA, max_steps=6, backend="jax"),
+        ppo=PPOConfig(num_envs=4, num_steps=8, num_epochs=1, num_minibatches=2),
+    ),
+    evaluation=EvalConfig(max_steps=4, camera=CAMERA, detector_camera=None),
+    methods=("apex", "random"),
+    alphas=(0.2,),
+    batch=2,
+)
+SEEDS = (0, 1)
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(tiny_dir, tmp_path_factory):
+    path = tmp_path_factory.mktemp("dataset") / "data"
+    shutil.copytree(tiny_dir, path)
+    rng = np.random.default_rng(0)
+    attr = rng.uniform(0.1, 1.0, (load_dataset(path).train_tasks.num_tasks, *GridSpec().shape))
+    offline.save_offline_maps(path, "train", attr, offline.CoverageConfig())
+    return path
+
+
+@pytest.fixture(scope="module")
+def finished(dataset_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper")
+    done = paper.run(out, [1, 2], SEEDS, CONFIG, dataset_dir, log=lambda *_: None)
+    return out, done
+
+
+def test_cells_are_listed_once_trains_first():
+    cells = paper.cells([1, 2], SEEDS, CONFIG)
+    assert len(cells) == len(set(cells))
+    trains = [c for c in cells if c.method == "train"]
+    assert cells[: len(trains)] == trains
+    assert {(c.alpha, c.seed) for c in trains} == {(0.2, s) for s in SEEDS}
+    # Table 1's apex cells are Table 2's alpha-0.2 cells; baselines fly no policy
+    assert sum(c.method == "apex" for c in cells) == len(SEEDS)
+    two = paper.cells([2], [0], paper.PaperConfig(alphas=(0.2, 0.5)))
+    assert [(c.method, c.alpha) for c in two] == [
+        ("train", 0.2),
+        ("train", 0.5),
+        ("apex", 0.2),
+        ("apex", 0.5),
+    ]
+    assert all(c.alpha is None for c in cells if c.method == "random")
+    assert {c.method for c in paper.cells([1], [0], paper.PaperConfig())} == {
+        "train",
+        *paper.TABLES[1],
+    }
+
+
+def test_every_cell_runs_and_a_rerun_skips_them(finished, dataset_dir):
+    out, done = finished
+    assert set(done) == set(paper.cells([1, 2], SEEDS, CONFIG))
+    assert paper.run(out, [1, 2], SEEDS, CONFIG, dataset_dir, log=lambda *_: None) == []
+
+
+def test_report_tables_every_row_and_seed(finished, dataset_dir):
+    out, _ = finished
+    text = paper.report(out, [1, 2], SEEDS, CONFIG, dataset_dir)
+    for row in (*CONFIG.methods, "alpha 0.2"):
+        assert f"| {row} |" in text
+    assert (out / "report.md").read_text() == text
+    assert (out / "table-1.png").is_file() and (out / "table-2.png").is_file()
+
+
+def test_report_refuses_a_missing_or_corrupt_cell(finished, dataset_dir, tmp_path):
+    out, _ = finished
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    fbe = paper.Cell("random", None, 1).path(copy)
+    fbe.unlink()
+    with pytest.raises(ValueError, match=r"seed-1\.json \(missing\)"):
+        paper.report(copy, [1], SEEDS, CONFIG, dataset_dir)
+    fbe.write_text('{"rows": [')
+    with pytest.raises(ValueError, match=r"seed-1\.json \(corrupt"):
+        paper.report(copy, [1], SEEDS, CONFIG, dataset_dir)
+
+
+def test_interrupted_training_resumes_from_its_checkpoint(dataset_dir, tmp_path):
+    train_cell = paper.Cell("train", 0.2, 0)
+    # max_minutes 0: the first update (a call's least progress) crosses the limit, is
+    # checkpointed, and the run stops
+    assert paper.run(tmp_path, [2], [0], CONFIG, dataset_dir, 0.0, log=lambda *_: None) == []
+    run_dir = train_cell.path(tmp_path)
+    assert checkpoint.read_meta(run_dir / "checkpoint.npz")["update"] == 1
+    assert not (run_dir / "cell.json").exists()
+    done = paper.run(tmp_path, [2], [0], CONFIG, dataset_dir, log=lambda *_: None)
+    assert train_cell in done and paper.Cell("apex", 0.2, 0) in done
+    cell = json.loads((run_dir / "cell.json").read_text())
+    assert cell["updates"] == CONFIG.train.total_updates
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [row["update"] for row in rows] == list(range(1, CONFIG.train.total_updates + 1))
