@@ -48,8 +48,9 @@ def rollout_fn(num_steps: int):
     return jax.jit(rollout)
 
 
-def bench(dataset, batch, backend, num_steps, repeats):
-    """One row: `repeats` rollouts of `batch` envs after a compiling one, env state threaded."""
+def reset_envs(dataset, batch: int, backend: str):
+    """(env, State of `batch` envs after reset): the training env with `backend`'s kernels and
+    random offline attraction maps (the step costs the same)."""
     config = EnvConfig(backend=backend)
     tasks = dataset.train_tasks.num_tasks
     offline = np.random.default_rng(0).uniform(0, 1, (tasks, *config.grid.shape))
@@ -57,6 +58,12 @@ def bench(dataset, batch, backend, num_steps, repeats):
     state = jax.jit(lambda e, k: jax.vmap(e.reset)(k))(
         env, jax.random.split(jax.random.PRNGKey(0), batch)
     )
+    return env, state
+
+
+def bench(dataset, batch, backend, num_steps, repeats):
+    """One row: `repeats` rollouts of `batch` envs after a compiling one, env state threaded."""
+    env, state = reset_envs(dataset, batch, backend)
     run = rollout_fn(num_steps)
     timing, (_, _, total) = time_steps(
         lambda out: run(env, *out[:2]), (state, jax.random.PRNGKey(1), None), repeats
@@ -70,7 +77,7 @@ def bench(dataset, batch, backend, num_steps, repeats):
         "repeats": repeats,
         "env_steps_per_s": batch * num_steps / timing.median_s,
         "mean_reward": float(total) / (batch * num_steps),
-        "rays_per_step": batch * config.camera.width * config.camera.height,
+        "rays_per_step": batch * env.config.camera.width * env.config.camera.height,
     }
 
 
@@ -92,13 +99,7 @@ def breakdown(dataset, batch: int, backend: str, repeats: int) -> dict:
     """Milliseconds of each part of one vmapped step at `batch` envs, each jitted alone on the
     same reset state: the whole step, the swept collision check, the render, maps.update, the
     render + update + merges (`_observe`), and one observation's crops."""
-    config = EnvConfig(backend=backend)
-    tasks = dataset.train_tasks.num_tasks
-    offline = np.random.default_rng(0).uniform(0, 1, (tasks, *config.grid.shape))
-    env = AerialObjectNav(dataset, "train", config, offline_attr=offline.astype(np.float32))
-    state = jax.jit(lambda e, k: jax.vmap(e.reset)(k))(
-        env, jax.random.split(jax.random.PRNGKey(0), batch)
-    )
+    env, state = reset_envs(dataset, batch, backend)
     nav = state.pipeline_state
     actions = jnp.zeros(batch, jnp.int32)
     refresh = jnp.ones(batch, bool)

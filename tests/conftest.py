@@ -48,3 +48,23 @@ def tiny_dir(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("tiny") / "data"
     save_dataset(small_dataset(**TINY), path)
     return path
+
+
+@pytest.fixture(scope="module")
+def trainable_dir(tiny_dir, tmp_path_factory) -> Path:
+    """A copy of `tiny_dir` with random offline attraction maps for its training tasks: what
+    training (offline attraction) needs. Built once per test module."""
+    import shutil
+
+    import numpy as np
+
+    from apex_jax.core.geometry import GridSpec
+    from apex_jax.sim import offline
+    from apex_jax.sim.tasks import load_dataset
+
+    path = tmp_path_factory.mktemp("trainable") / "data"
+    shutil.copytree(tiny_dir, path)
+    rng = np.random.default_rng(0)
+    attr = rng.uniform(0.1, 1.0, (load_dataset(path).train_tasks.num_tasks, *GridSpec().shape))
+    offline.save_offline_maps(path, "train", attr, offline.CoverageConfig())
+    return path

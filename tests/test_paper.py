@@ -7,18 +7,15 @@ from __future__ import annotations
 import json
 import shutil
 
-import numpy as np
 import pytest
 
-from apex_jax.core.geometry import Camera, GridSpec
+from apex_jax.core.geometry import Camera
 from apex_jax.experiments import paper
 from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.experiments.training import TrainConfig
 from apex_jax.ppo import checkpoint
 from apex_jax.ppo.ppo import PPOConfig
-from apex_jax.sim import offline
 from apex_jax.sim.env import EnvConfig
-from apex_jax.sim.tasks import load_dataset
 
 CAMERA = Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0)
 CONFIG = paper.PaperConfig(
@@ -38,13 +35,8 @@ SEEDS = (0, 1)
 
 
 @pytest.fixture(scope="module")
-def dataset_dir(tiny_dir, tmp_path_factory):
-    path = tmp_path_factory.mktemp("dataset") / "data"
-    shutil.copytree(tiny_dir, path)
-    rng = np.random.default_rng(0)
-    attr = rng.uniform(0.1, 1.0, (load_dataset(path).train_tasks.num_tasks, *GridSpec().shape))
-    offline.save_offline_maps(path, "train", attr, offline.CoverageConfig())
-    return path
+def dataset_dir(trainable_dir):
+    return trainable_dir
 
 
 @pytest.fixture(scope="module")

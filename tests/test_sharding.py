@@ -4,20 +4,15 @@ resumes on one, and `train.py --devices 4` runs end to end."""
 
 from __future__ import annotations
 
-import shutil
-
 import jax
 import numpy as np
 import pytest
 
 import train as train_cli
-from apex_jax.core.geometry import GridSpec
 from apex_jax.experiments.cli import parse_train_args
 from apex_jax.experiments.training import TrainConfig, train
 from apex_jax.ppo import sharding
 from apex_jax.ppo.ppo import PPOConfig
-from apex_jax.sim import offline
-from apex_jax.sim.tasks import load_dataset
 
 FLAGS = (
     "--num-envs", "8", "--num-steps", "4", "--num-minibatches", "2", "--num-epochs", "1",
@@ -34,13 +29,8 @@ the executables the other tests compiled."""
 
 
 @pytest.fixture(scope="module")
-def dataset_dir(tiny_dir, tmp_path_factory):
-    path = tmp_path_factory.mktemp("dataset") / "data"
-    shutil.copytree(tiny_dir, path)
-    rng = np.random.default_rng(0)
-    attr = rng.uniform(0.1, 1.0, (load_dataset(path).train_tasks.num_tasks, *GridSpec().shape))
-    offline.save_offline_maps(path, "train", attr, offline.CoverageConfig())
-    return path
+def dataset_dir(trainable_dir):
+    return trainable_dir
 
 
 def run(dataset_dir, out, **kwargs):

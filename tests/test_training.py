@@ -25,7 +25,6 @@ from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import offline
 from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.splits import load_split, open_env
-from apex_jax.sim.tasks import load_dataset
 
 ENV = EnvConfig(
     camera=Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0), max_steps=6, backend="jax"
@@ -40,13 +39,8 @@ CONFIG = TrainConfig(
 
 
 @pytest.fixture(scope="module")
-def dataset_dir(tiny_dir, tmp_path_factory):
-    path = tmp_path_factory.mktemp("dataset") / "data"
-    shutil.copytree(tiny_dir, path)
-    rng = np.random.default_rng(0)
-    attr = rng.uniform(0.1, 1.0, (load_dataset(path).train_tasks.num_tasks, *GridSpec().shape))
-    offline.save_offline_maps(path, "train", attr, offline.CoverageConfig())
-    return path
+def dataset_dir(trainable_dir):
+    return trainable_dir
 
 
 def run(dataset_dir, out, **kwargs):

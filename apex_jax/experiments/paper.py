@@ -43,7 +43,17 @@ from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim.splits import env_of, load_split
 from apex_jax.sim.tasks import load_dataset
 
-__all__ = ["Cell", "PaperConfig", "TABLES", "cells", "main", "report", "run"]
+__all__ = [
+    "Cell",
+    "PAPER_TRAIN",
+    "PaperConfig",
+    "TABLES",
+    "cells",
+    "main",
+    "report",
+    "run",
+    "table_cells",
+]
 
 TABLES = {1: ("apex", "heuristic", "fbe", "random", "no-tg"), 2: ("apex",)}
 """The methods each table evaluates: Table 1's five (paper sec. 4.2; "no-tg" is w/o TG), Table
@@ -116,7 +126,7 @@ def table_cells(table: int, seeds, config: PaperConfig) -> dict[str, list[Cell]]
 def cells(tables, seeds, config: PaperConfig) -> list[Cell]:
     """Every cell the tables need, each once: the train cells first, then the evaluations."""
     evaluations = [c for t in tables for row in table_cells(t, seeds, config).values() for c in row]
-    trains = [c.policy() for c in evaluations if c.policy() is not None]
+    trains = [train for c in evaluations if (train := c.policy()) is not None]
     return list(dict.fromkeys([*trains, *evaluations]))
 
 
@@ -250,7 +260,7 @@ def _records(cell_list: list[Cell], out: Path, goals, tasks) -> list:
     return records
 
 
-def _per_seed_table(rows: dict[str, list], seeds) -> str:
+def _per_seed_table(rows: dict[str, tuple[list, np.ndarray]], seeds) -> str:
     header = ["row", "seed", *(f"{m} (overall)" for m in ("SR", "NE", "OSR", "SPL"))]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name, (records, seen) in rows.items():
