@@ -1,6 +1,6 @@
-"""Shared test setup: import paths, float32 JAX, four host devices, the hypothesis profile, the
-`slow` marker, the tiny on-disk dataset fixture, and a compilation cache of the session's own
-(train.py and eval.py turn JAX's persistent cache on; tests must not fill the user's)."""
+"""Shared test setup: import paths, float32 JAX, the hypothesis profile, the `slow` marker, the
+tiny on-disk dataset fixtures, and a compilation cache of the session's own (train.py and
+eval.py turn JAX's persistent cache on; tests must not fill the user's)."""
 
 from __future__ import annotations
 
@@ -11,11 +11,6 @@ from pathlib import Path
 
 os.environ["APEX_JAX_COMPILE_CACHE"] = tempfile.mkdtemp(prefix="apex-jax-test-cache-")
 os.environ["APEX_JAX_ACCEL_CACHE"] = tempfile.mkdtemp(prefix="apex-jax-test-accel-")
-# Four CPU devices, so the data-parallel tests (test_sharding.py) run in the suite's processes;
-# every other test uses the first device, as on a one-device machine.
-os.environ["XLA_FLAGS"] = " ".join(
-    [os.environ.get("XLA_FLAGS", ""), "--xla_force_host_platform_device_count=4"]
-).strip()
 
 import jax  # noqa: E402  (after the cache directory is chosen)
 import pytest  # noqa: E402

@@ -23,7 +23,7 @@ CONFIG = paper.PaperConfig(
         total_steps=64,
         stage1_steps=32,
         checkpoint_every=1,
-        env=EnvConfig(camera=CAMERA, max_steps=6, backend="jax"),
+        env=EnvConfig(camera=CAMERA, max_steps=6),
         ppo=PPOConfig(num_envs=4, num_steps=8, num_epochs=1, num_minibatches=2),
     ),
     evaluation=EvalConfig(max_steps=4, camera=CAMERA, detector_camera=None),

@@ -1,8 +1,16 @@
-"""Data-parallel training (`ppo.sharding`) on four forced host devices (conftest): one update on
-four devices is the one-device update up to reduction order, a checkpoint written on four
-resumes on one, and `train.py --devices 4` runs end to end."""
+"""Data-parallel training (`ppo.sharding`) on four forced host devices: one update on four
+devices is the one-device update up to reduction order, a checkpoint written on four resumes on
+one, and `train.py --devices 4` runs end to end.
+
+The suite's processes have one CPU device (forcing four slows every other test a little), so
+`test_on_four_forced_host_devices` runs this file again in a pytest process of its own with
+XLA_FLAGS=--xla_force_host_platform_device_count=4; the other tests run only there."""
 
 from __future__ import annotations
+
+import os
+import subprocess
+import sys
 
 import jax
 import numpy as np
@@ -18,6 +26,9 @@ FLAGS = (
     "--num-envs", "8", "--num-steps", "4", "--num-minibatches", "2", "--num-epochs", "1",
     "--total-steps", "64", "--stage1-steps", "32", "--checkpoint-every", "1",
 )  # fmt: skip
+FOUR = "--xla_force_host_platform_device_count=4"
+on_four = pytest.mark.skipif(jax.device_count() < 4, reason="runs in the four-device process")
+
 CONFIG = TrainConfig(
     total_steps=64,
     stage1_steps=32,
@@ -65,10 +76,37 @@ def one_device(dataset_dir, tmp_path_factory):
     return run(dataset_dir, tmp_path_factory.mktemp("one"))[0]
 
 
+@pytest.mark.skipif(jax.device_count() >= 4, reason="this is the four-device process")
+def test_on_four_forced_host_devices():
+    flags = " ".join([os.environ.get("XLA_FLAGS", ""), FOUR]).strip()
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pytest",
+            __file__,
+            "-q",
+            "-o",
+            "addopts=",
+            "-p",
+            "no:cacheprovider",
+        ],
+        env={**os.environ, "XLA_FLAGS": flags},
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=900,
+    )
+    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
+    assert "1 skipped" in done.stdout  # this test, and every other one ran
+
+
+@on_four
 def test_four_devices_are_there():
-    assert jax.device_count() >= 4, "conftest forces four host devices"
+    assert jax.device_count() >= 4
 
 
+@on_four
 def test_four_devices_learn_what_one_does(dataset_dir, one_device, tmp_path):
     state, rows = run(dataset_dir, tmp_path, devices=4)
     assert len(state.env_state.done.sharding.device_set) == 4  # the envs are split
@@ -77,12 +115,14 @@ def test_four_devices_learn_what_one_does(dataset_dir, one_device, tmp_path):
     assert rows[-1]["stage"] == 2
 
 
+@on_four
 def test_checkpoint_written_on_four_resumes_on_one(dataset_dir, one_device, tmp_path):
     run(dataset_dir, tmp_path, devices=4, until_update=1)
     state, _ = run(dataset_dir, tmp_path, devices=1, resume=True)
     assert_same_learning(state, one_device)
 
 
+@on_four
 def test_train_cli_on_four_devices(dataset_dir, tmp_path, capsys):
     out = tmp_path / "run"
     train_cli.main(
@@ -97,6 +137,7 @@ def test_flags_give_the_tests_config():
     assert parse_train_args(list(FLAGS))[0] == CONFIG
 
 
+@on_four
 @pytest.mark.parametrize(
     ("devices", "message"), [(3, "divisible by the number of devices"), (99, "devices must be")]
 )
@@ -110,6 +151,7 @@ def test_per_env_without_mesh_is_vmap():
     np.testing.assert_array_equal(np.asarray(fn(np.arange(4.0))), [0, 2, 4, 6])
 
 
+@on_four
 def test_mesh_spans_the_first_devices():
     mesh = sharding.device_mesh(2)
     assert mesh.size == 2 and mesh.axis_names == (sharding.AXIS,)

@@ -26,9 +26,7 @@ from apex_jax.sim import offline
 from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.splits import load_split, open_env
 
-ENV = EnvConfig(
-    camera=Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0), max_steps=6, backend="jax"
-)
+ENV = EnvConfig(camera=Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0), max_steps=6)
 CONFIG = TrainConfig(
     total_steps=64,
     stage1_steps=32,
