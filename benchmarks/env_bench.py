@@ -86,7 +86,7 @@ def copy_bandwidth(megabytes: int = 1024, repeats: int = 5) -> dict:
     and writes each byte once (2 x megabytes moved per call)."""
     values = jnp.ones(megabytes * 2**20 // 4, jnp.float32)
     scale = jax.jit(lambda x: x * 1.0001)
-    timing, _ = time_steps(lambda x: scale(x), values, repeats)
+    timing, _ = time_steps(scale, values, repeats)
     moved = 2 * values.size * 4
     return {
         "bytes_moved": moved,

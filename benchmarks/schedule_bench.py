@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import subprocess
 import sys
 import tempfile
@@ -26,11 +25,9 @@ from pathlib import Path
 
 from apex_jax.experiments.benchmarking import REPO_ROOT, provenance, result_path
 
-_REPORT = re.compile(r"(\d+) env steps in (\d+) s")
-
 
 def run_schedule(train_args: list[str], cache: Path, out: Path) -> dict:
-    """One train.py process; returns its wall time and what it reported."""
+    """One train.py process; returns its wall time and its metrics' timings."""
     command = [
         sys.executable,
         str(REPO_ROOT / "train.py"),
@@ -49,11 +46,10 @@ def run_schedule(train_args: list[str], cache: Path, out: Path) -> dict:
     wall = time.perf_counter() - start
     if done.returncode:
         raise SystemExit(f"train.py failed ({done.returncode}):\n{done.stderr[-3000:]}")
-    report = _REPORT.search(done.stdout)
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     return {
         "process_wall_s": wall,
-        "env_steps": int(report.group(1)) if report else None,
+        "env_steps": rows[-1]["env_steps"],
         "training_s": rows[-1]["wall_s"],
         "first_update_s": rows[0]["wall_s"],
         "later_updates_s": rows[-1]["wall_s"] - rows[0]["wall_s"],

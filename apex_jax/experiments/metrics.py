@@ -44,6 +44,7 @@ __all__ = [
     "EpisodeRecord",
     "interval",
     "is_success",
+    "markdown_grid",
     "markdown_safety_table",
     "markdown_table",
     "navigation_error",
@@ -299,7 +300,8 @@ def _cell(value) -> str:
     return "n/a" if not math.isfinite(value) else f"{value:.2f}"
 
 
-def _table(header: list[str], rows: list[list[str]]) -> str:
+def markdown_grid(header: list[str], rows: list[list[str]]) -> str:
+    """A markdown table of string cells: a header row, a rule, the rows."""
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] * len(header)) + "|"]
     lines += ["| " + " | ".join(row) + " |" for row in rows]
     return "\n".join(lines) + "\n"
@@ -324,7 +326,7 @@ def markdown_table(results: dict[str, dict[str, dict]], groups: tuple[str, ...] 
         [method] + [_cell(_group(results, method, g)[m]) for g in groups for m in TABLE1_METRICS]
         for method in results
     ]
-    return _table(header, rows)
+    return markdown_grid(header, rows)
 
 
 def markdown_safety_table(results: dict[str, dict[str, dict]], group: str = "overall") -> str:
@@ -344,4 +346,4 @@ def markdown_safety_table(results: dict[str, dict[str, dict]], group: str = "ove
                 str(s["episodes"]),
             ]
         )
-    return _table(header, rows)
+    return markdown_grid(header, rows)

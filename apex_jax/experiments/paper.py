@@ -23,8 +23,6 @@ import argparse
 import dataclasses
 import functools
 import json
-import os
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -35,6 +33,7 @@ import numpy as np
 
 from apex_jax.agent.policy import load_policy
 from apex_jax.core.config import Parser, add_flags, parse_flags, replace_path
+from apex_jax.core.files import write_atomic
 from apex_jax.experiments import evaluation, metrics
 from apex_jax.experiments.cli import TRAIN_FLAGS, positive_int
 from apex_jax.experiments.evaluation import EvalConfig
@@ -136,11 +135,7 @@ def _done(cell: Cell, out: Path) -> bool:
 
 
 def _write_json(path: Path, value: dict) -> None:
-    """Whole or absent: written beside, then renamed over."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile("w", dir=path.parent, suffix=".tmp", delete=False) as file:
-        json.dump(value, file)
-    os.replace(file.name, path)
+    write_atomic(path, lambda file: json.dump(value, file), mode="w")
 
 
 def _train_config(config: PaperConfig, cell: Cell) -> TrainConfig:
@@ -261,14 +256,14 @@ def _records(cell_list: list[Cell], out: Path, goals, tasks) -> list:
 
 
 def _per_seed_table(rows: dict[str, tuple[list, np.ndarray]], seeds) -> str:
-    header = ["row", "seed", *(f"{m} (overall)" for m in ("SR", "NE", "OSR", "SPL"))]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for name, (records, seen) in rows.items():
-        for seed, record in zip(seeds, records, strict=True):
-            overall = metrics.summarize_groups(record, seen)["overall"]
-            values = [f"{overall[m]:.2f}" for m in ("SR", "NE", "OSR", "SPL")]
-            lines.append(f"| {name} | {seed} | " + " | ".join(values) + " |")
-    return "\n".join(lines) + "\n"
+    names = ("SR", "NE", "OSR", "SPL")
+    body = [
+        [name, str(seed), *(f"{overall[m]:.2f}" for m in names)]
+        for name, (records, seen) in rows.items()
+        for seed, record in zip(seeds, records, strict=True)
+        for overall in [metrics.summarize_groups(record, seen)["overall"]]
+    ]
+    return metrics.markdown_grid(["row", "seed", *(f"{m} (overall)" for m in names)], body)
 
 
 def _bar_chart(results: dict, path: Path, title: str) -> None:

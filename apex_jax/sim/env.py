@@ -27,8 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import os
-import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
@@ -39,6 +37,7 @@ from brax.envs.base import Env, State
 
 from apex_jax.core import maps, rewards
 from apex_jax.core.checks import check_choice
+from apex_jax.core.files import write_atomic
 from apex_jax.core.geometry import TRAIN_CAMERA, Camera, GridSpec, make_pose, world_to_grid
 from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 from apex_jax.sim import motion, relevance, render, scenes
@@ -201,10 +200,7 @@ def _built_or_read(labels: np.ndarray, key: str) -> np.ndarray:
     if path.is_file():
         return np.load(path)
     accel = render.build_accel(labels)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as handle:
-        np.save(handle, accel)
-    os.replace(handle.name, path)  # whole or absent, as processes may share the folder
+    write_atomic(path, lambda handle: np.save(handle, accel))  # processes may share the folder
     return accel
 
 
@@ -308,7 +304,7 @@ class AerialObjectNav(Env):
 
     def with_config(self, **changes) -> AerialObjectNav:
         """The same scenes and tasks under an `EnvConfig` with `changes` (no arrays copied), e.g.
-        the curriculum's stage-1 reward. Shape-changing fields (camera, grid) are not allowed."""
+        another reward or map period. Shape-changing fields (camera, grid) are not allowed."""
         if {"camera", "grid", "crop_spec"} & set(changes):
             raise ValueError("with_config cannot change camera, grid or crop_spec")
         static = (
