@@ -330,6 +330,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv=None) -> None:
     parser = _parser()
     train_config, args = parse_flags(parser, PAPER_TRAIN, TRAIN_FLAGS, argv)
+    if args.max_minutes is not None and not args.max_minutes >= 0:
+        parser.error(f"argument --max-minutes: must be >= 0, got {args.max_minutes}")
     config = PaperConfig(train=train_config, task_stride=args.task_stride)
     if args.step == "run":
         done = run(args.out, args.tables, args.seeds, config, args.dataset, args.max_minutes)
