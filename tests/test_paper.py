@@ -46,19 +46,21 @@ def finished(dataset_dir, tmp_path_factory):
     return out, done
 
 
-def test_cells_are_listed_once_trains_first():
+def test_cells_are_listed_once_each_train_before_its_evaluations():
     cells = paper.cells([1, 2], SEEDS, CONFIG)
     assert len(cells) == len(set(cells))
     trains = [c for c in cells if c.method == "train"]
-    assert cells[: len(trains)] == trains
     assert {(c.alpha, c.seed) for c in trains} == {(0.2, s) for s in SEEDS}
+    for index, cell in enumerate(cells):
+        if cell.policy() is not None:
+            assert cell.policy() in cells[:index]
     # Table 1's apex cells are Table 2's alpha-0.2 cells; baselines fly no policy
     assert sum(c.method == "apex" for c in cells) == len(SEEDS)
     two = paper.cells([2], [0], paper.PaperConfig(alphas=(0.2, 0.5)))
     assert [(c.method, c.alpha) for c in two] == [
         ("train", 0.2),
-        ("train", 0.5),
         ("apex", 0.2),
+        ("train", 0.5),
         ("apex", 0.5),
     ]
     assert all(c.alpha is None for c in cells if c.method == "random")

@@ -35,7 +35,12 @@ from apex_jax.agent.policy import load_policy
 from apex_jax.core.config import Parser, add_flags, parse_flags, replace_path
 from apex_jax.core.files import write_atomic
 from apex_jax.experiments import evaluation, metrics
-from apex_jax.experiments.cli import TRAIN_FLAGS, positive_int
+from apex_jax.experiments.cli import (
+    TRAIN_FLAGS,
+    add_compile_cache_flag,
+    positive_int,
+    use_compile_cache,
+)
 from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.experiments.training import DEFAULT_DATASET, TrainConfig, train
 from apex_jax.ppo.ppo import PPOConfig
@@ -123,10 +128,14 @@ def table_cells(table: int, seeds, config: PaperConfig) -> dict[str, list[Cell]]
 
 
 def cells(tables, seeds, config: PaperConfig) -> list[Cell]:
-    """Every cell the tables need, each once: the train cells first, then the evaluations."""
+    """Every cell the tables need, each once: the evaluations without a policy first, then each
+    train cell followed by the evaluations that fly its policy, so a call that stops early
+    leaves few trained policies waiting for their evaluations."""
     evaluations = [c for t in tables for row in table_cells(t, seeds, config).values() for c in row]
-    trains = [train for c in evaluations if (train := c.policy()) is not None]
-    return list(dict.fromkeys([*trains, *evaluations]))
+    trains = dict.fromkeys(train for c in evaluations if (train := c.policy()) is not None)
+    flown = [[train, *(e for e in evaluations if e.policy() == train)] for train in trains]
+    unflown = [c for c in evaluations if c.policy() is None]
+    return list(dict.fromkeys([*unflown, *(c for group in flown for c in group)]))
 
 
 def _done(cell: Cell, out: Path) -> bool:
@@ -323,6 +332,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--task-stride", type=positive_int("task-stride"), default=PaperConfig().task_stride
     )
+    add_compile_cache_flag(parser)
     add_flags(parser, PAPER_TRAIN, TRAIN_FLAGS)
     return parser
 
@@ -334,6 +344,7 @@ def main(argv=None) -> None:
         parser.error(f"argument --max-minutes: must be >= 0, got {args.max_minutes}")
     config = PaperConfig(train=train_config, task_stride=args.task_stride)
     if args.step == "run":
+        use_compile_cache(args)
         done = run(args.out, args.tables, args.seeds, config, args.dataset, args.max_minutes)
         print(f"{len(done)} cells finished -> {args.out}")
         return
