@@ -7,6 +7,7 @@ compiles once for the whole file; hand-built cases are padded to BATCH by repeti
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -337,7 +338,11 @@ def test_planners_match_references_and_stay_safe(env, random_batches):
             np.testing.assert_allclose(glass[b], ref_predicted_glass(*case), rtol=1e-4, atol=1e-3)
 
 
-def test_heuristic_turns_toward_an_attraction_blob(env, base):
+@pytest.mark.parametrize("attr_once", [False, True])
+def test_heuristic_turns_toward_an_attraction_blob(env, base, attr_once):
+    # The heuristic scores the map's attraction whatever the training reward's attr_once
+    reward_params = dataclasses.replace(CONFIG.reward_params, attr_once=attr_once)
+    env = env.with_config(reward_params=reward_params)
     home = centre(HOME)
     cases = []
     # expl = epsilon everywhere: exploration predicts 0, only attraction decides

@@ -247,7 +247,8 @@ def predicted_rewards(
     used). Unsafe actions (`safe_moves`): -inf. Constants: env.config.reward_params.
     """
     cfg = env.config
-    reward_params = cfg.reward_params
+    # The map's scores stand in for the new frame's, so a gain-only R_attr would always be 0.
+    reward_params = dataclasses.replace(cfg.reward_params, attr_once=False)
     positions, yaws, _ = env.candidate_moves(nav)
 
     def value(position, yaw):
