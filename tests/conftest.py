@@ -1,6 +1,6 @@
 """Shared test setup: import paths, float32 JAX, the hypothesis profile, the `slow` marker, the
-tiny on-disk dataset fixtures, and a compilation cache of the session's own (train.py and
-eval.py turn JAX's persistent cache on; tests must not fill the user's)."""
+tiny on-disk dataset fixtures, a compilation cache of the session's own (train.py and eval.py
+turn JAX's persistent cache on; tests must not fill the user's), and XLA's quick CPU compiles."""
 
 from __future__ import annotations
 
@@ -9,6 +9,13 @@ import sys
 import tempfile
 from pathlib import Path
 
+# Tests are compile-bound (tiny shapes, hundreds of programs): XLA's CPU backend without LLVM's
+# optimisation passes compiles them about a quarter faster. Set before JAX starts; subprocesses
+# (the four-device tests) inherit it.
+if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = " ".join(
+        [os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0"]
+    ).strip()
 os.environ["APEX_JAX_COMPILE_CACHE"] = tempfile.mkdtemp(prefix="apex-jax-test-cache-")
 os.environ["APEX_JAX_ACCEL_CACHE"] = tempfile.mkdtemp(prefix="apex-jax-test-accel-")
 
