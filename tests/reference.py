@@ -421,6 +421,36 @@ def crop_ambiguous(position, yaw: float, grid, side: int, levels: int, tol: floa
     return out
 
 
+def image_observation(depth, position, yaw: float, camera, grid, attraction, side: int):
+    """The "images" observation (the "w/o 3D map" ablation), pixel by pixel: (image f64[2, side,
+    side], ambiguous bool[side, side]).
+
+    depth [H, W]: planar metres of a level camera at `position` (the grid's frame) and `yaw`.
+    attraction [X, Y, Z]: the score read at the voxel holding each pixel's depth point (0 for a
+    pixel without one: no return, invalid, or a point outside the grid). Channel 0: depth /
+    max_depth for a hit, 1 otherwise; channel 1: that score for a hit, 0 otherwise; each output
+    pixel is the mean over its (H / side) x (W / side) block of the frame. ambiguous: blocks with
+    a depth point within TOL of a voxel face (float32 may put it in the neighbour voxel).
+    """
+    rows, cols = camera.height // side, camera.width // side
+    image = np.zeros((2, side, side))
+    ambiguous = np.zeros((side, side), bool)
+    for v in range(camera.height):
+        for u in range(camera.width):
+            d = float(depth[v, u])
+            scaled, score = 1.0, 0.0
+            if classify_depth(d, camera.max_depth) == "hit":
+                scaled = d / camera.max_depth
+                point = pixel_point(v, u, d, position, yaw, 0.0, camera)
+                voxel = point_voxel(point, grid)
+                score = 0.0 if voxel is None else float(attraction[voxel])
+                if near_face(grid_coords(point, grid)):
+                    ambiguous[v // rows, u // cols] = True
+            image[0, v // rows, u // cols] += scaled / (rows * cols)
+            image[1, v // rows, u // cols] += score / (rows * cols)
+    return image, ambiguous
+
+
 # ---------------------------------------------------------------------------------------------
 # Rewards (paper eq. 5-7)
 # ---------------------------------------------------------------------------------------------

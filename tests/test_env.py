@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import reference
 from tiny import SPEC, TENT, ground_scene, hand_dataset, small_dataset, task_batch
 
 from apex_jax.core.geometry import Camera
@@ -274,3 +275,56 @@ def test_scene_accel_files_are_read_back(tmp_path, monkeypatch):
     finally:
         env_module.keep_scene_accel(None)
         env_module._ACCEL.clear()
+
+
+IMAGES = {"observation": "images", "image_side": 8}  # the 16 x 16 frame pooled over 2 x 2
+
+
+def test_image_observation_matches_the_pixel_by_pixel_reference(dataset):
+    """The "images" mode (the "w/o 3D map" ablation): depth / max_depth and the offline attraction
+    of each pixel's hit voxel, average-pooled, against `reference.image_observation`, at the
+    reset frame and after moves; the self state is the maps mode's."""
+    grid = CONFIG.grid
+    rng = np.random.default_rng(0)
+    attr = rng.uniform(0.1, 1.0, (dataset.train_tasks.num_tasks, *grid.shape)).astype(np.float32)
+    env = AerialObjectNav(dataset, "train", dataclasses.replace(CONFIG, **IMAGES), attr)
+    assert env.observation_size == {"image": (2, 8, 8), "state": (6,)}
+    states = [env.reset(jax.random.PRNGKey(1)), *run(env, [FORWARD, LEFT, UP], key=1)]
+    scored = 0.0
+    for state in states:
+        nav = state.pipeline_state
+        depth = np.asarray(env.render_frame(nav, CAMERA)[0])
+        expected, ambiguous = reference.image_observation(
+            depth, np.asarray(nav.position - nav.origin), float(nav.yaw), CAMERA, grid,
+            attr[int(nav.task)], 8,
+        )  # fmt: skip
+        image = np.asarray(state.obs["image"])
+        np.testing.assert_allclose(image[0], expected[0], atol=1e-5)
+        assert ambiguous.mean() < 0.5
+        np.testing.assert_allclose(image[1][~ambiguous], expected[1][~ambiguous], atol=1e-5)
+        scored = max(scored, float(image[1].max()))
+    assert scored > 0.1  # some pixels hit scored voxels
+    maps_env = AerialObjectNav(dataset, "train", CONFIG, attr)
+    np.testing.assert_array_equal(
+        maps_env.reset(jax.random.PRNGKey(1)).obs["state"], states[0].obs["state"]
+    )
+
+
+def test_images_mode_shapes_values_online_and_errors(dataset):
+    """A batch in "images" mode with online attraction (the evaluation's): every observation
+    (final_obs too) has `observation_size`'s shapes, values in [0, 1], no NaN."""
+    config = dataclasses.replace(CONFIG, attraction="online", **IMAGES)
+    env = AerialObjectNav(dataset, "train", config)
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
+    step = jax.jit(jax.vmap(lambda e, s, a: e.step(s, a), in_axes=(None, 0, 0)))
+    for action in (LEFT, FORWARD, LEFT):
+        state = step(env, state, jnp.full(4, action, jnp.int32))
+    for obs in (state.obs, state.info["final_obs"]):
+        assert {key: value.shape[1:] for key, value in obs.items()} == env.observation_size
+        image = np.asarray(obs["image"])
+        assert np.all(np.isfinite(image)) and image.min() >= 0.0 and image.max() <= 1.0
+        assert image[:, 0].min() < 1.0  # something was seen
+    with pytest.raises(ValueError, match="observation must be one of"):
+        EnvConfig(observation="rgb")
+    with pytest.raises(ValueError, match="multiples"):
+        EnvConfig(camera=CAMERA, observation="images", image_side=5)

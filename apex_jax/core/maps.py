@@ -41,6 +41,7 @@ __all__ = [
     "init",
     "MapParams",
     "MapState",
+    "pixel_voxels",
     "update",
     "update_batch",
     "update_obstacles",
@@ -176,8 +177,16 @@ def _depth_points(depth: jax.Array, pose: Pose, camera: Camera, grid: GridSpec):
     return hit, no_return, pose_ok, position, rays, safe_depth, point_voxel
 
 
+def pixel_voxels(depth: jax.Array, pose: Pose, camera: Camera, grid: GridSpec) -> jax.Array:
+    """i32[H, W]: the flat voxel index (`geometry.ravel_voxel` on `grid`) holding each pixel's
+    depth point, the voxel `update` marks for it (eq. 4) and whose attraction it sets (eq. 8);
+    grid.num_voxels for a pixel without one (no return, an invalid depth, a point outside the
+    grid, a non-finite pose). depth, pose, camera, grid: as `update`. Traceable (no checks)."""
+    return _depth_points(depth, pose, camera, grid)[-1]
+
+
 def _obstacles_core(obst: jax.Array, depth: jax.Array, pose: Pose, *, camera, grid) -> jax.Array:
-    point_voxel = _depth_points(depth, pose, camera, grid)[-1]
+    point_voxel = pixel_voxels(depth, pose, camera, grid)
     return obst | mark_voxels(point_voxel, grid.num_voxels).reshape(grid.shape)
 
 

@@ -4,8 +4,10 @@ One environment is a UAV in a procedural scene (`sim.scenes`) looking for a targ
 step moves the UAV by a discrete action, checks the swept move for collisions, renders planar
 depth + labels (`sim.render`), folds the frame into the three maps (`maps.update`, in the
 episode's map frame centred on the start), and computes the paper's reward (eq. 5-7). The
-observation is the policy's egocentric crops plus a self-state vector. Everything is a pure
-function of arrays: batch with `jax.vmap`, run under `jax.jit`.
+observation is the policy's egocentric crops plus a self-state vector, or, in the "images"
+observation mode (the paper's "w/o 3D map" ablation, Table 4), the frame's depth and attraction
+images plus the self state (`frame_image`). Everything is a pure function of arrays: batch with
+`jax.vmap`, run under `jax.jit`.
 
 The task names one goal instance (`sim.tasks`): success is coming within `success_radius` of
 that instance's centre (never of a distractor of its category), and a move that sweeps through
@@ -35,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
-from apex_jax.core import maps, rewards
+from apex_jax.core import geometry, maps, rewards
 from apex_jax.core.checks import check_choice
 from apex_jax.core.files import write_atomic
 from apex_jax.core.geometry import TRAIN_CAMERA, Camera, GridSpec, make_pose, world_to_grid
@@ -46,18 +48,22 @@ from apex_jax.sim.motion import ACTION_SETS
 from apex_jax.sim.tasks import Dataset, TaskBatch
 
 __all__ = [
+    "OBSERVATIONS",
     "SELF_STATE_SIZE",
     "TRAIN_STEPS",
     "AerialObjectNav",
     "EnvConfig",
     "NavState",
     "SceneArrays",
+    "frame_image",
     "policy_observation",
     "keep_scene_accel",
     "scene_accel",
 ]
 
 SELF_STATE_SIZE = 6
+OBSERVATIONS = ("maps", "images")
+"""`EnvConfig.observation`'s modes: APEX's map crops, or the "w/o 3D map" ablation's images."""
 TRAIN_STEPS = 100
 """APEX's training episode length (steps); also the scale of the self-state's step count."""
 
@@ -87,7 +93,14 @@ class EnvConfig:
     since there the grounding module ends episodes and proximity only counts for OSR. backend:
     kernel backend of rendering and the map update, "warp" or "jax"
     (`core.raycast.DEFAULT_BACKEND`: Warp where installed); it sets render_params.backend and
-    map_params.backend. map_params, reward_params, render_params, crop_spec, perception: the
+    map_params.backend. observation: what the policy sees, "maps" (APEX: the egocentric crops
+    of the three maps, `policy_observation`) or "images" (the paper's "w/o 3D map" ablation:
+    {"image": f32[2, image_side, image_side], "state": f32[6]}, this step's frame as depth and
+    attraction images, `frame_image`; the policy keeps no memory of earlier frames, while the
+    env still keeps the maps, which the rewards read). image_side: the images' side in pixels
+    (32: the 64 x 64 training frame average-pooled over 2 x 2 blocks, APEX's 256 x 256
+    evaluation frame over 8 x 8; in "images" mode the camera's width and height must be
+    multiples of it). map_params, reward_params, render_params, crop_spec, perception: the
     kernels' constants (their classes' defaults, the paper's).
     """
 
@@ -111,11 +124,22 @@ class EnvConfig:
     detector_camera: Camera | None = None
     success_ends_episode: bool = True
     backend: str = DEFAULT_BACKEND
+    observation: str = "maps"
+    image_side: int = 32
 
     def __post_init__(self):
         check_choice("backend", self.backend, BACKENDS)
         check_choice("action_set", self.action_set, ACTION_SETS)
         check_choice("attraction", self.attraction, ("offline", "online"))
+        check_choice("observation", self.observation, OBSERVATIONS)
+        camera = (self.camera.height, self.camera.width)
+        if self.observation == "images" and (
+            self.image_side < 1 or any(n % self.image_side for n in camera)
+        ):
+            raise ValueError(
+                f"observation 'images' pools the {camera[1]} x {camera[0]} frame to image_side "
+                f"{self.image_side}: the camera's width and height must be multiples of it"
+            )
         # One backend for both kernels: the nested params follow this field.
         object.__setattr__(
             self, "render_params", dataclasses.replace(self.render_params, backend=self.backend)
@@ -125,6 +149,14 @@ class EnvConfig:
         )
         if self.map_period < 1 or self.max_steps < 1 or self.step_scale < 1:
             raise ValueError("map_period, max_steps and step_scale must be >= 1")
+
+    @property
+    def image_shape(self) -> tuple[int, ...]:
+        """Shape of `NavState.image`: (2, image_side, image_side) in "images" mode, (0,) in
+        "maps" mode (no image kept)."""
+        if self.observation == "images":
+            return (2, self.image_side, self.image_side)
+        return (0,)
 
 
 class NavState(NamedTuple):
@@ -140,6 +172,8 @@ class NavState(NamedTuple):
     closest f32[]: smallest distance to the goal instance so far (for OSR). key: PRNG key for
     resets and per-frame perception noise (it changes every step). episode_key: fixed for the
     episode: the persistent part of perception errors (the same object misread the same way).
+    image: f32[EnvConfig.image_shape], the last frame's `frame_image` in "images" mode (zeros
+    before the first frame), f32[0] in "maps" mode.
     """
 
     maps: maps.MapState
@@ -152,6 +186,7 @@ class NavState(NamedTuple):
     closest: jax.Array
     key: jax.Array
     episode_key: jax.Array
+    image: jax.Array
 
 
 class SceneArrays(NamedTuple):
@@ -221,14 +256,39 @@ def policy_observation(
     The env and the agent runtime (`agent.runtime`) both build observations here."""
     map_pose = make_pose(position - origin, yaw)
     crops = maps.crop(map_state, map_pose, config.grid, config.crop_spec)
+    state = _self_state(position, origin, yaw, steps, config)
+    return {"attr": crops.attr, "expl": crops.expl, "obst": crops.obst, "state": state}
+
+
+def _self_state(position, origin, yaw, steps, config: EnvConfig) -> jax.Array:
+    """f32[6]: the self state of `policy_observation` (both observation modes)."""
     half = 0.5 * jnp.asarray(config.grid.extent)
-    self_state = jnp.concatenate(
+    return jnp.concatenate(
         [
             (position - origin) / half,
             jnp.stack([jnp.cos(yaw), jnp.sin(yaw), steps / config.step_scale]),
         ]
     ).astype(jnp.float32)
-    return {"attr": crops.attr, "expl": crops.expl, "obst": crops.obst, "state": self_state}
+
+
+def frame_image(depth: jax.Array, attraction: jax.Array, camera: Camera, side: int) -> jax.Array:
+    """The "images" observation of one frame (the "w/o 3D map" ablation): f32[2, side, side].
+
+    depth: f32[H, W] planar metres (camera.height x camera.width; `render`'s frame, max_depth =
+    no return). attraction: f32[H, W], per pixel the attraction score of the voxel its depth
+    point lies in (the env reads it from the attraction map just updated with this frame, eq.
+    8). Channel 0: depth / camera.max_depth for a return (`geometry.valid_depth`'s hit), 1 for
+    no return (and for an invalid pixel); channel 1: attraction for a return, 0 otherwise. Both
+    are averaged over blocks of (H / side) x (W / side) pixels (H, W multiples of side); row 0
+    is the top of the image, column 0 its left, as in the frame. Values in [0, 1] for scores in
+    [0, 1].
+    """
+    hit, _ = geometry.valid_depth(depth, camera)
+    image = jnp.stack(
+        [jnp.where(hit, depth / camera.max_depth, 1.0), jnp.where(hit, attraction, 0.0)]
+    ).astype(jnp.float32)
+    rows, cols = camera.height // side, camera.width // side
+    return image.reshape(2, side, rows, side, cols).mean(axis=(2, 4))
 
 
 @jax.tree_util.register_pytree_node_class
@@ -318,6 +378,9 @@ class AerialObjectNav(Env):
     # --- brax Env interface -------------------------------------------------------------------
     @property
     def observation_size(self):
+        """{key: shape} of one env's observation dict (the config's observation mode)."""
+        if self.config.observation == "images":
+            return {"image": self.config.image_shape, "state": (SELF_STATE_SIZE,)}
         spec = self.config.crop_spec
         return {
             "attr": (spec.attr_levels, spec.attr_side, spec.attr_side),
@@ -384,6 +447,7 @@ class AerialObjectNav(Env):
             closest=self.goal_distance(start, task),
             key=key,
             episode_key=episode_key,
+            image=jnp.zeros(self.config.image_shape, jnp.float32),
         )
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -537,8 +601,11 @@ class AerialObjectNav(Env):
         )
 
     def _observe(self, nav: NavState, refresh: jax.Array):
-        """Render at the pose and update the maps (attraction and exploration only if refresh).
-        Returns (nav, UpdateInfo, the frame grounding sees: () unless expose_frame)."""
+        """Render at the pose and update the maps (attraction and exploration only if refresh);
+        in "images" mode also keep the frame's `frame_image` (every frame, whatever refresh:
+        each pixel's attraction is the updated map's at its depth point's voxel, i.e. the
+        offline map's value there in offline mode, the closest-first mask score in online
+        mode). Returns (nav, UpdateInfo, the frame grounding sees: () unless expose_frame)."""
         cfg = self.config
         tasks = self.arrays.tasks
         online = cfg.attraction == "online"
@@ -571,16 +638,25 @@ class AerialObjectNav(Env):
             expl=jnp.where(refresh, updated.expl, nav.maps.expl),
             obst=updated.obst,
         )
+        image = nav.image
+        if cfg.observation == "images":
+            voxel = maps.pixel_voxels(depth, map_pose, cfg.camera, cfg.grid)
+            attraction = jnp.append(updated.attr.ravel(), 0.0)[voxel]  # num_voxels: none
+            image = frame_image(depth, attraction, cfg.camera, cfg.image_side)
         if not cfg.expose_frame:
             frame = ()
         elif cfg.detector_camera is not None:
             frame = self._render(nav, cfg.detector_camera, True)
-        return nav._replace(maps=merged), observed, frame
+        return nav._replace(maps=merged, image=image), observed, frame
 
     def _obs(self, nav: NavState) -> dict:
-        return policy_observation(
-            nav.maps, nav.position, nav.origin, nav.yaw, nav.steps, self.config
-        )
+        cfg = self.config
+        if cfg.observation == "images":
+            return {
+                "image": nav.image,
+                "state": _self_state(nav.position, nav.origin, nav.yaw, nav.steps, cfg),
+            }
+        return policy_observation(nav.maps, nav.position, nav.origin, nav.yaw, nav.steps, cfg)
 
     def _metrics(self, nav, observed) -> dict:
         # Per-step measurements only: the episode outcomes (success, collision, out of bounds,

@@ -104,16 +104,20 @@ def observation_space(env: AerialObjectNav) -> spaces.Dict:
     attr: attraction crop in [-1, 1] (-1 outside the map); expl: exploration crop in [-1, inf)
     (-1 outside the map); obst: obstacle crop in {0, 1} (1 outside the map); state: self-state
     (map-frame position / half extent, cos yaw, sin yaw, steps / max_steps), unbounded because a
-    move that leaves the map reports a position beyond +-1.
+    move that leaves the map reports a position beyond +-1. In the "images" observation mode:
+    image (depth / max depth, attraction) in [0, 1] and the same state.
     """
     size = env.observation_size
     box = lambda low, high, key: spaces.Box(low, high, size[key], np.float32)  # noqa: E731
+    state = spaces.Box(-np.inf, np.inf, (SELF_STATE_SIZE,), np.float32)
+    if env.config.observation == "images":
+        return spaces.Dict({"image": box(0.0, 1.0, "image"), "state": state})
     return spaces.Dict(
         {
             "attr": box(-1.0, 1.0, "attr"),
             "expl": box(-1.0, np.inf, "expl"),
             "obst": box(0.0, 1.0, "obst"),
-            "state": spaces.Box(-np.inf, np.inf, (SELF_STATE_SIZE,), np.float32),
+            "state": state,
         }
     )
 
