@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from apex_jax.agent import policy
-from apex_jax.ppo import adam, nn
+from apex_jax.ppo import adam, nn, normalize
 
 # ---------------------------------------------------------------------------------------------
 # nn (calls are jitted or shape-only: eager op-by-op dispatch compiles every op and is slow)
@@ -227,16 +227,11 @@ CONFIG = policy.PolicyConfig()
 # NumPy randomness for the inputs: eager jax.random calls each compile and cost seconds on CPU.
 
 
-def _random_obs(seed, batch):
+def _random_obs(seed, batch, config=CONFIG):
     rng = np.random.default_rng(seed)
-    shapes = {
-        "attr": CONFIG.attr_shape,
-        "expl": CONFIG.expl_shape,
-        "obst": CONFIG.obst_shape,
-        "state": (CONFIG.state_size,),
-    }
     return {
-        name: rng.uniform(size=(batch, *shape)).astype(np.float32) for name, shape in shapes.items()
+        name: rng.uniform(size=(batch, *shape)).astype(np.float32)
+        for name, shape in config.obs_shapes.items()
     }
 
 
@@ -377,3 +372,41 @@ def test_bfloat16_forward_pass_on_float32_weights(params):
 def test_unknown_compute_dtype_is_refused():
     with pytest.raises(ValueError, match="compute_dtype"):
         policy.PolicyConfig(compute_dtype="float16")
+
+
+IMAGE_CONFIG = policy.PolicyConfig(image_shape=(2, 32, 32))  # the env's "images" default
+
+
+def test_image_policy_shapes_and_a_save_load_round_trip(tmp_path):
+    """The "w/o 3D map" policy: one image encoder (the map encoders' stack) and the state into
+    the same heads; a saved policy loads back to the same network and identical logits."""
+    params = policy.init_policy(jax.random.PRNGKey(0), IMAGE_CONFIG)
+    assert set(params) == {"image", "actor", "critic"}
+    assert [c["w"].shape for c in params["image"]["convs"]] == [
+        (3, 3, 2, 32),
+        (3, 3, 32, 64),
+        (3, 3, 64, 64),
+    ]
+    assert params["image"]["dense"]["w"].shape == (64 * 8 * 8, 128)
+    assert IMAGE_CONFIG.feature_size == 134 and params["actor"][0]["w"].shape == (134, 64)
+    obs = _random_obs(2, 3, IMAGE_CONFIG)
+    logits, value = apply_jit(params, obs, IMAGE_CONFIG)
+    assert logits.shape == (3, 6) and value.shape == (3,)
+    assert np.all(np.isfinite(logits)) and np.all(np.isfinite(value))
+    with pytest.raises(ValueError, match="missing keys"):
+        policy.check_obs(_random_obs(2, 3), IMAGE_CONFIG)
+    with pytest.raises(ValueError, match="fuse_maps"):
+        policy.PolicyConfig(image_shape=(2, 32, 32), fuse_maps=True)
+
+    example = jax.tree.map(lambda x: x[0], obs)
+    stats = normalize.stats_update(normalize.stats_init(example), obs)
+    policy.save_policy(tmp_path / "policy.npz", params, stats, IMAGE_CONFIG, normalize_obs=True)
+    act, meta = policy.load_policy(tmp_path)
+    assert policy.saved_config(meta) == IMAGE_CONFIG
+    saved_leaves, loaded_leaves = jax.tree.leaves((params, stats)), jax.tree.leaves(act.args)
+    for saved, loaded in zip(saved_leaves, loaded_leaves, strict=True):
+        np.testing.assert_array_equal(np.asarray(saved), np.asarray(loaded))
+    run = jax.jit(lambda a, o: a(o)[0])
+    np.testing.assert_array_equal(
+        run(act, obs), run(jax.tree_util.Partial(act.func, params, stats), obs)
+    )

@@ -19,6 +19,14 @@ NatureCNN (our choice, documented in `PolicyConfig`):
 
 As SB3's default for PPO, actor and critic share the encoders but have separate MLPs; hidden
 kernels are orthogonal(sqrt 2), biases zero (PureJaxRL / SB3 `ortho_init`).
+
+The "w/o 3D map" ablation (paper Table 4; `PolicyConfig.image_shape` set, the env's "images"
+observation) replaces the three map encoders by one encoder of the frame's depth and attraction
+images, with the attraction / exploration encoders' architecture:
+
+    image f32[B,2,32,32] -conv3x3/2-> 32x16x16 -relu-conv3x3/2-> 64x8x8 -relu-conv3x3/1->
+          64x8x8 -relu-flatten(4096)-dense-> 128 -relu
+    features = concat(image 128, state 6) = f32[B, 134], into the same actor and critic MLPs
 """
 
 from __future__ import annotations
@@ -50,6 +58,7 @@ __all__ = [
     "num_params",
     "PolicyConfig",
     "save_policy",
+    "saved_config",
 ]
 
 MAPS = ("attr", "expl", "obst")
@@ -82,6 +91,11 @@ class PolicyConfig:
         gradients come back in f32, logits and values are returned as f32).
     fuse_maps: run the attraction and exploration encoders (same architecture, own weights)
         as one vmapped encoder over the two maps instead of two (False: two).
+    image_shape: None (APEX: the map crops) or (channels, side, side) of the env's "images"
+        observation ((2, 32, 32): depth and attraction, the "w/o 3D map" ablation). When set,
+        the inputs are {"image", "state"}: one encoder with map_channels, map_strides and
+        map_features reads the image (attr_shape, expl_shape, obst_shape and the obstacle
+        encoder's fields are unused; fuse_maps must be False).
     """
 
     attr_shape: tuple[int, int, int] = (10, 20, 20)
@@ -101,6 +115,7 @@ class PolicyConfig:
     critic_scale: float = 1.0
     compute_dtype: str = "float32"
     fuse_maps: bool = False
+    image_shape: tuple[int, int, int] | None = None
 
     def __post_init__(self):
         if self.compute_dtype not in COMPUTE_DTYPES:
@@ -111,20 +126,33 @@ class PolicyConfig:
             raise ValueError("map_channels and map_strides must have the same length")
         if len(self.obst_channels) != len(self.obst_strides):
             raise ValueError("obst_channels and obst_strides must have the same length")
+        if self.image_shape is not None and self.fuse_maps:
+            raise ValueError("fuse_maps fuses the map encoders; an image policy has none")
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        """The encoded observation keys, in feature order: MAPS, or ("image",)."""
+        return MAPS if self.image_shape is None else ("image",)
+
+    @property
+    def obs_shapes(self) -> dict[str, tuple[int, ...]]:
+        """{key: shape} of one observation (no batch axis): the inputs and "state"."""
+        shapes = {name: self.encoder_spec(name)[0] for name in self.inputs}
+        return {**shapes, "state": (self.state_size,)}
 
     def encoder_spec(self, name: str):
-        """(input shape (C, H, W), conv channels, conv strides, output features) of a map."""
-        if name in ("attr", "expl"):
-            shape = self.attr_shape if name == "attr" else self.expl_shape
-            return shape, self.map_channels, self.map_strides, self.map_features
+        """(input shape (C, H, W), conv channels, conv strides, output features) of an input."""
+        if name not in self.inputs:
+            raise ValueError(f"unknown input {name!r}; expected one of {self.inputs}")
         if name == "obst":
             return self.obst_shape, self.obst_channels, self.obst_strides, self.obst_features
-        raise ValueError(f"unknown map {name!r}; expected one of {MAPS}")
+        shape = {"attr": self.attr_shape, "expl": self.expl_shape, "image": self.image_shape}[name]
+        return shape, self.map_channels, self.map_strides, self.map_features
 
     @property
     def feature_size(self) -> int:
         """Width of the concatenated features fed to the actor and critic."""
-        return 2 * self.map_features + self.obst_features + self.state_size
+        return sum(self.encoder_spec(name)[3] for name in self.inputs) + self.state_size
 
 
 def _flat_size(shape, channels, strides, kernel) -> int:
@@ -169,7 +197,7 @@ def _mlp_apply(layers, x) -> jax.Array:
 
 
 def init_policy(key: jax.Array, config: PolicyConfig = PolicyConfig()) -> dict:
-    """Parameters: {"attr", "expl", "obst": {"convs": [conv...], "dense": dense},
+    """Parameters: {"attr", "expl", "obst" (or "image"): {"convs": [conv...], "dense": dense},
     "actor": [dense...], "critic": [dense...]} (plain pytree of f32 arrays).
 
     Jitted as one program (config static): op-by-op the ~13 QR initialisations compile one by
@@ -180,9 +208,9 @@ def init_policy(key: jax.Array, config: PolicyConfig = PolicyConfig()) -> dict:
 
 @partial(jax.jit, static_argnums=1)
 def _init_policy_jit(key: jax.Array, config: PolicyConfig) -> dict:
-    k_attr, k_expl, k_obst, k_actor, k_critic = jax.random.split(key, 5)
+    *k_inputs, k_actor, k_critic = jax.random.split(key, len(config.inputs) + 2)
     params = {}
-    for name, k in zip(MAPS, (k_attr, k_expl, k_obst), strict=True):
+    for name, k in zip(config.inputs, k_inputs, strict=True):
         shape, channels, strides, features = config.encoder_spec(name)
         params[name] = _encoder_init(k, shape, channels, strides, features, config.kernel)
     n = config.feature_size
@@ -194,15 +222,10 @@ def _init_policy_jit(key: jax.Array, config: PolicyConfig) -> dict:
 def check_obs(obs: dict, config: PolicyConfig = PolicyConfig()) -> int:
     """Check a batched observation dict eagerly (also at trace time); return the batch size B.
 
-    Expected: attr f32[B, *attr_shape], expl f32[B, *expl_shape], obst f32[B, *obst_shape],
-    state f32[B, state_size].
+    Expected (`PolicyConfig.obs_shapes`): attr f32[B, *attr_shape], expl f32[B, *expl_shape],
+    obst f32[B, *obst_shape] (or image f32[B, *image_shape]), state f32[B, state_size].
     """
-    expected = {
-        "attr": config.attr_shape,
-        "expl": config.expl_shape,
-        "obst": config.obst_shape,
-        "state": (config.state_size,),
-    }
+    expected = config.obs_shapes
     missing = set(expected) - set(obs)
     if missing:
         raise ValueError(f"obs is missing keys {sorted(missing)}; expected {sorted(expected)}")
@@ -218,7 +241,7 @@ def check_obs(obs: dict, config: PolicyConfig = PolicyConfig()) -> int:
             batch = got[0]
         elif got[0] != batch:
             raise ValueError(f"obs[{name!r}] has batch size {got[0]}, expected {batch}")
-    assert batch is not None  # expected has four entries
+    assert batch is not None  # expected has "state" at least
     return batch
 
 
@@ -226,8 +249,8 @@ def encode(params: dict, obs: dict, config: PolicyConfig = PolicyConfig()) -> di
     """Per-block features of a batched observation dict.
 
     Returns {"attr": f32[B, map_features], "expl": f32[B, map_features],
-    "obst": f32[B, obst_features], "state": f32[B, state_size]} (config.compute_dtype); each
-    map block depends only on its own map.
+    "obst": f32[B, obst_features] (or "image": f32[B, map_features]), "state": f32[B,
+    state_size]} (config.compute_dtype); each block depends only on its own input.
     """
     check_obs(obs, config)
     dtype = jnp.dtype(config.compute_dtype)
@@ -236,7 +259,7 @@ def encode(params: dict, obs: dict, config: PolicyConfig = PolicyConfig()) -> di
         return jax.tree.map(lambda x: jnp.asarray(x, jnp.float32).astype(dtype), tree)
 
     feats = {}
-    separate = ("obst",) if config.fuse_maps else MAPS
+    separate = ("obst",) if config.fuse_maps else config.inputs
     if config.fuse_maps:
         pair = ("attr", "expl")
         stacked = jax.tree.map(lambda *p: jnp.stack(p), *(params[n] for n in pair))
@@ -259,7 +282,7 @@ def apply_policy(
     Jit with config static: `jax.jit(apply_policy, static_argnames="config")`.
     """
     feats = encode(params, obs, config)
-    x = jnp.concatenate([feats["attr"], feats["expl"], feats["obst"], feats["state"]], axis=-1)
+    x = jnp.concatenate([feats[name] for name in (*config.inputs, "state")], axis=-1)
     dtype = x.dtype
     heads = jax.tree.map(lambda p: p.astype(dtype), (params["actor"], params["critic"]))
     logits = _mlp_apply(heads[0], x).astype(jnp.float32)
@@ -295,6 +318,15 @@ def _saved_apply(policy: PolicyConfig, normalize_obs: bool) -> Callable:
     return apply
 
 
+def saved_config(meta: dict) -> PolicyConfig:
+    """The `PolicyConfig` of a saved policy's meta (`load_policy`'s; JSON lists back to
+    tuples, fields saved before they existed at their defaults)."""
+    fields: dict[str, Any] = {
+        name: tuple(v) if isinstance(v, list) else v for name, v in meta["policy"].items()
+    }
+    return PolicyConfig(**fields)
+
+
 def load_policy(run_dir) -> tuple[Callable, dict]:
     """act(obs) -> (logits f32[B, A], value f32[B]) from `run_dir/policy.npz` (or a policy file
     itself), with the run's observation normalisation applied (as in training), and the saved
@@ -311,16 +343,8 @@ def load_policy(run_dir) -> tuple[Callable, dict]:
             f"{path}: not a policy file (a training checkpoint?); pass the run directory, "
             "whose policy.npz holds the policy"
         )
-    fields: dict[str, Any] = {
-        name: tuple(v) if isinstance(v, list) else v for name, v in meta["policy"].items()
-    }
-    policy = PolicyConfig(**fields)
-    example = {
-        "attr": np.zeros(policy.attr_shape, np.float32),
-        "expl": np.zeros(policy.expl_shape, np.float32),
-        "obst": np.zeros(policy.obst_shape, np.float32),
-        "state": np.zeros(policy.state_size, np.float32),
-    }
+    policy = saved_config(meta)
+    example = {name: np.zeros(shape, np.float32) for name, shape in policy.obs_shapes.items()}
     like = (init_policy(jax.random.PRNGKey(0), policy), normalize.stats_init(example))
     (params, obs_stats), meta = checkpoint.load(path, like)
     return Partial(_saved_apply(policy, bool(meta["normalize_obs"])), params, obs_stats), meta

@@ -33,7 +33,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh
 
-from apex_jax.agent.policy import PolicyConfig, apply_policy, init_policy, save_policy
+from apex_jax.agent.policy import MAPS, PolicyConfig, apply_policy, init_policy, save_policy
 from apex_jax.core.config import diff, from_dict
 from apex_jax.core.rewards import RewardParams
 from apex_jax.experiments import curriculum
@@ -180,15 +180,15 @@ RUN_FILES = (
 
 def policy_config(env: AerialObjectNav, **network) -> PolicyConfig:
     """The paper's CNN policy sized for `env`'s observations and actions, with the other
-    `PolicyConfig` fields given in `network` (`TrainConfig.network`: strides, dtype, fusion)."""
+    `PolicyConfig` fields given in `network` (`TrainConfig.network`: strides, dtype, fusion):
+    the map encoders for the "maps" observation, the image encoder for "images"."""
     shapes = env.observation_size
+    if "image" in shapes:
+        inputs = {"image_shape": shapes["image"]}
+    else:
+        inputs = {f"{name}_shape": shapes[name] for name in MAPS}
     return PolicyConfig(
-        attr_shape=shapes["attr"],
-        expl_shape=shapes["expl"],
-        obst_shape=shapes["obst"],
-        state_size=shapes["state"][0],
-        num_actions=env.action_size,
-        **network,
+        state_size=shapes["state"][0], num_actions=env.action_size, **inputs, **network
     )
 
 
