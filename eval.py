@@ -26,7 +26,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from apex_jax.agent.policy import load_policy
+from apex_jax.agent.policy import load_policy, saved_config
 from apex_jax.core.config import Parser, add_flags
 from apex_jax.core.geometry import EVAL_CAMERA
 from apex_jax.core.raycast import BACKENDS
@@ -47,6 +47,13 @@ QUICK = {"camera": 64, "detector_camera": 256, "task_stride": 10}
 grounding frames, one seed."""
 
 
+DEFAULT_METHODS = tuple(
+    name for name in evaluation.METHODS if evaluation.POLICY_OBSERVATION.get(name) != "images"
+)
+"""--methods' default: every method whose policy (if any) reads the maps, so that one set of
+checkpoints serves them all."""
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     defaults = evaluation.EvalConfig()
     parser = Parser(description=(__doc__ or "").splitlines()[0])
@@ -56,12 +63,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         nargs="*",
         default=[],
         help="train.py run folders (their policy.npz), one per training seed; "
-        "needed by apex and no-tg",
+        "needed by apex and no-tg (and by no-map: runs of train.py --observation images)",
     )
     parser.add_argument(
         "--methods",
-        default=",".join(evaluation.METHODS),
-        help=f"comma-separated, from {', '.join(evaluation.METHODS)} (default: all)",
+        default=",".join(DEFAULT_METHODS),
+        help=f"comma-separated, from {', '.join(evaluation.METHODS)} (default: all but no-map, "
+        "whose policy is an images run's: train.py --observation images)",
     )
     parser.add_argument(
         "--seeds",
@@ -240,7 +248,8 @@ def main(argv=None) -> None:
 def run(args: argparse.Namespace) -> None:
     """Evaluate the methods of the parsed command line (module docstring)."""
     methods, out = args.methods, args.out
-    policies = [load_policy(path)[0] for path in args.checkpoint]
+    loaded = [load_policy(path) for path in args.checkpoint]
+    policies = [(act, saved_config(meta)) for act, meta in loaded]
     if args.overwrite:
         for name in (
             "episodes.jsonl",
@@ -285,6 +294,7 @@ def run(args: argparse.Namespace) -> None:
         uses_policy = name in evaluation.POLICY_METHODS
         records = []
         started = time.perf_counter()
+        flown = env  # a policy's run: the env in the policy's observation mode
         if not uses_policy:  # one actor for every seed: the runner compiles once
             act, grounding = evaluation.method_actor(name, env)
         for run in range(len(policies) if uses_policy else baseline_seeds):
@@ -295,7 +305,9 @@ def run(args: argparse.Namespace) -> None:
                 rows += [row for row in kept if row["task"] in set(tasks.tolist())]
                 continue
             if uses_policy:
-                act, grounding = evaluation.method_actor(name, env, policies[run], args.greedy)
+                policy, network = policies[run]
+                flown = evaluation.policy_env(env, network)
+                act, grounding = evaluation.method_actor(name, flown, policy, args.greedy)
 
             def progress(done, name=name, number=number, run=run, started=started):
                 if not args.no_progress:
@@ -307,7 +319,7 @@ def run(args: argparse.Namespace) -> None:
                     sys.stderr.flush()
 
             record, rollout, trajectories = evaluation.evaluate(
-                env,
+                flown,
                 act,
                 tasks,
                 jax.random.PRNGKey(seed),

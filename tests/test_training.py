@@ -14,17 +14,23 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import eval as eval_cli
 import train as train_cli
-from apex_jax.agent.policy import load_policy
+from apex_jax.agent.policy import load_policy, saved_config
 from apex_jax.core.config import replace_path
 from apex_jax.core.geometry import Camera, GridSpec
+from apex_jax.experiments import evaluation
 from apex_jax.experiments.cli import parse_train_args
+from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.experiments.scoring import compare_with_random, format_scores, score_episodes
 from apex_jax.experiments.training import TrainConfig, train
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import offline
 from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.splits import load_split, open_env
+
+TINY_EVAL = ["--camera", "16", "--detector-camera", "0", "--backend", "jax", "--no-progress"]
+"""eval.py flags of the tiny-dataset runs (tests/test_evaluation.py's)."""
 
 ENV = EnvConfig(camera=Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0), max_steps=6)
 CONFIG = TrainConfig(
@@ -239,3 +245,43 @@ def test_trained_policy_against_random_on_the_training_tasks(dataset_dir, straig
         env.config.max_steps,
     )
     assert greedy[0] == pytest.approx(scores["trained (greedy)"], rel=1e-5)
+
+
+@pytest.mark.slow  # 48 s on the 2-core CPU: a PPO update and an evaluation runner compile
+def test_an_images_run_trains_and_eval_flies_it_as_no_map(dataset_dir, tmp_path):
+    """The "w/o 3D map" ablation end to end: train.py's --observation images, a two-update run
+    on the image observation (8 x 8 from the 16 x 16 frame) writes an image policy, and eval.py
+    flies it as "no-map" on an eval env put in its observation mode from the saved policy."""
+    config, _ = parse_train_args(["--observation", "images"])
+    assert config.env.observation == "images"
+    images = dataclasses.replace(
+        CONFIG,
+        total_steps=32,
+        stage1_steps=16,
+        env=dataclasses.replace(ENV, observation="images", image_side=8),
+    )
+    train(images, tmp_path / "run", dataset_dir, progress=False, log=lambda *_: None)
+    act, meta = load_policy(tmp_path / "run")
+    assert saved_config(meta).image_shape == (2, 8, 8)
+    eval_cli.main(
+        [
+            "--checkpoint",
+            str(tmp_path / "run"),
+            "--methods",
+            "no-map",
+            "--dataset",
+            str(dataset_dir),
+            "--out",
+            str(tmp_path / "eval"),
+            "--max-steps",
+            "2",
+            "--plots",
+            "0",
+            *TINY_EVAL,
+        ]
+    )
+    rows = [json.loads(line) for line in (tmp_path / "eval" / "episodes.jsonl").open()]
+    assert {row["method"] for row in rows} == {"no-map"} and all(row["steps"] >= 1 for row in rows)
+    env = open_env(dataset_dir, "eval", evaluation.eval_env_config(EvalConfig(), ENV))
+    with pytest.raises(ValueError, match="'apex' flies a policy of the 'maps' observation"):
+        evaluation.method_actor("apex", evaluation.policy_env(env, saved_config(meta)), act)

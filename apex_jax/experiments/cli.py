@@ -22,7 +22,7 @@ from apex_jax.core.raycast import BACKENDS
 from apex_jax.core.rewards import RewardParams
 from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.experiments.training import DEFAULT_DATASET, TrainConfig
-from apex_jax.sim.env import keep_scene_accel
+from apex_jax.sim.env import OBSERVATIONS, keep_scene_accel
 
 __all__ = [
     "COMPILE_CACHE",
@@ -59,6 +59,7 @@ TRAIN_FLAGS = (
     "fuse_maps",
     "seed",
     "env.backend",
+    "env.observation",
     "checkpoint_every",
 )
 """The `TrainConfig` fields the command line sets (dotted paths; the flag is the last name)."""
@@ -203,7 +204,11 @@ def train_parser(
         parser,
         TrainConfig(),
         TRAIN_FLAGS,
-        choices={"env.backend": BACKENDS, "compute_dtype": COMPUTE_DTYPES},
+        choices={
+            "env.backend": BACKENDS,
+            "compute_dtype": COMPUTE_DTYPES,
+            "env.observation": OBSERVATIONS,
+        },
     )
     parser.add_argument(
         "--out",

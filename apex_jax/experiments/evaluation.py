@@ -39,6 +39,7 @@ from jax.tree_util import Partial
 
 from apex_jax.agent.baselines import attraction_peak
 from apex_jax.agent.grounding import DEFAULT_DETECTOR, DetectorParams, detect
+from apex_jax.agent.policy import PolicyConfig
 from apex_jax.core.geometry import DETECTOR_CAMERA, EVAL_CAMERA, Camera, make_pose
 from apex_jax.experiments.metrics import EpisodeRecord, episode_values, is_success
 from apex_jax.ppo import losses
@@ -51,6 +52,7 @@ __all__ = [
     "HOLD",
     "METHODS",
     "POLICY_METHODS",
+    "POLICY_OBSERVATION",
     "STOP",
     "Act",
     "baseline_actor",
@@ -63,6 +65,7 @@ __all__ = [
     "method_actor",
     "oracle_actor",
     "policy_actor",
+    "policy_env",
     "random_stop_actor",
     "record_from_rows",
     "Rollout",
@@ -107,7 +110,9 @@ def eval_env_config(config: EvalConfig, base: EnvConfig = EnvConfig()) -> EnvCon
     SEG with base's perception error model), frames exposed to the grounding module, no
     proximity termination, and one spare step so that the runner, not the env's truncation, ends
     episodes at max_steps decisions (the last frame keeps its maps). The self-state's step input
-    keeps base's step_scale, so the policy reads it as in training."""
+    keeps base's step_scale, and the observation mode base's observation and image_side (a
+    policy trained on "images" is evaluated on them, pooled from the evaluation frame), so the
+    policy reads them as in training (`policy_env` sets the mode from a saved policy)."""
     return dataclasses.replace(
         base,
         camera=config.camera,
@@ -141,6 +146,14 @@ def _policy_sample(policy, key, state):
 def _policy_greedy(policy, key, state):
     del key
     return jnp.argmax(policy(state.obs)[0], axis=-1)
+
+
+def policy_env(env: AerialObjectNav, policy: PolicyConfig) -> AerialObjectNav:
+    """`env` in the observation mode that `policy` reads (`AerialObjectNav.with_config`, no
+    arrays copied): "images" of its image side for an image policy, else "maps"."""
+    if policy.image_shape is None:
+        return env.with_config(observation="maps")
+    return env.with_config(observation="images", image_side=policy.image_shape[1])
 
 
 def policy_actor(policy: Callable, greedy: bool = False) -> Act:
@@ -408,6 +421,7 @@ CPU_SECONDS_PER_EPISODE = {
     "no-tg": 0.17,
     "hover": 0.17,
     "oracle": 0.58,
+    "no-map": 1.1,  # not measured: apex's
 }
 """Measured seconds per episode (200 decisions) of each method on this project's 2-core CPU
 with a 64 x 64 mapping and a 256 x 256 grounding frame, batches of 120: the instance-suite
@@ -420,10 +434,12 @@ def cpu_estimate_s(episodes: dict[str, int], max_steps: int) -> float:
     return sum(CPU_SECONDS_PER_EPISODE[m] * n for m, n in episodes.items()) * max_steps / 200
 
 
-# Methods: (actions, grounding). apex, fbe, heuristic and no-tg are the paper's Tables 1 and 4
-# ("heuristic" is also "w/o RL-AD", "no-tg" is "w/o TG": the policy, grounded at the attraction
-# peak); random is the paper's random agent (random actions and a stop action, no grounding);
-# hover never moves and grounds with the detector; oracle knows the goal (module docstring).
+# Methods: (actions, grounding). apex, fbe, heuristic, no-tg and no-map are the paper's Tables 1
+# and 4 ("heuristic" is also "w/o RL-AD", "no-tg" is "w/o TG": the policy, grounded at the
+# attraction peak; "no-map" is "w/o 3D map": a policy trained on the "images" observation,
+# `POLICY_OBSERVATION`, with APEX's grounding); random is the paper's random agent (random actions
+# and a stop action, no grounding); hover never moves and grounds with the detector; oracle knows
+# the goal (module docstring).
 METHODS = {
     "apex": ("policy", "detector"),
     "random": ("random-stop", "none"),
@@ -432,15 +448,19 @@ METHODS = {
     "no-tg": ("policy", "attraction-peak"),
     "hover": ("hover", "detector"),
     "oracle": ("oracle", "detector"),
+    "no-map": ("policy", "detector"),
 }
 POLICY_METHODS = tuple(name for name, (actions, _) in METHODS.items() if actions == "policy")
+POLICY_OBSERVATION = {name: "images" if name == "no-map" else "maps" for name in POLICY_METHODS}
+"""The `EnvConfig.observation` each policy method's policy reads (and its env must give)."""
 
 
 def method_actor(
     name: str, env: AerialObjectNav, policy: Callable | None = None, greedy: bool = False
 ) -> tuple[Act, str]:
     """(act, grounding mode) of method `name` (see METHODS); policy: `agent.policy.load_policy`'s
-    act, needed by the methods that use the trained policy."""
+    act, needed by the methods that use the trained policy, whose env must be in the method's
+    observation mode (`POLICY_OBSERVATION`; `policy_env` builds it from the saved policy)."""
     from apex_jax.agent import baselines
 
     if name not in METHODS:
@@ -449,6 +469,12 @@ def method_actor(
     if actions == "policy":
         if policy is None:
             raise ValueError(f"method {name!r} needs a trained policy (--checkpoint)")
+        if env.config.observation != POLICY_OBSERVATION[name]:
+            raise ValueError(
+                f"method {name!r} flies a policy of the {POLICY_OBSERVATION[name]!r} observation "
+                f"(train.py --observation {POLICY_OBSERVATION[name]}), got an env and policy of "
+                f"{env.config.observation!r}"
+            )
         return policy_actor(policy, greedy), grounding
     makers = {
         "random-stop": lambda: random_stop_actor(env),
