@@ -1,6 +1,6 @@
-"""The paper pipeline (`experiments.paper`) on a tiny dataset and budget: every cell runs once,
-a rerun skips finished cells, an interrupted training resumes from its checkpoint, and the
-report refuses missing or corrupt cells."""
+"""The paper pipeline (`experiments.paper`) on a tiny dataset and budget: every cell of the five
+tables runs once, a rerun skips finished cells, an interrupted training resumes from its
+checkpoint, and the report refuses missing or corrupt cells."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import shutil
 
 import pytest
 
+from apex_jax.agent.perception import Latency
 from apex_jax.core.geometry import Camera
 from apex_jax.experiments import paper
 from apex_jax.experiments.evaluation import EvalConfig
@@ -16,6 +17,7 @@ from apex_jax.experiments.training import TrainConfig
 from apex_jax.ppo import checkpoint
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim.env import EnvConfig
+from apex_jax.sim.tasks import load_dataset
 
 CAMERA = Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0)
 CONFIG = paper.PaperConfig(
@@ -23,15 +25,22 @@ CONFIG = paper.PaperConfig(
         total_steps=64,
         stage1_steps=32,
         checkpoint_every=1,
-        env=EnvConfig(camera=CAMERA, max_steps=6),
+        env=EnvConfig(camera=CAMERA, max_steps=6, image_side=8),
         ppo=PPOConfig(num_envs=4, num_steps=8, num_epochs=1, num_minibatches=2),
     ),
     evaluation=EvalConfig(max_steps=4, camera=CAMERA, detector_camera=None),
     methods=("apex", "random"),
+    ablations=("no-map", "apex"),
     alphas=(0.2,),
+    budgets=(64, 96),
     batch=2,
+    runtime_stride=3,
+    runtime_steps=2,
+    latency=Latency(0.02, 0.01, 0.01),
+    clock=1.0,
 )
 SEEDS = (0, 1)
+TABLES = (1, 2, 3, 4, 5)
 
 
 @pytest.fixture(scope="module")
@@ -42,20 +51,26 @@ def dataset_dir(trainable_dir):
 @pytest.fixture(scope="module")
 def finished(dataset_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("paper")
-    done = paper.run(out, [1, 2], SEEDS, CONFIG, dataset_dir, log=lambda *_: None)
+    done = paper.run(out, TABLES, SEEDS, CONFIG, dataset_dir, log=lambda *_: None)
     return out, done
 
 
 def test_cells_are_listed_once_each_train_before_its_evaluations():
-    cells = paper.cells([1, 2], SEEDS, CONFIG)
+    cells = paper.cells(TABLES, SEEDS, CONFIG)
     assert len(cells) == len(set(cells))
-    trains = [c for c in cells if c.method == "train"]
-    assert {(c.alpha, c.seed) for c in trains} == {(0.2, s) for s in SEEDS}
+    trains = {(c.method, c.alpha, c.steps, c.seed) for c in cells if c.trains}
+    assert trains == {
+        (kind, 0.2, steps, seed)
+        for seed in SEEDS
+        for kind, steps in (("train", None), ("train", 96), ("train-images", None))
+    }  # budget 64 is the train config's own: the default cell
     for index, cell in enumerate(cells):
         if cell.policy() is not None:
             assert cell.policy() in cells[:index]
-    # Table 1's apex cells are Table 2's alpha-0.2 cells; baselines fly no policy
-    assert sum(c.method == "apex" for c in cells) == len(SEEDS)
+    # Table 1's apex cells are Table 2's alpha-0.2 cells, Table 4's and the 64-step budget's
+    assert sum(c.method == "apex" for c in cells) == 2 * len(SEEDS)
+    assert paper.Cell("no-map", 0.2, 0).policy() == paper.Cell("train-images", 0.2, 0)
+    assert paper.Cell("runtime-sync", 0.2, 1).policy() == paper.Cell("train", 0.2, 1)
     two = paper.cells([2], [0], paper.PaperConfig(alphas=(0.2, 0.5)))
     assert [(c.method, c.alpha) for c in two] == [
         ("train", 0.2),
@@ -72,17 +87,33 @@ def test_cells_are_listed_once_each_train_before_its_evaluations():
 
 def test_every_cell_runs_and_a_rerun_skips_them(finished, dataset_dir):
     out, done = finished
-    assert set(done) == set(paper.cells([1, 2], SEEDS, CONFIG))
-    assert paper.run(out, [1, 2], SEEDS, CONFIG, dataset_dir, log=lambda *_: None) == []
+    assert set(done) == set(paper.cells(TABLES, SEEDS, CONFIG))
+    assert paper.run(out, TABLES, SEEDS, CONFIG, dataset_dir, log=lambda *_: None) == []
+    images = json.loads(
+        paper.Cell("train-images", 0.2, 0).path(out).joinpath("config.json").read_text()
+    )
+    assert images["env"]["observation"] == "images"
+    budget = json.loads(paper.Cell("train", 0.2, 0, 96).path(out).joinpath("cell.json").read_text())
+    assert budget["updates"] == 3  # 96 steps of 32 per update
+    runtime = json.loads(paper.Cell("runtime-async", 0.2, 0).path(out).read_text())
+    num_tasks = load_dataset(dataset_dir).tasks("eval").num_tasks
+    assert runtime["tasks"] == list(range(0, num_tasks, CONFIG.runtime_stride))
+    assert len(runtime["step_gaps_s"]) == len(runtime["rows"])
 
 
 def test_report_tables_every_row_and_seed(finished, dataset_dir):
     out, _ = finished
-    text = paper.report(out, [1, 2], SEEDS, CONFIG, dataset_dir)
-    for row in (*CONFIG.methods, "alpha 0.2"):
+    text = paper.report(out, TABLES, SEEDS, CONFIG, dataset_dir)
+    rows = (*CONFIG.methods, "alpha 0.2", "runtime-async", "runtime-sync", "w/o 3D map", "APEX")
+    for row in (*rows, "64 steps", "96 steps"):
         assert f"| {row} |" in text
+    for table in paper.PAPER_NUMBERS:  # the paper's numbers under ours
+        assert paper.TITLES[table] in text
+    assert "| fbe | 4.49 | 66.02 |" in text and "| APEX | 0.97 | 345.51 |" in text
     assert (out / "report.md").read_text() == text
-    assert (out / "table-1.png").is_file() and (out / "table-2.png").is_file()
+    for table in TABLES:
+        assert (out / f"table-{table}.png").is_file()
+    assert (out / "curves-4.png").is_file() and (out / "curves-3.png").exists() is not False
 
 
 def test_report_refuses_a_missing_or_corrupt_cell(finished, dataset_dir, tmp_path):

@@ -42,6 +42,7 @@ __all__ = [
     "check_record",
     "episode_values",
     "EpisodeRecord",
+    "format_cell",
     "interval",
     "is_success",
     "markdown_grid",
@@ -292,7 +293,7 @@ def summarize_seeds(
     return out
 
 
-def _cell(value) -> str:
+def format_cell(value) -> str:
     """A number with two decimals, or (mean, low, high) as "mean [low, high]"."""
     if isinstance(value, tuple | list):
         mean, low, high = value
@@ -323,7 +324,8 @@ def markdown_table(results: dict[str, dict[str, dict]], groups: tuple[str, ...] 
     """
     header = ["Method"] + [f"{g.capitalize()} {m}" for g in groups for m in TABLE1_METRICS]
     rows = [
-        [method] + [_cell(_group(results, method, g)[m]) for g in groups for m in TABLE1_METRICS]
+        [method]
+        + [format_cell(_group(results, method, g)[m]) for g in groups for m in TABLE1_METRICS]
         for method in results
     ]
     return markdown_grid(header, rows)
@@ -340,9 +342,9 @@ def markdown_safety_table(results: dict[str, dict[str, dict]], group: str = "ove
         rows.append(
             [
                 method,
-                _cell(s["collision_rate"]),
-                _cell(s["safe_distance"]),
-                _cell(s["latency_s"] * 1e3) if math.isfinite(s["latency_s"]) else "n/a",
+                format_cell(s["collision_rate"]),
+                format_cell(s["safe_distance"]),
+                format_cell(s["latency_s"] * 1e3) if math.isfinite(s["latency_s"]) else "n/a",
                 str(s["episodes"]),
             ]
         )

@@ -1,20 +1,26 @@
-"""The paper's experiments as one resumable pipeline of cells: Table 1 (methods) and Table 2
-(alpha) so far.
+"""The paper's experiments as one resumable pipeline of cells: Tables 1-4 and the training-budget
+curve.
 
-A cell is one job: training the policy of one (alpha, seed), or evaluating one method with one
-seed (a policy method flies the policy of the train cell of its alpha and seed). Each cell
-writes its result atomically under the output directory; `run` skips the finished cells and
-resumes an interrupted training from its checkpoint, so the whole set can be spread over many
-short GPU calls (`max_minutes` stops after the update or evaluation that crosses it). `report`
-turns the directory into markdown tables (mean and 95 % interval, per-seed values beside) and
-bar charts, and refuses a missing or corrupt cell instead of averaging what is there.
+A cell is one job: training the policy of one (alpha, seed) (and observation, for the "w/o 3D
+map" ablation, and training budget, for the curve), or evaluating one method with one seed (a
+policy method flies the policy of the train cell of its alpha and seed). Each cell writes its
+result atomically under the output directory; `run` skips the finished cells and resumes an
+interrupted training from its checkpoint, so the whole set can be spread over many short GPU
+calls (`max_minutes` stops after the update or evaluation that crosses it). `report` turns the
+directory into markdown tables (mean and 95 % interval, per-seed values beside, the paper's
+numbers under ours) and figures (bars with intervals, learning curves per train cell, SR against
+budget), and refuses a missing or corrupt cell instead of averaging what is there.
 
-    python -m apex_jax.experiments.paper run --tables 1 2 --seeds 0 1 2 --out DIR --max-minutes 8
-    python -m apex_jax.experiments.paper report --tables 1 2 --seeds 0 1 2 --out DIR
+    python -m apex_jax.experiments.paper run --tables 1 2 3 4 5 --seeds 0 1 2 --out DIR \
+        --max-minutes 8
+    python -m apex_jax.experiments.paper report --tables 1 2 3 4 5 --seeds 0 1 2 --out DIR
 
-Layout of DIR: train/alpha-A/seed-S/ (a `train.py` run directory, finished when it holds
-cell.json), eval/METHOD/alpha-A/seed-S.json or eval/METHOD/seed-S.json (the episodes of one
-method and seed), report.md and table-N.png.
+Tables (paper sec. 4): 1 methods, 2 alpha, 3 step latency and safe distance (the agent
+runtime, async against sync, on every `runtime_stride`-th task), 4 ablations, 5 SR against
+training budget (beyond the paper). Layout of DIR: train/alpha-A/[steps-N/]seed-S/ and
+train-images/alpha-A/seed-S/ (`train.py` run directories, finished when they hold cell.json),
+eval/METHOD/[alpha-A/[steps-N/]]seed-S.json (the episodes of one method and seed), report.md
+and the figures.
 """
 
 from __future__ import annotations
@@ -31,7 +37,9 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from apex_jax.agent.policy import load_policy
+from apex_jax.agent.perception import Latency
+from apex_jax.agent.policy import load_policy, saved_config
+from apex_jax.agent.runtime import RuntimeConfig
 from apex_jax.core.config import Parser, add_flags, parse_flags, replace_path
 from apex_jax.core.files import write_atomic
 from apex_jax.experiments import evaluation, metrics
@@ -41,7 +49,8 @@ from apex_jax.experiments.cli import (
     positive_int,
     use_compile_cache,
 )
-from apex_jax.experiments.evaluation import EvalConfig
+from apex_jax.experiments.evaluation import POLICY_OBSERVATION, EvalConfig
+from apex_jax.experiments.runtime_eval import fly_task
 from apex_jax.experiments.training import DEFAULT_DATASET, TrainConfig, train
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim.splits import env_of, load_split
@@ -59,9 +68,54 @@ __all__ = [
     "table_cells",
 ]
 
-TABLES = {1: ("apex", "heuristic", "fbe", "random", "no-tg"), 2: ("apex",)}
+TABLES = {
+    1: ("apex", "heuristic", "fbe", "random", "no-tg"),
+    2: ("apex",),
+    3: ("runtime-async", "runtime-sync"),
+    4: ("no-map", "heuristic", "no-tg", "apex"),
+    5: ("apex",),
+}
 """The methods each table evaluates: Table 1's five (paper sec. 4.2; "no-tg" is w/o TG), Table
-2's policy at every alpha (sec. 4.3)."""
+2's policy at every alpha (sec. 4.3), Table 3's agent runtime in its two modes (sec. 4.2,
+"Efficiency and Security"), Table 4's ablations (sec. 4.3: w/o 3D map, w/o RL-AD, w/o TG, APEX)
+and the budget curve's policy at every training budget."""
+
+TITLES = {
+    1: "Table 1: methods",
+    2: "Table 2: alpha",
+    3: "Table 3: step latency and safe distance",
+    4: "Table 4: ablations",
+    5: "SR against training budget",
+}
+
+ABLATIONS = {"no-map": "w/o 3D map", "heuristic": "w/o RL-AD", "no-tg": "w/o TG", "apex": "APEX"}
+"""Table 4's row names (paper Table 4) of its methods."""
+
+PAPER_NUMBERS = {
+    1: {
+        "random": (1.12, 32.75, 3.37, 0.62, 0.0, 28.45, 9.68, 0.0, 0.83, 31.64, 5.00, 0.46),
+        "fbe": (4.49, 66.02, 11.24, 2.57, 6.45, 63.52, 12.90, 6.45, 5.00, 65.38, 11.67, 3.5),
+        "apex": (12.36, 55.59, 19.10, 9.13, 16.13, 51.74, 22.58, 13.03, 13.33, 54.59, 20.00, 10.14),
+    },
+    2: {
+        "alpha 0.05": (5.83, 29.11, 9.17, 5.28),
+        "alpha 0.1": (9.17, 41.92, 15.83, 8.23),
+        "alpha 0.2": (13.33, 54.59, 20.00, 10.14),
+        "alpha 0.5": (11.67, 58.55, 15.83, 9.65),
+        "alpha 0.8": (12.50, 62.27, 16.67, 11.45),
+        "alpha 1": (7.50, 66.44, 13.33, 4.85),
+    },
+    3: {"APEX": (0.97, 345.51), "L3MVN-Z": (1.26, 330.64), "TRAVEL": (1.71, 223.17)},
+    4: {
+        "w/o 3D map": (1.67, 45.62, 4.17, 0.73),
+        "w/o RL-AD": (12.50, 42.08, 19.17, 10.11),
+        "w/o TG": (5.00, 48.33, 9.17, 4.17),
+        "APEX": (13.33, 54.59, 20.00, 10.14),
+    },
+}
+"""The paper's numbers (UAV-ON in AirSim, one run each): Table 1's rows of the methods built here
+(seen, unseen, overall x SR, NE, OSR, SPL; the heuristic and w/o TG appear only in its Table 4),
+Table 2 and Table 4 (overall SR, NE, OSR, SPL) and Table 3 (step latency s, safe distance m)."""
 
 PAPER_TRAIN = TrainConfig(
     total_steps=1_000_000,
@@ -72,50 +126,80 @@ PAPER_TRAIN = TrainConfig(
 
 @dataclasses.dataclass(frozen=True)
 class PaperConfig:
-    """train: every policy cell's run (`PAPER_TRAIN`; the cell sets its alpha and seed).
-    evaluation: the flights (`EvalConfig`: APEX's 200 decisions, 256 x 256 mapping and 512 x 512
-    grounding frames). methods: Table 1's rows (`TABLES`). alpha: Table 1's policies (0.2, the
-    paper's best). alphas: Table 2's
-    (0.05, 0.1, 0.2, 0.5, 0.8, 1.0). task_stride: evaluate every k-th task of the eval split
-    (1: all 120). batch: tasks flown at once."""
+    """train: every policy cell's run (`PAPER_TRAIN`; the cell sets its alpha, seed, observation
+        and budget). evaluation: the flights (`EvalConfig`: APEX's 200 decisions, 256 x 256 mapping
+        and 512 x 512 grounding frames). methods, ablations: Table 1's and Table 4's rows (`TABLES`;
+    Table 4 names them by `ABLATIONS`). alpha: the policies of
+        Tables 1, 3, 4 and the budget curve (0.2, the paper's best). alphas: Table 2's (0.05, 0.1,
+        0.2, 0.5, 0.8, 1.0). budgets: the curve's training budgets in env steps (1M, 10M, 100M; each
+        run keeps train's split of its steps between the two curriculum stages). task_stride:
+        evaluate every k-th task of the eval split (1: all 120). batch: tasks flown at once.
+        runtime_stride: Table 3 flies every k-th eval task with the agent runtime (20: six tasks),
+        for runtime_steps decisions (40), at latency (the oracle models' seconds, `Latency`'s
+        describe 2.0, segment 0.3, detect 0.2) with every modelled second taking clock wall seconds
+        (0.2); latencies are reported in modelled seconds."""
 
     train: TrainConfig = PAPER_TRAIN
     evaluation: EvalConfig = EvalConfig()
     methods: tuple[str, ...] = TABLES[1]
+    ablations: tuple[str, ...] = TABLES[4]
     alpha: float = 0.2
     alphas: tuple[float, ...] = (0.05, 0.1, 0.2, 0.5, 0.8, 1.0)
+    budgets: tuple[int, ...] = (1_000_000, 10_000_000, 100_000_000)
     task_stride: int = 1
     batch: int = 40
+    runtime_stride: int = 20
+    runtime_steps: int = 40
+    latency: Latency = Latency()
+    clock: float = 0.2
+
+
+RUNTIME_METHODS = TABLES[3]
+"""The evaluations flown one task at a time by the agent runtime (`experiments.runtime_eval`)."""
 
 
 class Cell(NamedTuple):
-    """One job: method "train" (a policy) or an evaluation method; alpha None for a method
-    that uses no policy."""
+    """One job: method "train" (a map policy) or "train-images" (an image policy, the "w/o 3D
+    map" ablation), or an evaluation method; alpha None for a method that uses no policy; steps:
+    the policy's training budget (None: `PaperConfig.train`'s)."""
 
     method: str
     alpha: float | None
     seed: int
+    steps: int | None = None
+
+    @property
+    def trains(self) -> bool:
+        return self.method.startswith("train")
 
     def path(self, out: Path) -> Path:
-        """Its result: a run directory for "train", a JSON file for an evaluation."""
+        """Its result: a run directory for a train cell, a JSON file for an evaluation."""
         alpha = [] if self.alpha is None else [f"alpha-{self.alpha:g}"]
-        if self.method == "train":
-            return Path(out, "train", *alpha, f"seed-{self.seed}")
-        return Path(out, "eval", self.method, *alpha, f"seed-{self.seed}.json")
+        steps = [] if self.steps is None else [f"steps-{self.steps}"]
+        if self.trains:
+            return Path(out, self.method, *alpha, *steps, f"seed-{self.seed}")
+        return Path(out, "eval", self.method, *alpha, *steps, f"seed-{self.seed}.json")
 
     def policy(self) -> Cell | None:
         """The train cell whose policy this evaluation flies (None: no policy)."""
-        if self.method == "train" or self.alpha is None:
+        if self.trains or self.alpha is None:
             return None
-        return Cell("train", self.alpha, self.seed)
+        images = POLICY_OBSERVATION.get(self.method) == "images"
+        return Cell("train-images" if images else "train", self.alpha, self.seed, self.steps)
 
     def label(self) -> str:
         alpha = "" if self.alpha is None else f" alpha {self.alpha:g}"
-        return f"{self.method}{alpha} seed {self.seed}"
+        steps = "" if self.steps is None else f" {self.steps} steps"
+        return f"{self.method}{alpha}{steps} seed {self.seed}"
 
 
-def _eval_cell(method: str, alpha: float, seed: int) -> Cell:
-    return Cell(method, alpha if method in evaluation.POLICY_METHODS else None, seed)
+def _eval_cell(method: str, alpha: float, seed: int, steps: int | None = None) -> Cell:
+    flies_policy = method in evaluation.POLICY_METHODS or method in RUNTIME_METHODS
+    return Cell(method, alpha if flies_policy else None, seed, steps)
+
+
+def _budget(steps: int, config: PaperConfig) -> int | None:
+    return None if steps == config.train.total_steps else steps
 
 
 def table_cells(table: int, seeds, config: PaperConfig) -> dict[str, list[Cell]]:
@@ -124,6 +208,17 @@ def table_cells(table: int, seeds, config: PaperConfig) -> dict[str, list[Cell]]
         return {m: [_eval_cell(m, config.alpha, s) for s in seeds] for m in config.methods}
     if table == 2:
         return {f"alpha {a:g}": [_eval_cell("apex", a, s) for s in seeds] for a in config.alphas}
+    if table == 3:
+        return {m: [_eval_cell(m, config.alpha, s) for s in seeds] for m in RUNTIME_METHODS}
+    if table == 4:
+        return {
+            ABLATIONS[m]: [_eval_cell(m, config.alpha, s) for s in seeds] for m in config.ablations
+        }
+    if table == 5:
+        return {
+            f"{n:,} steps": [_eval_cell("apex", config.alpha, s, _budget(n, config)) for s in seeds]
+            for n in config.budgets
+        }
     raise ValueError(f"tables must be among {tuple(TABLES)}, got {table}")
 
 
@@ -140,7 +235,7 @@ def cells(tables, seeds, config: PaperConfig) -> list[Cell]:
 
 def _done(cell: Cell, out: Path) -> bool:
     path = cell.path(out)
-    return (path / "cell.json").is_file() if cell.method == "train" else path.is_file()
+    return (path / "cell.json").is_file() if cell.trains else path.is_file()
 
 
 def _write_json(path: Path, value: dict) -> None:
@@ -148,14 +243,23 @@ def _write_json(path: Path, value: dict) -> None:
 
 
 def _train_config(config: PaperConfig, cell: Cell) -> TrainConfig:
-    alpha = replace_path(config.train, "env.reward_params.alpha", cell.alpha)
-    return dataclasses.replace(alpha, seed=cell.seed)
+    train_config = replace_path(config.train, "env.reward_params.alpha", cell.alpha)
+    if cell.method == "train-images":
+        train_config = replace_path(train_config, "env.observation", "images")
+    if cell.steps is not None:  # the same split between the curriculum's stages
+        stage1 = round(cell.steps * config.train.stage1_steps / config.train.total_steps)
+        train_config = dataclasses.replace(
+            train_config, total_steps=cell.steps, stage1_steps=stage1
+        )
+    return dataclasses.replace(train_config, seed=cell.seed)
 
 
 @functools.cache
-def _eval_env(dataset_dir: Path, evaluation_config: EvalConfig, base):
+def _eval_split(dataset_dir: Path, evaluation_config: EvalConfig, base):
+    """(split, env) of the eval split under `eval_env_config`, built once per process."""
     env_config = evaluation.eval_env_config(evaluation_config, base)
-    return env_of(load_split(dataset_dir, "eval", env_config, build=True), env_config)
+    data = load_split(dataset_dir, "eval", env_config, build=True)
+    return data, env_of(data, env_config)
 
 
 @functools.cache
@@ -163,51 +267,79 @@ def _baseline_actor(method: str, env):
     return evaluation.method_actor(method, env)
 
 
+def _train_cell(cell: Cell, out: Path, config: PaperConfig, dataset_dir: Path, stop_at, log):
+    run_dir = cell.path(out)
+    train_config = _train_config(config, cell)
+    state, rows = train(
+        train_config,
+        run_dir,
+        dataset_dir,
+        resume=(run_dir / "checkpoint.npz").is_file(),
+        progress=False,
+        log=log,
+        stop_at=stop_at,
+    )
+    if int(state.update) == train_config.total_updates:
+        _write_json(
+            run_dir / "cell.json", {"updates": int(state.update), "wall_s": rows[-1]["wall_s"]}
+        )
+
+
+def _runtime_rows(cell: Cell, data, env, policy, config: PaperConfig) -> tuple[list, list]:
+    """Table 3's episodes: the agent runtime in the cell's mode over every runtime_stride-th
+    task, seeded by the cell; (rows, per-episode step gaps in modelled seconds)."""
+    runtime = RuntimeConfig(
+        mode=cell.method.removeprefix("runtime-"), max_steps=config.runtime_steps, seed=cell.seed
+    )
+    rows, gaps = [], []
+    for task in range(0, env.num_tasks, config.runtime_stride):
+        row, episode = fly_task(
+            env, data, task, policy, config.evaluation, runtime, config.latency, config.clock
+        )
+        rows.append(row)
+        gaps.append((np.diff([0.0, *episode.action_times]) / config.clock).tolist())
+    return rows, gaps
+
+
 def _run_cell(cell: Cell, out: Path, config: PaperConfig, dataset_dir: Path, stop_at, log):
     started = time.perf_counter()
-    if cell.method == "train":
-        run_dir = cell.path(out)
-        resume = (run_dir / "checkpoint.npz").is_file()
-        state, rows = train(
-            _train_config(config, cell),
-            run_dir,
-            dataset_dir,
-            resume=resume,
-            progress=False,
-            log=log,
-            stop_at=stop_at,
-        )
-        if int(state.update) == config.train.total_updates:
-            _write_json(
-                run_dir / "cell.json", {"updates": int(state.update), "wall_s": rows[-1]["wall_s"]}
-            )
-        return
-    env = _eval_env(dataset_dir, config.evaluation, config.train.env)
-    tasks = np.arange(0, env.num_tasks, config.task_stride)
-    seen = np.asarray(env.arrays.tasks.seen)[tasks]
+    if cell.trains:
+        return _train_cell(cell, out, config, dataset_dir, stop_at, log)
+    data, env = _eval_split(dataset_dir, config.evaluation, config.train.env)
     policy_cell = cell.policy()
     if policy_cell is None:  # one actor per method: its runner compiles once for every seed
-        act, grounding = _baseline_actor(cell.method, env)
+        policy, (act, grounding) = None, _baseline_actor(cell.method, env)
     else:
-        act, grounding = evaluation.method_actor(
-            cell.method, env, load_policy(policy_cell.path(out))[0]
+        policy, meta = load_policy(policy_cell.path(out))
+        env = evaluation.policy_env(env, saved_config(meta))
+    extra = {}
+    if cell.method in RUNTIME_METHODS:
+        rows, extra["step_gaps_s"] = _runtime_rows(cell, data, env, policy, config)
+        tasks = [row["task"] for row in rows]
+    else:
+        if policy is not None:
+            act, grounding = evaluation.method_actor(cell.method, env, policy)
+        tasks = np.arange(0, env.num_tasks, config.task_stride)
+        seen = np.asarray(env.arrays.tasks.seen)[tasks]
+        record, rollout, _ = evaluation.evaluate(
+            env,
+            act,
+            tasks,
+            jax.random.PRNGKey(cell.seed),
+            dataclasses.replace(config.evaluation, grounding=grounding),
+            config.batch,
         )
-    record, rollout, _ = evaluation.evaluate(
-        env,
-        act,
-        tasks,
-        jax.random.PRNGKey(cell.seed),
-        dataclasses.replace(config.evaluation, grounding=grounding),
-        config.batch,
-    )
+        rows = evaluation.episode_rows(cell.method, cell.seed, tasks, record, rollout, seen)
+        tasks = tasks.tolist()
     _write_json(
         cell.path(out),
         {
             "cell": cell._asdict(),
             "device": jax.devices()[0].device_kind,
             "wall_s": time.perf_counter() - started,
-            "tasks": tasks.tolist(),
-            "rows": evaluation.episode_rows(cell.method, cell.seed, tasks, record, rollout, seen),
+            "tasks": tasks,
+            "rows": rows,
+            **extra,
         },
     )
 
@@ -221,11 +353,11 @@ def run(
     max_minutes: float | None = None,
     log: Callable = print,
 ) -> list[Cell]:
-    """Run the unfinished cells of `tables` x `seeds` in order; returns the cells finished by
-    this call. With max_minutes it stops after the training update or the evaluation that
-    crosses the limit (an interrupted training resumes from its checkpoint next time), having
-    made at least one of them. An evaluation whose policy is not trained yet waits for a later
-    call."""
+    """Run the unfinished cells of `tables` x `seeds` in `cells`' order; returns the cells
+    finished by this call. With max_minutes it stops after the training update or the
+    evaluation that crosses the limit (an interrupted training resumes from its checkpoint next
+    time), having made at least one of them. An evaluation whose policy is not trained yet
+    waits for a later call."""
     stop_at = None if max_minutes is None else time.monotonic() + 60.0 * max_minutes
     finished, started = [], False
     for cell in cells(tables, seeds, config):
@@ -245,8 +377,9 @@ def run(
     return finished
 
 
-def _records(cell_list: list[Cell], out: Path, goals, tasks) -> list:
-    """Each evaluation cell's EpisodeRecord; ValueError naming every missing or corrupt one."""
+def _records(cell_list: list[Cell], out: Path, goals, tasks) -> tuple[list, list]:
+    """Each evaluation cell's (EpisodeRecord, rows); ValueError naming every missing or corrupt
+    one."""
     records, problems = [], []
     for cell in cell_list:
         path = cell.path(out)
@@ -254,14 +387,14 @@ def _records(cell_list: list[Cell], out: Path, goals, tasks) -> list:
             data = json.loads(path.read_text())
             if data["tasks"] != tasks.tolist() or len(data["rows"]) != len(tasks):
                 raise ValueError("not the configured tasks")
-            records.append(evaluation.record_from_rows(data["rows"], goals, tasks))
+            records.append((evaluation.record_from_rows(data["rows"], goals, tasks), data["rows"]))
         except FileNotFoundError:
             problems.append(f"{path} (missing)")
         except (ValueError, KeyError, TypeError) as error:
             problems.append(f"{path} (corrupt: {type(error).__name__} {error})")
     if problems:
         raise ValueError("cannot report; run the pipeline first: " + "; ".join(problems))
-    return records
+    return [r for r, _ in records], [rows for _, rows in records]
 
 
 def _per_seed_table(rows: dict[str, tuple[list, np.ndarray]], seeds) -> str:
@@ -275,46 +408,151 @@ def _per_seed_table(rows: dict[str, tuple[list, np.ndarray]], seeds) -> str:
     return metrics.markdown_grid(["row", "seed", *(f"{m} (overall)" for m in names)], body)
 
 
-def _bar_chart(results: dict, path: Path, title: str) -> None:
+def _paper_table(table: int) -> list[str]:
+    """The paper's numbers of `table` (`PAPER_NUMBERS`) as markdown lines; [] if it has none."""
+    numbers = PAPER_NUMBERS.get(table)
+    if numbers is None:
+        return []
+    if table == 1:
+        header = [f"{g.capitalize()} {m}" for g in metrics.GROUPS for m in metrics.TABLE1_METRICS]
+    elif table == 3:
+        header = ["Step Latency (s)", "Safe Dist. (m)"]
+    else:
+        header = [f"Overall {m}" for m in metrics.TABLE1_METRICS]
+    body = [[name, *(f"{v:.2f}" for v in values)] for name, values in numbers.items()]
+    intro = "\nThe paper (UAV-ON in AirSim, one run):\n"
+    return [intro, metrics.markdown_grid(["Method", *header], body)]
+
+
+def _runtime_table(rows: dict[str, tuple[list, list]]) -> str:
+    """Table 3 from the runtime cells: per mode, the step latency (modelled s, each episode's
+    mean gap between actions) and safe distance (m) with `metrics.interval` over seeds and
+    tasks, SR and the episodes."""
+    body = []
+    for name, (records, seed_rows) in rows.items():
+        latency = np.array([[row["latency_s"] for row in r] for r in seed_rows])
+        safe = np.stack([metrics.episode_values(r)["safe_distance"] for r in records])
+        success = np.stack([metrics.episode_values(r)["SR"] for r in records])
+        body.append(
+            [
+                name,
+                metrics.format_cell(metrics.interval(latency)),
+                metrics.format_cell(metrics.interval(safe)),
+                metrics.format_cell(metrics.interval(success)),
+                str(latency.size),
+            ]
+        )
+    header = ["Method", "Step Latency (s)", "Safe Dist. (m)", "SR (%)", "Episodes"]
+    return metrics.markdown_grid(header, body)
+
+
+def _figure(path: Path, draw, title: str, width: float = 5.0) -> None:
     from apex_jax.experiments.viz import plt
 
-    names = list(results)
-    mean, low, high = (np.array([results[n]["overall"]["SR"][i] for n in names]) for i in range(3))
-    figure, ax = plt.subplots(figsize=(1.2 * len(names) + 2, 3.2))
-    ax.bar(names, mean, yerr=[mean - low, high - mean], capsize=4, color="tab:blue")
-    ax.set_ylabel("SR (%), overall")
+    figure, ax = plt.subplots(figsize=(width, 3.2))
+    draw(ax)
     ax.set_title(title)
     figure.tight_layout()
     figure.savefig(path, dpi=90)
     plt.close(figure)
 
 
+def _bars(results: dict, metric: str = "SR", group: str = "overall"):
+    names = list(results)
+    mean, low, high = (np.array([results[n][group][metric][i] for n in names]) for i in range(3))
+
+    def draw(ax):
+        ax.bar(names, mean, yerr=[mean - low, high - mean], capsize=4, color="tab:blue")
+        ax.set_ylabel(f"{metric} (%), {group}")
+
+    return draw
+
+
+def _budget_curve(results: dict, budgets):
+    def draw(ax):
+        for group, colour in (("unseen", "tab:orange"), ("overall", "tab:blue")):
+            mean, low, high = (
+                np.array([results[n][group]["SR"][i] for n in results]) for i in range(3)
+            )
+            ax.errorbar(
+                budgets,
+                mean,
+                yerr=[mean - low, high - mean],
+                capsize=4,
+                marker="o",
+                color=colour,
+                label=group,
+            )
+        ax.set_xscale("log")
+        ax.set_xlabel("training env steps")
+        ax.set_ylabel("SR (%)")
+        ax.legend()
+
+    return draw
+
+
+def _learning_curves(train_cells: list[Cell], out: Path):
+    def draw(ax):
+        for cell in train_cells:
+            lines = (cell.path(out) / "metrics.jsonl").read_text().splitlines()
+            rows = [json.loads(line) for line in lines]
+            steps = [row["env_steps"] for row in rows]
+            ax.plot(steps, [row["success_rate"] for row in rows], label=cell.label(), lw=1)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("training success rate")
+        ax.legend(fontsize=6, ncol=2)
+
+    return draw
+
+
 def report(
     out: Path, tables, seeds, config: PaperConfig = PaperConfig(), dataset_dir=DEFAULT_DATASET
 ) -> str:
-    """report.md (and table-N.png) of the finished cells; returns the markdown. ValueError if
-    any cell the tables need is missing or corrupt."""
+    """report.md and its figures (table-N.png; curves-N.png, the learning curves of the train
+    cells a table flies; table-5.png, SR against budget) of the finished cells; returns the
+    markdown. ValueError if any cell the tables need is missing or corrupt."""
     out = Path(out)
     split = load_dataset(dataset_dir).tasks("eval")
-    tasks = np.arange(0, split.num_tasks, config.task_stride)
-    goals, seen = np.asarray(split.goal), np.asarray(split.seen)[tasks]
+    goals = np.asarray(split.goal)
     parts = []
     for table in tables:
-        rows = {
-            name: (_records(cell_list, out, goals, tasks), seen)
-            for name, cell_list in table_cells(table, seeds, config).items()
-        }
+        stride = config.runtime_stride if table == 3 else config.task_stride
+        tasks = np.arange(0, split.num_tasks, stride)
+        seen = np.asarray(split.seen)[tasks]
+        table_rows = table_cells(table, seeds, config)
+        loaded = {name: _records(cells, out, goals, tasks) for name, cells in table_rows.items()}
+        rows = {name: (records, seen) for name, (records, _) in loaded.items()}
         results = {name: metrics.summarize_seeds(r, s) for name, (r, s) in rows.items()}
-        title = {1: "Table 1: methods", 2: "Table 2: alpha"}[table]
-        _bar_chart(results, out / f"table-{table}.png", title)
+        title = TITLES[table]
+        if table == 3:
+            body = [
+                f"The agent runtime, async against sync, on {len(tasks)} eval tasks (every "
+                f"{stride}th), {config.runtime_steps} decisions, model latencies "
+                f"{config.latency.describe_s:g} / {config.latency.segment_s:g} / "
+                f"{config.latency.detect_s:g} s (describe / segment / detect), clock "
+                f"{config.clock:g}; latencies in modelled seconds.\n",
+                _runtime_table(loaded),
+            ]
+        else:
+            body = [metrics.markdown_table(results), "\nPer seed:\n", _per_seed_table(rows, seeds)]
+        if table == 5:
+            draw = _budget_curve(results, config.budgets)
+        else:
+            draw = _bars(results)
+        _figure(out / f"table-{table}.png", draw, title, 1.2 * len(results) + 2)
+        trains = list(dict.fromkeys(c.policy() for cs in table_rows.values() for c in cs))
+        trains = [c for c in trains if c is not None]
+        figures = [f"\n![{title}](table-{table}.png)\n"]
+        if trains:
+            _figure(out / f"curves-{table}.png", _learning_curves(trains, out), title, 7.0)
+            figures.append(f"![learning curves, {title}](curves-{table}.png)\n")
         parts += [
             f"## {title}\n",
             f"Seeds {', '.join(map(str, seeds))}; {len(tasks)} eval tasks ({int(seen.sum())} "
             "seen); mean [95 % bootstrap interval over seeds and tasks].\n",
-            metrics.markdown_table(results),
-            "\nPer seed:\n",
-            _per_seed_table(rows, seeds),
-            f"\n![{title}](table-{table}.png)\n",
+            *body,
+            *_paper_table(table),
+            *figures,
         ]
     text = "\n".join(parts)
     (out / "report.md").write_text(text)
@@ -332,6 +570,13 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--task-stride", type=positive_int("task-stride"), default=PaperConfig().task_stride
     )
+    parser.add_argument(
+        "--budgets",
+        type=positive_int("budgets"),
+        nargs="+",
+        default=list(PaperConfig().budgets),
+        help="the budget curve's training env steps (table 5)",
+    )
     add_compile_cache_flag(parser)
     add_flags(parser, PAPER_TRAIN, TRAIN_FLAGS)
     return parser
@@ -342,7 +587,9 @@ def main(argv=None) -> None:
     train_config, args = parse_flags(parser, PAPER_TRAIN, TRAIN_FLAGS, argv)
     if args.max_minutes is not None and not args.max_minutes >= 0:
         parser.error(f"argument --max-minutes: must be >= 0, got {args.max_minutes}")
-    config = PaperConfig(train=train_config, task_stride=args.task_stride)
+    config = PaperConfig(
+        train=train_config, task_stride=args.task_stride, budgets=tuple(args.budgets)
+    )
     if args.step == "run":
         use_compile_cache(args)
         done = run(args.out, args.tables, args.seeds, config, args.dataset, args.max_minutes)
