@@ -16,14 +16,15 @@ import pytest
 
 import eval as eval_cli
 import train as train_cli
-from apex_jax.agent.policy import load_policy, saved_config
+from apex_jax.agent.policy import init_policy, load_policy, save_policy, saved_config
 from apex_jax.core.config import replace_path
 from apex_jax.core.geometry import Camera, GridSpec
 from apex_jax.experiments import evaluation
 from apex_jax.experiments.cli import parse_train_args
 from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.experiments.scoring import compare_with_random, format_scores, score_episodes
-from apex_jax.experiments.training import TrainConfig, train
+from apex_jax.experiments.training import TrainConfig, policy_config, train
+from apex_jax.ppo import normalize
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import offline
 from apex_jax.sim.env import EnvConfig
@@ -247,20 +248,25 @@ def test_trained_policy_against_random_on_the_training_tasks(dataset_dir, straig
     assert greedy[0] == pytest.approx(scores["trained (greedy)"], rel=1e-5)
 
 
-@pytest.mark.slow  # 48 s on the 2-core CPU: a PPO update and an evaluation runner compile
-def test_an_images_run_trains_and_eval_flies_it_as_no_map(dataset_dir, tmp_path):
-    """The "w/o 3D map" ablation end to end: train.py's --observation images, a two-update run
-    on the image observation (8 x 8 from the 16 x 16 frame) writes an image policy, and eval.py
-    flies it as "no-map" on an eval env put in its observation mode from the saved policy."""
+def test_eval_flies_an_image_policy_as_no_map(dataset_dir, tmp_path):
+    """The "w/o 3D map" ablation through eval.py: train.py's --observation images reaches the
+    config, an image policy (8 x 8 from the 16 x 16 frame; untrained: the paper pipeline's test
+    trains one) is flown as "no-map" on an eval env put in its observation mode from the saved
+    policy, and a map method refuses it."""
     config, _ = parse_train_args(["--observation", "images"])
     assert config.env.observation == "images"
-    images = dataclasses.replace(
-        CONFIG,
-        total_steps=32,
-        stage1_steps=16,
-        env=dataclasses.replace(ENV, observation="images", image_side=8),
+    images = dataclasses.replace(ENV, observation="images", image_side=8)
+    eval_config = EvalConfig(camera=ENV.camera, detector_camera=None)
+    env = open_env(dataset_dir, "eval", evaluation.eval_env_config(eval_config, images))
+    policy = policy_config(env)
+    obs = env.reset(jax.random.PRNGKey(0)).obs
+    save_policy(
+        tmp_path / "run" / "policy.npz",
+        init_policy(jax.random.PRNGKey(0), policy),
+        normalize.stats_init(obs),
+        policy,
+        normalize_obs=True,
     )
-    train(images, tmp_path / "run", dataset_dir, progress=False, log=lambda *_: None)
     act, meta = load_policy(tmp_path / "run")
     assert saved_config(meta).image_shape == (2, 8, 8)
     eval_cli.main(
@@ -282,6 +288,5 @@ def test_an_images_run_trains_and_eval_flies_it_as_no_map(dataset_dir, tmp_path)
     )
     rows = [json.loads(line) for line in (tmp_path / "eval" / "episodes.jsonl").open()]
     assert {row["method"] for row in rows} == {"no-map"} and all(row["steps"] >= 1 for row in rows)
-    env = open_env(dataset_dir, "eval", evaluation.eval_env_config(EvalConfig(), ENV))
     with pytest.raises(ValueError, match="'apex' flies a policy of the 'maps' observation"):
         evaluation.method_actor("apex", evaluation.policy_env(env, saved_config(meta)), act)
