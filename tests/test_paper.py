@@ -5,6 +5,7 @@ checkpoint, and the report refuses missing or corrupt cells."""
 from __future__ import annotations
 
 import json
+import math
 import shutil
 
 import pytest
@@ -32,7 +33,7 @@ CONFIG = paper.PaperConfig(
     methods=("apex", "random"),
     ablations=("no-map", "apex"),
     alphas=(0.2,),
-    budgets=(64, 96),
+    budgets=(64,),  # the train config's own: Table 5's cell is the default one
     batch=2,
     runtime_stride=3,
     runtime_steps=2,
@@ -59,16 +60,12 @@ def test_cells_are_listed_once_each_train_before_its_evaluations():
     cells = paper.cells(TABLES, SEEDS, CONFIG)
     assert len(cells) == len(set(cells))
     trains = {(c.method, c.alpha, c.steps, c.seed) for c in cells if c.trains}
-    assert trains == {
-        (kind, 0.2, steps, seed)
-        for seed in SEEDS
-        for kind, steps in (("train", None), ("train", 96), ("train-images", None))
-    }  # budget 64 is the train config's own: the default cell
+    assert trains == {(kind, 0.2, None, s) for s in SEEDS for kind in ("train", "train-images")}
     for index, cell in enumerate(cells):
         if cell.policy() is not None:
             assert cell.policy() in cells[:index]
     # Table 1's apex cells are Table 2's alpha-0.2 cells, Table 4's and the 64-step budget's
-    assert sum(c.method == "apex" for c in cells) == 2 * len(SEEDS)
+    assert sum(c.method == "apex" for c in cells) == len(SEEDS)
     assert paper.Cell("no-map", 0.2, 0).policy() == paper.Cell("train-images", 0.2, 0)
     assert paper.Cell("runtime-sync", 0.2, 1).policy() == paper.Cell("train", 0.2, 1)
     two = paper.cells([2], [0], paper.PaperConfig(alphas=(0.2, 0.5)))
@@ -93,8 +90,6 @@ def test_every_cell_runs_and_a_rerun_skips_them(finished, dataset_dir):
         paper.Cell("train-images", 0.2, 0).path(out).joinpath("config.json").read_text()
     )
     assert images["env"]["observation"] == "images"
-    budget = json.loads(paper.Cell("train", 0.2, 0, 96).path(out).joinpath("cell.json").read_text())
-    assert budget["updates"] == 3  # 96 steps of 32 per update
     runtime = json.loads(paper.Cell("runtime-async", 0.2, 0).path(out).read_text())
     num_tasks = load_dataset(dataset_dir).tasks("eval").num_tasks
     assert runtime["tasks"] == list(range(0, num_tasks, CONFIG.runtime_stride))
@@ -105,7 +100,7 @@ def test_report_tables_every_row_and_seed(finished, dataset_dir):
     out, _ = finished
     text = paper.report(out, TABLES, SEEDS, CONFIG, dataset_dir)
     rows = (*CONFIG.methods, "alpha 0.2", "runtime-async", "runtime-sync", "w/o 3D map", "APEX")
-    for row in (*rows, "64 steps", "96 steps"):
+    for row in (*rows, "64 steps"):
         assert f"| {row} |" in text
     for table in paper.PAPER_NUMBERS:  # the paper's numbers under ours
         assert paper.TITLES[table] in text
@@ -143,3 +138,21 @@ def test_interrupted_training_resumes_from_its_checkpoint(dataset_dir, tmp_path)
     assert cell["updates"] == CONFIG.train.total_updates
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert [row["update"] for row in rows] == list(range(1, CONFIG.train.total_updates + 1))
+
+
+def test_a_budget_cell_trains_longer_with_the_same_stage_split(tmp_path):
+    cell = paper.Cell("apex", 0.2, 1, 96)
+    train_cell = cell.policy()
+    assert train_cell == paper.Cell("train", 0.2, 1, 96)
+    assert train_cell.path(tmp_path) == tmp_path / "train" / "alpha-0.2" / "steps-96" / "seed-1"
+    assert cell.path(tmp_path).parts[-4:] == ("apex", "alpha-0.2", "steps-96", "seed-1.json")
+    config = paper._train_config(CONFIG, train_cell)
+    assert (config.total_steps, config.stage1_steps, config.seed) == (96, 48, 1)
+    assert config.env.reward_params.alpha == 0.2 and config.env.observation == "maps"
+    images = paper._train_config(CONFIG, paper.Cell("no-map", 0.5, 0).policy())
+    assert images.env.observation == "images" and images.total_steps == 64
+    default = paper._train_config(paper.PaperConfig(), paper.Cell("train", 0.2, 0, 10_000_000))
+    assert default.stage1_steps is None  # 60 % of the 10M
+    assert default.stage1_updates == math.ceil(6_000_000 / default.steps_per_update)
+    rows = paper.table_cells(5, [0], paper.PaperConfig())
+    assert [c.steps for row in rows.values() for c in row] == [None, 10_000_000, 100_000_000]

@@ -247,7 +247,9 @@ def _train_config(config: PaperConfig, cell: Cell) -> TrainConfig:
     if cell.method == "train-images":
         train_config = replace_path(train_config, "env.observation", "images")
     if cell.steps is not None:  # the same split between the curriculum's stages
-        stage1 = round(cell.steps * config.train.stage1_steps / config.train.total_steps)
+        stage1 = config.train.stage1_steps  # None: 60 % of any total
+        if stage1 is not None:
+            stage1 = round(cell.steps * stage1 / config.train.total_steps)
         train_config = dataclasses.replace(
             train_config, total_steps=cell.steps, stage1_steps=stage1
         )
