@@ -26,6 +26,7 @@ CONFIG = paper.PaperConfig(
         total_steps=64,
         stage1_steps=32,
         checkpoint_every=1,
+        checkpoint_envs=False,  # as PAPER_TRAIN
         env=EnvConfig(camera=CAMERA, max_steps=6, image_side=8),
         ppo=PPOConfig(num_envs=4, num_steps=8, num_epochs=1, num_minibatches=2),
     ),

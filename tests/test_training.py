@@ -19,12 +19,12 @@ import train as train_cli
 from apex_jax.agent.policy import init_policy, load_policy, save_policy, saved_config
 from apex_jax.core.config import replace_path
 from apex_jax.core.geometry import Camera, GridSpec
-from apex_jax.experiments import evaluation
+from apex_jax.experiments import evaluation, training
 from apex_jax.experiments.cli import parse_train_args
 from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.experiments.scoring import compare_with_random, format_scores, score_episodes
 from apex_jax.experiments.training import TrainConfig, policy_config, train
-from apex_jax.ppo import normalize
+from apex_jax.ppo import checkpoint, normalize
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import offline
 from apex_jax.sim.env import EnvConfig
@@ -82,6 +82,28 @@ def test_two_stages_logs_and_bit_exact_resume(dataset_dir, straight, tmp_path):
     np.testing.assert_array_equal(
         np.asarray(straight.reward_scaler.discounted), np.asarray(resumed.reward_scaler.discounted)
     )
+
+
+def test_a_learner_only_checkpoint_resumes_with_fresh_envs(dataset_dir, straight, tmp_path):
+    """checkpoint_envs False: the checkpoint holds no env state (a few MB at any env count),
+    and a resumed run carries on from the saved learner with its environments reset."""
+    learner_only = dataclasses.replace(CONFIG, checkpoint_envs=False)
+    out = tmp_path / "run"
+    first, _ = train(
+        learner_only, out, dataset_dir, progress=False, log=lambda *_: None, until_update=2
+    )
+    env_bytes = sum(np.asarray(leaf).nbytes for leaf in jax.tree.leaves(first.env_state))
+    full = (straight[0] / "checkpoint.npz").stat().st_size
+    assert full - (out / "checkpoint.npz").stat().st_size >= 0.9 * env_bytes
+    saved, _ = checkpoint.load(out / "checkpoint.npz", training._checkpointed(first, learner_only))
+    assert saved.env_state == () and int(saved.update) == 2
+    for a, b in zip(jax.tree.leaves(first.params), jax.tree.leaves(saved.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    resumed, rows = train(
+        learner_only, out, dataset_dir, resume=True, progress=False, log=lambda *_: None
+    )
+    assert [row["update"] for row in rows] == [1, 2, 3, 4] and int(resumed.update) == 4
+    assert all(np.isfinite(row["episode_return"]) for row in rows)
 
 
 def test_resume_errors(dataset_dir, straight, tmp_path):

@@ -61,6 +61,7 @@ TRAIN_FLAGS = (
     "env.backend",
     "env.observation",
     "checkpoint_every",
+    "checkpoint_envs",
 )
 """The `TrainConfig` fields the command line sets (dotted paths; the flag is the last name)."""
 

@@ -119,9 +119,13 @@ Table 2 and Table 4 (overall SR, NE, OSR, SPL) and Table 3 (step latency s, safe
 
 PAPER_TRAIN = TrainConfig(
     total_steps=1_000_000,
+    checkpoint_envs=False,
     ppo=PPOConfig(num_envs=4096, num_steps=16, num_minibatches=16),
 )
-"""The policy cells' training: the paper's 1M env steps (600k + 400k) on 4096 envs."""
+"""The policy cells' training: the paper's 1M env steps (600k + 400k) on 4096 envs, with
+learner-only checkpoints (a few MB instead of 852 MB of env states), so a long cell (the budget
+curve's 100M steps: about 16 minutes on an H200) resumes on a fresh machine from its carried
+checkpoint."""
 
 
 @dataclasses.dataclass(frozen=True)

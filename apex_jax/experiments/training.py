@@ -74,7 +74,12 @@ class TrainConfig:
     total_steps: env steps over both stages (rounded up to whole updates of num_envs x
     num_steps). stage1_steps: env steps of curriculum stage 1 (None: 60% of the total, the
     paper's 600k of 1M). seed: PRNG seed of the policy's initialisation, the environments and
-    the learner. checkpoint_every: updates between checkpoints (and at the end). map_strides:
+    the learner. checkpoint_every: updates between checkpoints (and at the end).
+    checkpoint_envs: checkpoints hold the whole state (True: a resumed run is bit-exact), or
+    the learner only (False: parameters, Adam, normalisers, key and update count, a few MB
+    instead of the env states' 208 kB an env, 852 MB at 4096 envs; a resumed run starts its
+    environments afresh from the run's seed, so it is not bit-exact, but the checkpoint is
+    quick to write and small enough to carry between machines). map_strides:
     conv strides of the attraction / exploration encoders; compute_dtype: the network's
     forward-pass dtype ("float32", or "bfloat16" on f32 master weights); fuse_maps: one
     vmapped encoder for the attraction and exploration maps (all three:
@@ -91,6 +96,7 @@ class TrainConfig:
     stage1_steps: int | None = None
     seed: int = 0
     checkpoint_every: int = 10
+    checkpoint_envs: bool = True
     map_strides: tuple[int, ...] = PolicyConfig().map_strides
     compute_dtype: str = PolicyConfig().compute_dtype
     fuse_maps: bool = PolicyConfig().fuse_maps
@@ -272,11 +278,24 @@ def resumed_config(
     return dataclasses.replace(config, stage1_steps=min(stage1_steps, config.total_steps))
 
 
+_ENV_FIELDS = ("env_state", "episode_return", "episode_length")
+"""The `TrainState` fields a learner-only checkpoint leaves out: the envs and their episodes."""
+
+
+def _checkpointed(state, config: TrainConfig):
+    """The part of a `TrainState` that checkpoints hold: all of it, or (config.checkpoint_envs
+    False) all but `_ENV_FIELDS`."""
+    if config.checkpoint_envs:
+        return state
+    return state._replace(**dict.fromkeys(_ENV_FIELDS, ()))
+
+
 def _save_run(
     out_dir: Path, state, policy: PolicyConfig, config: TrainConfig, meta: dict, writer: bool
 ) -> None:
-    """checkpoint.npz (the whole state, whole arrays) and policy.npz; in a multi-process run
+    """checkpoint.npz (`_checkpointed`, whole arrays) and policy.npz; in a multi-process run
     every process gathers its shards and the writer alone writes."""
+    state = _checkpointed(state, config)
     if jax.process_count() > 1:
         state = multihost_utils.process_allgather(state, tiled=True)
     if not writer:
@@ -357,7 +376,10 @@ def train(
     state = init(envs[1], jax.random.PRNGKey(config.seed))
     stage = 1
     if resume:
-        state, meta = checkpoint.load(ckpt_path, state)
+        saved, meta = checkpoint.load(ckpt_path, _checkpointed(state, config))
+        if not config.checkpoint_envs:  # the environments start afresh
+            saved = saved._replace(**{name: getattr(state, name) for name in _ENV_FIELDS})
+        state = saved
         if mesh is not None:
             state = jax.device_put(state, state_sharding(state, mesh))
         stage = int(meta["stage"])
