@@ -430,25 +430,30 @@ def _paper_table(table: int) -> list[str]:
     return [intro, metrics.markdown_grid(["Method", *header], body)]
 
 
-def _runtime_table(rows: dict[str, tuple[list, list]]) -> str:
+def _runtime_stats(rows: dict[str, tuple[list, list]]) -> dict[str, dict]:
     """Table 3 from the runtime cells: per mode, the step latency (modelled s, each episode's
-    mean gap between actions) and safe distance (m) with `metrics.interval` over seeds and
-    tasks, SR and the episodes."""
-    body = []
+    mean gap between actions), safe distance (m) and SR (%) as `metrics.interval`s over seeds
+    and tasks, and the episodes."""
+    stats = {}
     for name, (records, seed_rows) in rows.items():
         latency = np.array([[row["latency_s"] for row in r] for r in seed_rows])
-        safe = np.stack([metrics.episode_values(r)["safe_distance"] for r in records])
-        success = np.stack([metrics.episode_values(r)["SR"] for r in records])
-        body.append(
-            [
-                name,
-                metrics.format_cell(metrics.interval(latency)),
-                metrics.format_cell(metrics.interval(safe)),
-                metrics.format_cell(metrics.interval(success)),
-                str(latency.size),
-            ]
-        )
-    header = ["Method", "Step Latency (s)", "Safe Dist. (m)", "SR (%)", "Episodes"]
+        values = [metrics.episode_values(r) for r in records]
+        stats[name] = {
+            "Step Latency (s)": metrics.interval(latency),
+            "Safe Dist. (m)": metrics.interval(np.stack([v["safe_distance"] for v in values])),
+            "SR (%)": metrics.interval(np.stack([v["SR"] for v in values])),
+            "Episodes": latency.size,
+        }
+    return stats
+
+
+def _runtime_table(stats: dict[str, dict]) -> str:
+    header = ["Method", *next(iter(stats.values()))]
+
+    def cell(value) -> str:
+        return str(value) if isinstance(value, int) else metrics.format_cell(value)
+
+    body = [[name, *map(cell, row.values())] for name, row in stats.items()]
     return metrics.markdown_grid(header, body)
 
 
@@ -463,13 +468,15 @@ def _figure(path: Path, draw, title: str, width: float = 5.0) -> None:
     plt.close(figure)
 
 
-def _bars(results: dict, metric: str = "SR", group: str = "overall"):
-    names = list(results)
-    mean, low, high = (np.array([results[n][group][metric][i] for n in names]) for i in range(3))
+def _bars(intervals: dict, label: str):
+    """A bar per name of intervals ({name: (mean, low, high)}) at its mean, the interval as its
+    error bar."""
+    names = list(intervals)
+    mean, low, high = (np.array([intervals[n][i] for n in names]) for i in range(3))
 
     def draw(ax):
         ax.bar(names, mean, yerr=[mean - low, high - mean], capsize=4, color="tab:blue")
-        ax.set_ylabel(f"{metric} (%), {group}")
+        ax.set_ylabel(label)
 
     return draw
 
@@ -531,20 +538,25 @@ def report(
         results = {name: metrics.summarize_seeds(r, s) for name, (r, s) in rows.items()}
         title = TITLES[table]
         if table == 3:
+            runtime = _runtime_stats(loaded)
             body = [
                 f"The agent runtime, async against sync, on {len(tasks)} eval tasks (every "
                 f"{stride}th), {config.runtime_steps} decisions, model latencies "
                 f"{config.latency.describe_s:g} / {config.latency.segment_s:g} / "
                 f"{config.latency.detect_s:g} s (describe / segment / detect), clock "
                 f"{config.clock:g}; latencies in modelled seconds.\n",
-                _runtime_table(loaded),
+                _runtime_table(runtime),
             ]
+            latency = {name: row["Step Latency (s)"] for name, row in runtime.items()}
+            draw = _bars(latency, "step latency (s, modelled)")
         else:
             body = [metrics.markdown_table(results), "\nPer seed:\n", _per_seed_table(rows, seeds)]
-        if table == 5:
-            draw = _budget_curve(results, config.budgets)
-        else:
-            draw = _bars(results)
+            sr = {name: r["overall"]["SR"] for name, r in results.items()}
+            draw = (
+                _budget_curve(results, config.budgets)
+                if table == 5
+                else _bars(sr, "SR (%), overall")
+            )
         _figure(out / f"table-{table}.png", draw, title, 1.2 * len(results) + 2)
         trains = list(dict.fromkeys(c.policy() for cs in table_rows.values() for c in cs))
         trains = [c for c in trains if c is not None]
