@@ -157,3 +157,17 @@ def test_a_budget_cell_trains_longer_with_the_same_stage_split(tmp_path):
     assert default.stage1_updates == math.ceil(6_000_000 / default.steps_per_update)
     rows = paper.table_cells(5, [0], paper.PaperConfig())
     assert [c.steps for row in rows.values() for c in row] == [None, 10_000_000, 100_000_000]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["run", "--max-minutes", "-1"], "--max-minutes: must be >= 0"),
+        (["run", "--alpha", "0.5"], "unrecognized arguments: --alpha"),  # each cell sets its own
+        (["run", "--observation", "images"], "unrecognized arguments: --observation"),
+    ],
+)
+def test_cli_refuses_bad_flags(argv, message, capsys):
+    with pytest.raises(SystemExit):
+        paper.main(argv)
+    assert message in capsys.readouterr().err

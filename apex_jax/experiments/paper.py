@@ -158,6 +158,12 @@ class PaperConfig:
     clock: float = 0.2
 
 
+CELL_FIELDS = ("env.reward_params.alpha", "seed", "env.observation")
+"""The `TrainConfig` fields each train cell sets itself (so `paper` has no flag for them)."""
+
+PAPER_FLAGS = tuple(name for name in TRAIN_FLAGS if name not in CELL_FIELDS)
+"""train.py's flags that `paper` takes: they set every cell's training alike."""
+
 RUNTIME_METHODS = TABLES[3]
 """The evaluations flown one task at a time by the agent runtime (`experiments.runtime_eval`)."""
 
@@ -596,13 +602,13 @@ def _parser() -> argparse.ArgumentParser:
         help="the budget curve's training env steps (table 5)",
     )
     add_compile_cache_flag(parser)
-    add_flags(parser, PAPER_TRAIN, TRAIN_FLAGS)
+    add_flags(parser, PAPER_TRAIN, PAPER_FLAGS)
     return parser
 
 
 def main(argv=None) -> None:
     parser = _parser()
-    train_config, args = parse_flags(parser, PAPER_TRAIN, TRAIN_FLAGS, argv)
+    train_config, args = parse_flags(parser, PAPER_TRAIN, PAPER_FLAGS, argv)
     if args.max_minutes is not None and not args.max_minutes >= 0:
         parser.error(f"argument --max-minutes: must be >= 0, got {args.max_minutes}")
     config = PaperConfig(
