@@ -474,14 +474,19 @@ def _figure(path: Path, draw, title: str, width: float = 5.0) -> None:
     plt.close(figure)
 
 
+def _mean_and_errors(intervals: dict) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(means, [below, above]) of intervals ({name: (mean, low, high)}), for matplotlib's yerr."""
+    mean, low, high = (np.array([value[i] for value in intervals.values()]) for i in range(3))
+    return mean, [mean - low, high - mean]
+
+
 def _bars(intervals: dict, label: str):
     """A bar per name of intervals ({name: (mean, low, high)}) at its mean, the interval as its
     error bar."""
-    names = list(intervals)
-    mean, low, high = (np.array([intervals[n][i] for n in names]) for i in range(3))
+    mean, errors = _mean_and_errors(intervals)
 
     def draw(ax):
-        ax.bar(names, mean, yerr=[mean - low, high - mean], capsize=4, color="tab:blue")
+        ax.bar(list(intervals), mean, yerr=errors, capsize=4, color="tab:blue")
         ax.set_ylabel(label)
 
     return draw
@@ -490,13 +495,11 @@ def _bars(intervals: dict, label: str):
 def _budget_curve(results: dict, budgets):
     def draw(ax):
         for group, colour in (("unseen", "tab:orange"), ("overall", "tab:blue")):
-            mean, low, high = (
-                np.array([results[n][group]["SR"][i] for n in results]) for i in range(3)
-            )
+            mean, errors = _mean_and_errors({n: r[group]["SR"] for n, r in results.items()})
             ax.errorbar(
                 budgets,
                 mean,
-                yerr=[mean - low, high - mean],
+                yerr=errors,
                 capsize=4,
                 marker="o",
                 color=colour,

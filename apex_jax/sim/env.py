@@ -641,7 +641,8 @@ class AerialObjectNav(Env):
         image = nav.image
         if cfg.observation == "images":
             voxel = maps.pixel_voxels(depth, map_pose, cfg.camera, cfg.grid)
-            attraction = jnp.append(updated.attr.ravel(), 0.0)[voxel]  # num_voxels: none
+            # voxel num_voxels (no depth point in the grid) reads 0, without copying the map
+            attraction = updated.attr.ravel().at[voxel].get(mode="fill", fill_value=0.0)
             image = frame_image(depth, attraction, cfg.camera, cfg.image_side)
         if not cfg.expose_frame:
             frame = ()
