@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from apex_jax.agent.policy import load_policy
+from apex_jax.agent.policy import load_policy, saved_config
 from apex_jax.agent.runtime import MODES, RuntimeConfig
 from apex_jax.core.config import Parser
 from apex_jax.experiments import evaluation
@@ -46,7 +46,8 @@ def main(argv=None) -> None:
     env_config = evaluation.eval_env_config(config, EnvConfig())
     data = load_split(args.dataset, "eval", env_config, build=True)
     env = env_of(data, env_config)
-    policy, _ = load_policy(args.checkpoint)
+    policy, meta = load_policy(args.checkpoint)
+    env = evaluation.policy_env(env, saved_config(meta))
     latency = latency_of(args)
     tasks = list(range(0, env.num_tasks, args.task_stride))[: args.tasks]
     rows, timings = [], []

@@ -34,6 +34,7 @@ from apex_jax.experiments.training import policy_config
 from apex_jax.ppo import normalize
 from apex_jax.sim import relevance
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
+from apex_jax.sim.env import observation as observation_of
 from apex_jax.sim.relevance import PerceptionParams
 from apex_jax.sim.tasks import load_dataset
 
@@ -221,10 +222,29 @@ def test_box_point_lands_on_the_object_in_the_box(env):
 # ------------------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("observation", ["maps", "images"])
+def test_the_runtimes_observation_of_the_newest_frame_is_the_envs(env, observation):
+    env = env.with_config(observation=observation, image_side=8)
+    world = SimWorld(env, 0, jax.random.PRNGKey(2), FlightModel(clock=0.0))
+    for action in (0, 2, 1):
+        if world.act(action).collided or world.finished:
+            break
+        nav = world.state.pipeline_state
+        frame = world.observe()[0]
+        obs = observation_of(
+            nav.maps, frame.depth, nav.position, nav.origin, nav.yaw, nav.steps, env.config
+        )
+        assert obs.keys() == world.state.obs.keys()
+        for name, value in obs.items():
+            np.testing.assert_allclose(value, world.state.obs[name], atol=1e-6, err_msg=name)
+
+
 # Untrained policies of these seeds fly the tiny suite's two tasks into every outcome between
-# them: one grounds its goal after one move, one hovers the whole budget, two crash.
-@pytest.mark.parametrize("seed", [1, 3])
-def test_sync_runtime_flies_the_tasks_as_eval_does(env, seed, tmp_path):
+# them: one grounds its goal after one move, one hovers the whole budget, two crash. The image
+# policy ("w/o 3D map") reads the frame's images instead of the map crops.
+@pytest.mark.parametrize(("seed", "observation"), [(1, "maps"), (3, "maps"), (1, "images")])
+def test_sync_runtime_flies_the_tasks_as_eval_does(env, seed, observation, tmp_path):
+    env = env.with_config(observation=observation, image_side=8)
     policy = untrained_policy(env, tmp_path, seed)
     tasks = list(range(env.num_tasks))
     act = evaluation.policy_actor(policy, greedy=True)

@@ -56,6 +56,9 @@ __all__ = [
     "NavState",
     "SceneArrays",
     "frame_image",
+    "image_observation",
+    "map_frame_image",
+    "observation",
     "policy_observation",
     "keep_scene_accel",
     "scene_accel",
@@ -289,6 +292,53 @@ def frame_image(depth: jax.Array, attraction: jax.Array, camera: Camera, side: i
     ).astype(jnp.float32)
     rows, cols = camera.height // side, camera.width // side
     return image.reshape(2, side, rows, side, cols).mean(axis=(2, 4))
+
+
+def map_frame_image(
+    depth: jax.Array, attr: jax.Array, map_pose: geometry.Pose, config: EnvConfig
+) -> jax.Array:
+    """`frame_image` of one frame (config.camera, config.image_side) with each pixel's
+    attraction read from the attraction map attr f32[*config.grid.shape] at the voxel of its
+    depth point (`maps.pixel_voxels`; 0 for a pixel without one). map_pose: the camera in the
+    map frame. The env passes the map just updated with this frame (eq. 8); the agent runtime
+    its newest published one."""
+    voxel = maps.pixel_voxels(depth, map_pose, config.camera, config.grid)
+    # voxel num_voxels (no depth point in the grid) reads 0, without copying the map
+    attraction = attr.ravel().at[voxel].get(mode="fill", fill_value=0.0)
+    return frame_image(depth, attraction, config.camera, config.image_side)
+
+
+def image_observation(
+    image: jax.Array,
+    position: jax.Array,
+    origin: jax.Array,
+    yaw: jax.Array,
+    steps: jax.Array,
+    config: EnvConfig,
+) -> dict:
+    """The "images" mode's observation: {"image": image (f32[2, side, side], `map_frame_image`),
+    "state": the self state f32[6] of `policy_observation`}; arguments as there."""
+    return {"image": image, "state": _self_state(position, origin, yaw, steps, config)}
+
+
+def observation(
+    map_state: maps.MapState,
+    depth: jax.Array,
+    position: jax.Array,
+    origin: jax.Array,
+    yaw: jax.Array,
+    steps: jax.Array,
+    config: EnvConfig,
+) -> dict:
+    """The policy's input in either config.observation mode from the maps and the newest frame
+    (depth f32[H, W] at position / yaw): `policy_observation` of the maps, or
+    `image_observation` of `map_frame_image`; the env builds the same from its own state. The
+    agent runtime (`agent.runtime`) feeds the policy this."""
+    if config.observation == "images":
+        map_pose = make_pose(position - origin, yaw)
+        image = map_frame_image(depth, map_state.attr, map_pose, config)
+        return image_observation(image, position, origin, yaw, steps, config)
+    return policy_observation(map_state, position, origin, yaw, steps, config)
 
 
 @jax.tree_util.register_pytree_node_class
@@ -640,10 +690,7 @@ class AerialObjectNav(Env):
         )
         image = nav.image
         if cfg.observation == "images":
-            voxel = maps.pixel_voxels(depth, map_pose, cfg.camera, cfg.grid)
-            # voxel num_voxels (no depth point in the grid) reads 0, without copying the map
-            attraction = updated.attr.ravel().at[voxel].get(mode="fill", fill_value=0.0)
-            image = frame_image(depth, attraction, cfg.camera, cfg.image_side)
+            image = map_frame_image(depth, updated.attr, map_pose, cfg)
         if not cfg.expose_frame:
             frame = ()
         elif cfg.detector_camera is not None:
@@ -653,10 +700,7 @@ class AerialObjectNav(Env):
     def _obs(self, nav: NavState) -> dict:
         cfg = self.config
         if cfg.observation == "images":
-            return {
-                "image": nav.image,
-                "state": _self_state(nav.position, nav.origin, nav.yaw, nav.steps, cfg),
-            }
+            return image_observation(nav.image, nav.position, nav.origin, nav.yaw, nav.steps, cfg)
         return policy_observation(nav.maps, nav.position, nav.origin, nav.yaw, nav.steps, cfg)
 
     def _metrics(self, nav, observed) -> dict:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from apex_jax.agent.policy import load_policy
+from apex_jax.agent.policy import load_policy, saved_config
 from apex_jax.agent.runtime import RuntimeConfig
 from apex_jax.core.config import Parser
 from apex_jax.experiments import evaluation
@@ -64,7 +64,8 @@ def main(argv=None) -> dict:
             f"agent.run: error: argument --task: the {args.split} split has {env.num_tasks} "
             f"tasks (0 to {env.num_tasks - 1}), got {args.task}"
         )
-    policy, _ = load_policy(args.checkpoint)
+    policy, meta = load_policy(args.checkpoint)
+    env = evaluation.policy_env(env, saved_config(meta))
     mode = "sync" if args.sync else "async"
     runtime = RuntimeConfig(mode=mode, max_steps=args.max_steps, greedy=args.greedy, seed=args.seed)
     latency = latency_of(args)
