@@ -33,8 +33,7 @@ from apex_jax.experiments import evaluation
 from apex_jax.experiments.training import policy_config
 from apex_jax.ppo import normalize
 from apex_jax.sim import relevance
-from apex_jax.sim.env import AerialObjectNav, EnvConfig
-from apex_jax.sim.env import observation as observation_of
+from apex_jax.sim.env import AerialObjectNav, EnvConfig, policy_observation
 from apex_jax.sim.relevance import PerceptionParams
 from apex_jax.sim.tasks import load_dataset
 
@@ -231,12 +230,15 @@ def test_the_runtimes_observation_of_the_newest_frame_is_the_envs(env, observati
             break
         nav = world.state.pipeline_state
         frame = world.observe()[0]
-        obs = observation_of(
-            nav.maps, frame.depth, nav.position, nav.origin, nav.yaw, nav.steps, env.config
+        obs = policy_observation(
+            nav.maps, nav.position, nav.origin, nav.yaw, nav.steps, env.config, frame.depth
         )
         assert obs.keys() == world.state.obs.keys()
         for name, value in obs.items():
             np.testing.assert_allclose(value, world.state.obs[name], atol=1e-6, err_msg=name)
+    if observation == "images":  # the image is the frame's: no frame, no observation
+        with pytest.raises(ValueError, match="depth"):
+            policy_observation(nav.maps, nav.position, nav.origin, nav.yaw, nav.steps, env.config)
 
 
 # Untrained policies of these seeds fly the tiny suite's two tasks into every outcome between

@@ -21,10 +21,11 @@ In "sync" mode one loop runs mapping, grounding and the decision in that order o
 with `perception.OraclePerception` at zero latency it is the agent `eval.py` flies
 (`experiments.evaluation.run_episodes`, detector grounding), step for step.
 
-The policy reads `sim.env.observation` of the runtime's own maps, in the map frame centred on
-the first pose, exactly as in training and evaluation: the map crops, or, for a policy trained
-on the "images" observation (the "w/o 3D map" ablation), the newest mapping frame's depth and
-attraction images, each pixel's attraction from the newest published attraction map.
+The policy reads `sim.env.policy_observation` of the runtime's own maps, in the map frame
+centred on the first pose, exactly as in training and evaluation: the map crops, or, for a
+policy trained on the "images" observation (the "w/o 3D map" ablation), the newest mapping
+frame's depth and attraction images, each pixel's attraction from the newest published
+attraction map.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ from apex_jax.agent.world import World
 from apex_jax.core import maps
 from apex_jax.core.checks import check_choice
 from apex_jax.core.geometry import make_pose
-from apex_jax.sim.env import EnvConfig, observation
+from apex_jax.sim.env import EnvConfig, policy_observation
 
 __all__ = ["MODES", "Episode", "Runtime", "RuntimeConfig"]
 
@@ -132,7 +133,7 @@ def _decide(
 ):
     """The policy's action on `state` and the newest frame's depth (one env; jitted once per
     process and config, so every episode's runtime shares it)."""
-    obs = observation(state, depth, position, origin, yaw, steps, config)
+    obs = policy_observation(state, position, origin, yaw, steps, config, depth)
     logits = policy(jax.tree.map(lambda x: x[None], obs))[0][0]
     if greedy:
         return jnp.argmax(logits)

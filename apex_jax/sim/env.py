@@ -56,9 +56,7 @@ __all__ = [
     "NavState",
     "SceneArrays",
     "frame_image",
-    "image_observation",
     "map_frame_image",
-    "observation",
     "policy_observation",
     "keep_scene_accel",
     "scene_accel",
@@ -249,6 +247,7 @@ def policy_observation(
     yaw: jax.Array,
     steps: jax.Array,
     config: EnvConfig,
+    depth: jax.Array | None = None,
 ) -> dict:
     """The policy's input (paper sec. 3.4): the egocentric crops of the three maps rotated to
     the heading (`maps.crop` with config.crop_spec) and the self state f32[6] = (position -
@@ -256,10 +255,17 @@ def policy_observation(
 
     map_state: the maps in the episode's map frame; position, origin f32[3] scene frame (m);
     yaw f32[] radians; steps i32[] decisions so far. Returns {"attr", "expl", "obst", "state"}.
-    The env and the agent runtime (`agent.runtime`) both build observations here."""
+    In config.observation "images" mode it needs depth, the newest frame f32[H, W] at this pose,
+    and returns {"image": `map_frame_image` of it on map_state.attr, "state"}. The env and the
+    agent runtime (`agent.runtime`) both build observations here (the env keeps its image
+    from the step's frame)."""
     map_pose = make_pose(position - origin, yaw)
-    crops = maps.crop(map_state, map_pose, config.grid, config.crop_spec)
     state = _self_state(position, origin, yaw, steps, config)
+    if config.observation == "images":
+        if depth is None:
+            raise ValueError('observation "images" needs the newest frame\'s depth')
+        return {"image": map_frame_image(depth, map_state.attr, map_pose, config), "state": state}
+    crops = maps.crop(map_state, map_pose, config.grid, config.crop_spec)
     return {"attr": crops.attr, "expl": crops.expl, "obst": crops.obst, "state": state}
 
 
@@ -306,39 +312,6 @@ def map_frame_image(
     # voxel num_voxels (no depth point in the grid) reads 0, without copying the map
     attraction = attr.ravel().at[voxel].get(mode="fill", fill_value=0.0)
     return frame_image(depth, attraction, config.camera, config.image_side)
-
-
-def image_observation(
-    image: jax.Array,
-    position: jax.Array,
-    origin: jax.Array,
-    yaw: jax.Array,
-    steps: jax.Array,
-    config: EnvConfig,
-) -> dict:
-    """The "images" mode's observation: {"image": image (f32[2, side, side], `map_frame_image`),
-    "state": the self state f32[6] of `policy_observation`}; arguments as there."""
-    return {"image": image, "state": _self_state(position, origin, yaw, steps, config)}
-
-
-def observation(
-    map_state: maps.MapState,
-    depth: jax.Array,
-    position: jax.Array,
-    origin: jax.Array,
-    yaw: jax.Array,
-    steps: jax.Array,
-    config: EnvConfig,
-) -> dict:
-    """The policy's input in either config.observation mode from the maps and the newest frame
-    (depth f32[H, W] at position / yaw): `policy_observation` of the maps, or
-    `image_observation` of `map_frame_image`; the env builds the same from its own state. The
-    agent runtime (`agent.runtime`) feeds the policy this."""
-    if config.observation == "images":
-        map_pose = make_pose(position - origin, yaw)
-        image = map_frame_image(depth, map_state.attr, map_pose, config)
-        return image_observation(image, position, origin, yaw, steps, config)
-    return policy_observation(map_state, position, origin, yaw, steps, config)
 
 
 @jax.tree_util.register_pytree_node_class
@@ -700,7 +673,8 @@ class AerialObjectNav(Env):
     def _obs(self, nav: NavState) -> dict:
         cfg = self.config
         if cfg.observation == "images":
-            return image_observation(nav.image, nav.position, nav.origin, nav.yaw, nav.steps, cfg)
+            state = _self_state(nav.position, nav.origin, nav.yaw, nav.steps, cfg)
+            return {"image": nav.image, "state": state}
         return policy_observation(nav.maps, nav.position, nav.origin, nav.yaw, nav.steps, cfg)
 
     def _metrics(self, nav, observed) -> dict:
