@@ -328,3 +328,25 @@ def test_images_mode_shapes_values_online_and_errors(dataset):
         EnvConfig(observation="rgb")
     with pytest.raises(ValueError, match="multiples"):
         EnvConfig(camera=CAMERA, observation="images", image_side=5)
+
+
+@pytest.mark.parametrize(("dtype", "half_unit"), [("float16", 2.0**-11), ("bfloat16", 2.0**-8)])
+def test_narrow_map_storage_stays_within_its_bound_of_the_float32_maps(dataset, dtype, half_unit):
+    """The same flight with the maps stored in float16 / bfloat16 (`EnvConfig.map_dtype`):
+    attraction is the float32 map's rounded, exploration within n half-units of its largest
+    value after n steps (`core.maps`, "Storage"); the episodes end alike."""
+    actions = [FORWARD, LEFT, FORWARD, RIGHT, FORWARD, FORWARD, UP, FORWARD, AROUND, FORWARD]
+    wide = run(make_env(dataset), actions, key=3)
+    narrow = run(make_env(dataset, map_dtype=dtype), actions, key=3)
+    for n, (a, b) in enumerate(zip(wide, narrow, strict=True), start=1):
+        maps_a, maps_b = a.pipeline_state.maps, b.pipeline_state.maps
+        assert maps_b.attr.dtype == maps_b.expl.dtype == maps_b.attr_depth.dtype == jnp.dtype(dtype)
+        assert float(a.done) == float(b.done)
+        np.testing.assert_array_equal(
+            np.asarray(maps_a.attr.astype(dtype), np.float32), np.asarray(maps_b.attr, np.float32)
+        )
+        expl = np.asarray(maps_a.expl)
+        error = np.abs(expl - np.asarray(maps_b.expl, np.float32))
+        assert error.max() <= n * half_unit * expl.max() + 1e-6
+        np.testing.assert_array_equal(maps_a.obst, maps_b.obst)
+        assert float(b.reward) == pytest.approx(float(a.reward), abs=64 * half_unit)

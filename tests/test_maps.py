@@ -955,3 +955,62 @@ def test_update_obstacles_bad_shapes_raise():
         maps.update_obstacles(obst[1:], depth, pose, CAM, GRID)
     with pytest.raises(ValueError, match="obst"):
         maps.update_obstacles(obst.astype(jnp.float32), depth, pose, CAM, GRID)
+
+
+# ------------------------------------------------------------------------------------------
+# Narrow storage
+# ------------------------------------------------------------------------------------------
+
+
+def _as_dtype(state: MapState, dtype) -> MapState:
+    return state._replace(
+        attr=state.attr.astype(dtype),
+        attr_depth=state.attr_depth.astype(dtype),
+        expl=state.expl.astype(dtype),
+    )
+
+
+@pytest.mark.parametrize("dtype", ["float16", "bfloat16"])
+def test_init_stores_the_maps_in_the_narrow_dtype(dtype):
+    state = init(GRID, dtype)
+    assert state.attr.dtype == state.attr_depth.dtype == state.expl.dtype == jnp.dtype(dtype)
+    assert state.obst.dtype == jnp.bool_
+    assert np.all(np.isposinf(np.asarray(state.attr_depth, np.float32)))
+    with pytest.raises(ValueError, match="dtype must be one of"):
+        init(GRID, "int8")
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    sequence=st.lists(frames(), min_size=1, max_size=3),
+    mode=st.sampled_from(["online", "offline"]),
+    dtype=st.sampled_from(["float16", "bfloat16"]),
+)
+def test_a_narrow_update_is_the_float32_update_rounded(sequence, mode, dtype):
+    """One update of a narrow state equals the float32 update of the same maps widened,
+    rounded to the narrow type, bit for bit (the Storage section of `core.maps`)."""
+    rng = np.random.default_rng(sequence[0][0])
+    state = _as_dtype(random_state(rng), dtype)
+    offline = random_offline(rng)
+    for seed, pose, bad_fraction, nan_score in sequence:
+        rng = np.random.default_rng(seed)
+        depth = jnp.asarray(random_depth(rng, bad_fraction=bad_fraction))
+        if mode == "online":
+            masks, scores = random_masks(rng, nan_score=nan_score)
+            extra = {"masks": masks, "scores": scores}
+        else:
+            extra = {"offline_attr": offline}
+        narrow, info = update(state, depth, pose, CAM, GRID, PARAMS, **extra)
+        wide, wide_info = update(
+            _as_dtype(state, jnp.float32), depth, pose, CAM, GRID, PARAMS, **extra
+        )
+        for field in MapState._fields:
+            value = getattr(narrow, field)
+            assert value.dtype == getattr(state, field).dtype, field
+            expected = getattr(wide, field).astype(value.dtype)
+            np.testing.assert_array_equal(
+                np.asarray(value, np.float32), np.asarray(expected, np.float32), err_msg=field
+            )
+        for a, b in zip(info, wide_info, strict=True):
+            np.testing.assert_array_equal(a, b)
+        state = narrow

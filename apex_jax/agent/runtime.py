@@ -171,7 +171,7 @@ class Runtime:
         self._start = 0.0
         first, _ = world.observe()
         self.origin = jnp.asarray(first.position, jnp.float32)
-        empty = maps.init(env_config.grid)
+        empty = maps.init(env_config.grid, env_config.map_dtype)
         self._semantic: Latest[maps.MapState] = Latest(empty, stamp=-1)
         self._obst = empty.obst
 
@@ -287,7 +287,7 @@ class Runtime:
         prepare = getattr(self.perception, "prepare", None)
         if callable(prepare):
             prepare(mapping, grounding, self.goal)
-        state = maps.init(self.env_config.grid)
+        state = maps.init(self.env_config.grid, self.env_config.map_dtype)
         no_captions = np.zeros((0, *mapping.depth.shape), bool)
         self._fold(state, mapping, no_captions, np.zeros(0, np.float32))
         self._obstacles(state.obst, mapping)
@@ -345,7 +345,7 @@ class Runtime:
         return flight
 
     def _run_sync(self) -> dict:
-        flight, state = self._flight(), maps.init(self.env_config.grid)
+        flight, state = self._flight(), maps.init(self.env_config.grid, self.env_config.map_dtype)
         while True:
             mapping, grounding = self.world.observe()
             started = time.perf_counter()

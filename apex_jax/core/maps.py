@@ -11,6 +11,16 @@
 It also returns the visible set and the voxel distances that the rewards (eq. 5-7) need, so
 nothing is traversed twice. All rays of a frame are walked together, step by step; the visible set
 is an idempotent scatter into a mask followed by dense arithmetic over the grid.
+
+Storage: `init(grid, dtype)` keeps attr, attr_depth and expl in float32 (the default), float16
+or bfloat16. `update` reads them as float32, computes in float32 and rounds each result to its
+field's dtype, so one update of a narrow state equals the float32 update of the same (widened)
+state, rounded: each stored value is off by at most half a unit in the last place (relative
+2^-11 for float16, 2^-8 for bfloat16; depths above 65504 m are inf in float16). Over n updates
+the rounding adds up in the exploration map only (at most n half-units of its largest value;
+attr and attr_depth are replaced, not accumulated), and a new observation whose depth lies
+within half a unit of a stored depth may win or lose the closest-first rule (eq. 8) against
+the float32 maps.
 """
 
 from __future__ import annotations
@@ -35,6 +45,7 @@ from apex_jax.core.raycast import (
 )
 
 __all__ = [
+    "STORAGE_DTYPES",
     "crop",
     "Crops",
     "CropSpec",
@@ -108,12 +119,23 @@ class Crops(NamedTuple):
     obst: jax.Array
 
 
-def init(grid: GridSpec) -> MapState:
-    """Empty maps for `grid`: nothing observed, nothing explored, nothing occupied."""
+STORAGE_DTYPES = ("float32", "float16", "bfloat16")
+"""The dtypes a `MapState` may store attr, attr_depth and expl in (`init`'s dtype)."""
+
+
+def init(grid: GridSpec, dtype: str = "float32") -> MapState:
+    """Empty maps for `grid`: nothing observed, nothing explored, nothing occupied.
+
+    dtype: storage of attr, attr_depth and expl, one of `STORAGE_DTYPES` (obst is bool).
+    `update` computes in float32 and rounds its results to the state's dtypes, so a narrower
+    type halves the map state's bytes (13 -> 7 a voxel) at the price of rounding (module
+    docstring, "Storage")."""
+    if dtype not in STORAGE_DTYPES:
+        raise ValueError(f"dtype must be one of {STORAGE_DTYPES}, got {dtype!r}")
     return MapState(
-        attr=jnp.zeros(grid.shape, jnp.float32),
-        attr_depth=jnp.full(grid.shape, jnp.inf, jnp.float32),
-        expl=jnp.zeros(grid.shape, jnp.float32),
+        attr=jnp.zeros(grid.shape, dtype),
+        attr_depth=jnp.full(grid.shape, jnp.inf, dtype),
+        expl=jnp.zeros(grid.shape, dtype),
         obst=jnp.zeros(grid.shape, jnp.bool_),
     )
 
@@ -222,8 +244,10 @@ def _update_core(
     distance = jnp.where(pose_ok, _center_distances(position, grid), jnp.inf)
     gain = jnp.where(visible, params.gain * jnp.exp(-params.decay * distance), 0.0)
 
-    # Attraction (eq. 8): a candidate (score, depth) per voxel, kept only if closer.
-    attr, attr_depth = state.attr.ravel(), state.attr_depth.ravel()
+    # Attraction (eq. 8): a candidate (score, depth) per voxel, kept only if closer. Stored maps
+    # of a narrower type are read as float32 and the results rounded back (module docstring).
+    attr = state.attr.ravel().astype(jnp.float32)
+    attr_depth = state.attr_depth.ravel().astype(jnp.float32)
     if masks is not None and masks.shape[0] > 0:  # zero detections: nothing to attribute
         assert scores is not None  # given with masks (`_validate`)
         s_new, d_new = _owned_observation(point_voxel, hit, depth, masks, scores, grid)
@@ -238,9 +262,9 @@ def _update_core(
         return x.reshape(grid.shape)
 
     new_state = MapState(
-        attr=grid_shaped(jnp.where(closer, s_new, attr)),
-        attr_depth=grid_shaped(jnp.where(closer, d_new, attr_depth)),
-        expl=state.expl + grid_shaped(gain),
+        attr=grid_shaped(jnp.where(closer, s_new, attr)).astype(state.attr.dtype),
+        attr_depth=grid_shaped(jnp.where(closer, d_new, attr_depth)).astype(state.attr_depth.dtype),
+        expl=(state.expl.astype(jnp.float32) + grid_shaped(gain)).astype(state.expl.dtype),
         obst=state.obst | grid_shaped(hit_voxels),
     )
     info = UpdateInfo(grid_shaped(visible), grid_shaped(hit_voxels), grid_shaped(distance))

@@ -60,6 +60,7 @@ TRAIN_FLAGS = (
     "seed",
     "env.backend",
     "env.observation",
+    "env.map_dtype",
     "checkpoint_every",
     "checkpoint_envs",
 )

@@ -101,8 +101,11 @@ class EnvConfig:
     env still keeps the maps, which the rewards read). image_side: the images' side in pixels
     (32: the 64 x 64 training frame average-pooled over 2 x 2 blocks, APEX's 256 x 256
     evaluation frame over 8 x 8; in "images" mode the camera's width and height must be
-    multiples of it). map_params, reward_params, render_params, crop_spec, perception: the
-    kernels' constants (their classes' defaults, the paper's).
+    multiples of it). map_dtype: storage of the attraction, attraction-depth and exploration
+    maps, "float32" (default), "float16" or "bfloat16" (`maps.init`: the map state's bytes a
+    voxel go from 13 to 7; `maps.update` computes in float32 and rounds, with the error bound of
+    `core.maps`' "Storage"). map_params, reward_params, render_params, crop_spec, perception:
+    the kernels' constants (their classes' defaults, the paper's).
     """
 
     camera: Camera = TRAIN_CAMERA
@@ -127,8 +130,10 @@ class EnvConfig:
     backend: str = DEFAULT_BACKEND
     observation: str = "maps"
     image_side: int = 32
+    map_dtype: str = "float32"
 
     def __post_init__(self):
+        check_choice("map_dtype", self.map_dtype, maps.STORAGE_DTYPES)
         check_choice("backend", self.backend, BACKENDS)
         check_choice("action_set", self.action_set, ACTION_SETS)
         check_choice("attraction", self.attraction, ("offline", "online"))
@@ -460,7 +465,7 @@ class AerialObjectNav(Env):
         start = tasks.start[task]
         key, episode_key = jax.random.split(key)
         return NavState(
-            maps=maps.init(self.config.grid),
+            maps=maps.init(self.config.grid, self.config.map_dtype),
             position=start,
             yaw=tasks.yaw[task],
             origin=start,
