@@ -48,10 +48,10 @@ def rollout_fn(num_steps: int):
     return jax.jit(rollout)
 
 
-def reset_envs(dataset, batch: int, backend: str):
-    """(env, State of `batch` envs after reset): the training env with `backend`'s kernels and
-    random offline attraction maps (the step costs the same)."""
-    config = EnvConfig(backend=backend)
+def reset_envs(dataset, batch: int, backend: str, map_dtype: str = "float32"):
+    """(env, State of `batch` envs after reset): the training env with `backend`'s kernels, its
+    maps stored in `map_dtype`, and random offline attraction maps (the step costs the same)."""
+    config = EnvConfig(backend=backend, map_dtype=map_dtype)
     tasks = dataset.train_tasks.num_tasks
     offline = np.random.default_rng(0).uniform(0, 1, (tasks, *config.grid.shape))
     env = AerialObjectNav(dataset, "train", config, offline_attr=offline.astype(np.float32))
@@ -61,15 +61,16 @@ def reset_envs(dataset, batch: int, backend: str):
     return env, state
 
 
-def bench(dataset, batch, backend, num_steps, repeats):
+def bench(dataset, batch, backend, num_steps, repeats, map_dtype="float32"):
     """One row: `repeats` rollouts of `batch` envs after a compiling one, env state threaded."""
-    env, state = reset_envs(dataset, batch, backend)
+    env, state = reset_envs(dataset, batch, backend, map_dtype)
     run = rollout_fn(num_steps)
     timing, (_, _, total) = time_steps(
         lambda out: run(env, *out[:2]), (state, jax.random.PRNGKey(1), None), repeats
     )
     return {
         "backend": backend,
+        "map_dtype": map_dtype,
         "batch": batch,
         "steps_per_call": num_steps,
         "compile_plus_first_s": timing.compile_s,
@@ -95,11 +96,11 @@ def copy_bandwidth(megabytes: int = 1024, repeats: int = 5) -> dict:
     }
 
 
-def breakdown(dataset, batch: int, backend: str, repeats: int) -> dict:
+def breakdown(dataset, batch: int, backend: str, repeats: int, map_dtype="float32") -> dict:
     """Milliseconds of each part of one vmapped step at `batch` envs, each jitted alone on the
     same reset state: the whole step, the swept collision check, the render, maps.update, the
     render + update + merges (`_observe`), and one observation's crops."""
-    env, state = reset_envs(dataset, batch, backend)
+    env, state = reset_envs(dataset, batch, backend, map_dtype)
     nav = state.pipeline_state
     actions = jnp.zeros(batch, jnp.int32)
     refresh = jnp.ones(batch, bool)
@@ -129,7 +130,7 @@ def breakdown(dataset, batch: int, backend: str, repeats: int) -> dict:
         "observe": (lambda e, n: e._observe(n, refresh[0]), (env, nav)),
         "crops": (lambda e, n: e._obs(n), (env, nav)),
     }
-    row = {"backend": backend, "batch": batch}
+    row = {"backend": backend, "map_dtype": map_dtype, "batch": batch}
     for name, (fn, args) in parts.items():
         run = jax.jit(jax.vmap(fn, in_axes=(None,) + (0,) * (len(args) - 1)))
         timing, _ = time_steps(lambda _, run=run, args=args: run(*args), None, repeats)
@@ -145,6 +146,13 @@ def main() -> None:
         "--batches", type=int, nargs="+", default=[64] if on_cpu else [64, 1024, 4096]
     )
     parser.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=BACKENDS)
+    parser.add_argument(
+        "--map-dtypes",
+        nargs="+",
+        default=["float32"],
+        choices=maps.STORAGE_DTYPES,
+        help="storage of the maps (EnvConfig.map_dtype), one row each",
+    )
     parser.add_argument("--steps", type=int, default=10 if on_cpu else 50)
     parser.add_argument("--repeats", type=int, default=3 if on_cpu else 5)
     parser.add_argument("--dataset", type=Path, default=None, help="default: build one")
@@ -161,25 +169,25 @@ def main() -> None:
         args.dataset, "train", EnvConfig(attraction="online"), build=True, log=print
     ).dataset
     rows = []
-    for batch in args.batches:
-        for backend in args.backends:
-            try:
-                rows.append(bench(dataset, batch, backend, args.steps, args.repeats))
-            except Exception as error:  # noqa: BLE001 - an OOM is a result too
-                rows.append(
-                    {
-                        "backend": backend,
-                        "batch": batch,
-                        "error": f"{type(error).__name__}: {str(error)[:200]}",
-                    }
-                )
-            print(json.dumps(rows[-1]), flush=True)
+    cases = [(b, k, d) for b in args.batches for k in args.backends for d in args.map_dtypes]
+    for batch, backend, map_dtype in cases:
+        try:
+            rows.append(bench(dataset, batch, backend, args.steps, args.repeats, map_dtype))
+        except Exception as error:  # noqa: BLE001 - an OOM is a result too
+            rows.append(
+                {
+                    "backend": backend,
+                    "map_dtype": map_dtype,
+                    "batch": batch,
+                    "error": f"{type(error).__name__}: {str(error)[:200]}",
+                }
+            )
+        print(json.dumps(rows[-1]), flush=True)
     parts = []
     if args.breakdown:
-        for batch in args.batches:
-            for backend in args.backends:
-                parts.append(breakdown(dataset, batch, backend, args.repeats))
-                print(json.dumps(parts[-1]), flush=True)
+        for batch, backend, map_dtype in cases:
+            parts.append(breakdown(dataset, batch, backend, args.repeats, map_dtype))
+            print(json.dumps(parts[-1]), flush=True)
     config = EnvConfig()
     result = provenance(
         config,
@@ -193,13 +201,15 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"\n{result['device']}  jax {result['jax_version']}  -> {out}")
-    print(f"{'backend':8} {'batch':>6} {'compile s':>9} {'ms/step':>9} {'env-steps/s':>12}")
+    print(
+        f"{'backend':8} {'maps':9} {'batch':>6} {'compile s':>9} {'ms/step':>9} {'env-steps/s':>12}"
+    )
     for r in rows:
         if "error" in r:
-            print(f"{r['backend']:8} {r['batch']:>6} {r['error'][:70]}")
+            print(f"{r['backend']:8} {r['map_dtype']:9} {r['batch']:>6} {r['error'][:70]}")
             continue
         print(
-            f"{r['backend']:8} {r['batch']:>6} {r['compile_plus_first_s']:9.1f} "
+            f"{r['backend']:8} {r['map_dtype']:9} {r['batch']:>6} {r['compile_plus_first_s']:9.1f} "
             f"{r['median_s'] / r['steps_per_call'] * 1e3:9.2f} {r['env_steps_per_s']:12.0f}"
         )
     for part in parts:
