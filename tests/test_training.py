@@ -106,6 +106,35 @@ def test_a_learner_only_checkpoint_resumes_with_fresh_envs(dataset_dir, straight
     assert all(np.isfinite(row["episode_return"]) for row in rows)
 
 
+def test_a_run_killed_between_checkpoints_logs_each_update_once(dataset_dir, tmp_path):
+    """Killed after update 3 with its last checkpoint at update 2: the resumed run redoes update
+    3, and the logs keep one row per update (checkpoints are written in the background and are
+    on disk when `train` returns)."""
+    out = tmp_path / "run"
+    run(dataset_dir, out, until_update=2)
+    assert checkpoint.read_meta(out / "checkpoint.npz")["update"] == 2
+    kept = (out / "checkpoint.npz").read_bytes()
+    run(dataset_dir, out, resume=True, until_update=3)
+    assert len((out / "metrics.jsonl").read_text().splitlines()) == 3
+    (out / "checkpoint.npz").write_bytes(kept)  # the kill: update 3's checkpoint never landed
+    _, rows = run(dataset_dir, out, resume=True)
+    assert [row["update"] for row in rows] == [1, 2, 3, 4]
+    logged = [
+        json.loads(line)["update"] for line in (out / "metrics.jsonl").read_text().splitlines()
+    ]
+    assert logged == [1, 2, 3, 4]
+    assert len((out / "metrics.csv").read_text().splitlines()) == 5  # header + 4 rows
+
+
+def test_a_failed_background_write_raises_from_train(dataset_dir, tmp_path, monkeypatch):
+    def broken(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(training.checkpoint, "save", broken)
+    with pytest.raises(OSError, match="disk full"):
+        run(dataset_dir, tmp_path / "run", until_update=1)
+
+
 def test_resume_errors(dataset_dir, straight, tmp_path):
     with pytest.raises(FileNotFoundError, match="nothing to resume"):
         run(dataset_dir, tmp_path / "none", resume=True)

@@ -14,9 +14,11 @@ __all__ = ["MetricsLog", "ProgressBar"]
 class MetricsLog:
     """Append-only per-update rows to metrics.jsonl, metrics.csv and TensorBoard (if present).
     With files=False (the processes of a multi-process run other than the first) the rows are
-    kept in memory only: the resumed run's rows are read, nothing is written."""
+    kept in memory only: the resumed run's rows are read, nothing is written. A resumed run
+    keeps the rows up to its checkpoint's update (`upto`): the rows of updates after the last
+    checkpoint (a run killed between two) are dropped, since the resumed run redoes them."""
 
-    def __init__(self, out_dir: Path, resume: bool, files: bool = True):
+    def __init__(self, out_dir: Path, resume: bool, files: bool = True, upto: int | None = None):
         self.jsonl = out_dir / "metrics.jsonl"
         self.csv = out_dir / "metrics.csv"
         self.files = files
@@ -24,13 +26,20 @@ class MetricsLog:
         if files and not resume:
             self.jsonl.unlink(missing_ok=True)
             self.csv.unlink(missing_ok=True)
-        self.rows = (
+        rows = (
             [json.loads(line) for line in self.jsonl.read_text().splitlines()]
             if self.jsonl.is_file()
             else []
         )
+        self.rows = [row for row in rows if upto is None or row["update"] <= upto]
         if not files:
             return
+        if len(self.rows) < len(rows):
+            self.jsonl.unlink()
+            self.csv.unlink(missing_ok=True)
+            kept, self.rows = self.rows, []
+            for row in kept:
+                self.write(row)
         try:
             from tensorboardX import SummaryWriter
 

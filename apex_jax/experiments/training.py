@@ -291,25 +291,37 @@ def _checkpointed(state, config: TrainConfig):
 
 
 def _save_run(
-    out_dir: Path, state, policy: PolicyConfig, config: TrainConfig, meta: dict, writer: bool
+    out_dir: Path,
+    state,
+    policy: PolicyConfig,
+    config: TrainConfig,
+    meta: dict,
+    writer: bool,
+    saver: checkpoint.BackgroundWriter,
 ) -> None:
-    """checkpoint.npz (`_checkpointed`, whole arrays) and policy.npz; in a multi-process run
-    every process gathers its shards and the writer alone writes."""
+    """checkpoint.npz (`_checkpointed`, whole arrays) and policy.npz, written by `saver` in the
+    background from a host copy of the state; in a multi-process run every process gathers its
+    shards and the writer alone writes."""
     state = _checkpointed(state, config)
     if jax.process_count() > 1:
         state = multihost_utils.process_allgather(state, tiled=True)
     if not writer:
         return
-    checkpoint.save(out_dir / "checkpoint.npz", state, {**meta, "config": config.to_json()})
-    save_policy(
-        out_dir / "policy.npz",
-        state.params,
-        state.obs_stats,
-        policy,
-        config.ppo.normalize_obs,
-        update=int(state.update),
-        config=config.to_json(),
-    )
+    host = jax.device_get(state)
+
+    def write() -> None:
+        checkpoint.save(out_dir / "checkpoint.npz", host, {**meta, "config": config.to_json()})
+        save_policy(
+            out_dir / "policy.npz",
+            host.params,
+            host.obs_stats,
+            policy,
+            config.ppo.normalize_obs,
+            update=int(host.update),
+            config=config.to_json(),
+        )
+
+    saver.submit(write)
 
 
 def train(
@@ -387,9 +399,12 @@ def train(
     if writer:
         (out_dir / "config.json").write_text(json.dumps(config.to_json(), indent=2) + "\n")
 
-    metrics_log = MetricsLog(out_dir, resume, files=writer)
+    metrics_log = MetricsLog(
+        out_dir, resume, files=writer, upto=int(state.update) if resume else None
+    )
     bar = ProgressBar(config.total_updates * config.steps_per_update, progress and writer)
     wall = metrics_log.rows[-1]["wall_s"] if metrics_log.rows else 0.0
+    saver = checkpoint.BackgroundWriter()  # the next updates run while a checkpoint is written
     try:
         last = (
             config.total_updates
@@ -424,8 +439,11 @@ def train(
                     config,
                     {"stage": stage, "update": update + 1, "env_steps": row["env_steps"]},
                     writer,
+                    saver,
                 )
+        saver.wait()  # the last checkpoint is on disk before train returns
     finally:
+        saver.close()
         bar.close()
         metrics_log.close()
     if metrics_log.rows and writer:

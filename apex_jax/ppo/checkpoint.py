@@ -11,13 +11,15 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import jax
 import numpy as np
 
-__all__ = ["FORMAT_VERSION", "load", "read_meta", "save"]
+__all__ = ["FORMAT_VERSION", "BackgroundWriter", "load", "read_meta", "save"]
 
 FORMAT_VERSION = 1
 
@@ -86,3 +88,39 @@ def load(path, like: Any) -> tuple[Any, dict]:
                 f"expects {np.asarray(current).dtype}{list(np.shape(current))}"
             )
     return jax.tree.unflatten(treedef, [jax.numpy.asarray(a) for a in arrays]), header["meta"]
+
+
+class BackgroundWriter:
+    """Runs writes one at a time in a background thread, so that training goes on while a
+    checkpoint is written (the caller copies the state to host memory first: the write must
+    not read device buffers that later updates replace).
+
+    submit(write) waits for the previous write, then starts `write`; wait() waits for the last
+    one. A write that raised re-raises from the next submit() or wait(); close() waits without
+    raising (for a `finally` whose own error should win)."""
+
+    def __init__(self):
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+
+    def _run(self, write: Callable[[], Any]) -> None:
+        try:
+            write()
+        except BaseException as error:  # handed to the training thread by wait()
+            self._error = error
+
+    def close(self) -> None:
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+
+    def wait(self) -> None:
+        self.close()
+        error, self._error = self._error, None
+        if error is not None:
+            raise error
+
+    def submit(self, write: Callable[[], Any]) -> None:
+        self.wait()
+        self._thread = threading.Thread(target=self._run, args=(write,), name="checkpoint")
+        self._thread.start()
