@@ -19,6 +19,7 @@ import jax
 import numpy as np
 
 from apex_jax.agent.policy import COMPUTE_DTYPES, PolicyConfig
+from apex_jax.core import maps
 from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 from apex_jax.experiments import curriculum, training
 from apex_jax.experiments.benchmarking import provenance, result_path, time_steps
@@ -94,6 +95,9 @@ def main() -> None:
     )
     parser.add_argument("--fuse-maps", action="store_true", help="PolicyConfig.fuse_maps")
     parser.add_argument("--backend", default=DEFAULT_BACKEND, choices=BACKENDS)
+    parser.add_argument(
+        "--map-dtype", default="float32", choices=maps.STORAGE_DTYPES, help="EnvConfig.map_dtype"
+    )
     parser.add_argument("--repeats", type=int, default=2 if on_cpu else 5)
     parser.add_argument("--dataset", type=Path, default=training.DEFAULT_DATASET)
     parser.add_argument("--out", type=Path, default=None)
@@ -104,7 +108,8 @@ def main() -> None:
         "compute_dtype": args.compute_dtype,
         "fuse_maps": args.fuse_maps,
     }
-    full = open_env(args.dataset, "train", EnvConfig(backend=args.backend), build=True, log=print)
+    env_config = EnvConfig(backend=args.backend, map_dtype=args.map_dtype)
+    full = open_env(args.dataset, "train", env_config, build=True, log=print)
     rows = []
     for num_envs in args.batches:
         try:
@@ -125,7 +130,7 @@ def main() -> None:
             )
         print(json.dumps(rows[-1]), flush=True)
     policy = training.policy_config(full, **network)
-    result = provenance(policy, policy=policy, rows=rows)
+    result = provenance(policy, policy=policy, map_dtype=args.map_dtype, rows=rows)
     out = args.out or result_path("train")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
