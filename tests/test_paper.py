@@ -107,6 +107,9 @@ def test_report_tables_every_row_and_seed(finished, dataset_dir):
         assert paper.TITLES[table] in text
     assert "| fbe | 4.49 | 66.02 |" in text and "| APEX | 0.97 | 345.51 |" in text
     assert (out / "report.md").read_text() == text
+    beside = paper.report(out, [1], SEEDS[:1], CONFIG, dataset_dir, "one-seed.md")
+    assert (out / "one-seed.md").read_text() == beside and f"Seeds {SEEDS[0]};" in beside
+    assert (out / "report.md").read_text() == text
     for table in TABLES:
         assert (out / f"table-{table}.png").is_file()
     assert (out / "curves-4.png").is_file() and (out / "curves-3.png").exists() is not False

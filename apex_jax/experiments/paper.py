@@ -528,11 +528,17 @@ def _learning_curves(train_cells: list[Cell], out: Path):
 
 
 def report(
-    out: Path, tables, seeds, config: PaperConfig = PaperConfig(), dataset_dir=DEFAULT_DATASET
+    out: Path,
+    tables,
+    seeds,
+    config: PaperConfig = PaperConfig(),
+    dataset_dir=DEFAULT_DATASET,
+    name: str = "report.md",
 ) -> str:
-    """report.md and its figures (table-N.png; curves-N.png, the learning curves of the train
-    cells a table flies; table-5.png, SR against budget) of the finished cells; returns the
-    markdown. ValueError if any cell the tables need is missing or corrupt."""
+    """out/name (report.md) and its figures (table-N.png; curves-N.png, the learning curves of
+    the train cells a table flies; table-5.png, SR against budget) of the finished cells;
+    returns the markdown. ValueError if any cell the tables need is missing or corrupt. A
+    second name keeps tables of other seeds or budgets beside the first report."""
     out = Path(out)
     split = load_dataset(dataset_dir).tasks("eval")
     goals = np.asarray(split.goal)
@@ -582,7 +588,7 @@ def report(
             *figures,
         ]
     text = "\n".join(parts)
-    (out / "report.md").write_text(text)
+    (out / name).write_text(text)
     return text
 
 
@@ -604,6 +610,9 @@ def _parser() -> argparse.ArgumentParser:
         default=list(PaperConfig().budgets),
         help="the budget curve's training env steps (table 5)",
     )
+    parser.add_argument(
+        "--report", default="report.md", help="report: the markdown file written under --out"
+    )
     add_compile_cache_flag(parser)
     add_flags(parser, PAPER_TRAIN, PAPER_FLAGS)
     return parser
@@ -623,7 +632,7 @@ def main(argv=None) -> None:
         print(f"{len(done)} cells finished -> {args.out}")
         return
     try:
-        print(report(args.out, args.tables, args.seeds, config, args.dataset))
+        print(report(args.out, args.tables, args.seeds, config, args.dataset, args.report))
     except ValueError as error:
         raise SystemExit(f"paper: error: {error}") from None
 
