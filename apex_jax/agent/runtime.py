@@ -232,10 +232,12 @@ class Runtime:
 
     def _act(self, state: maps.MapState, frame: Frame, steps: int):
         key = jax.random.fold_in(jax.random.PRNGKey(self.config.seed), steps)
+        # only an image policy reads the frame (no copy of it to the device otherwise)
+        images = self.env_config.observation == "images"
         action = _decide(
             self.policy,
             state,
-            jnp.asarray(frame.depth, jnp.float32),
+            jnp.asarray(frame.depth, jnp.float32) if images else None,
             jnp.asarray(frame.position, jnp.float32),
             self.origin,
             jnp.float32(frame.yaw),

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from apex_jax.core import geometry
-from apex_jax.core.checks import as_array, check_array
+from apex_jax.core.checks import as_array, check_array, check_choice
 from apex_jax.core.geometry import Camera, GridSpec, Pose
 from apex_jax.core.raycast import (
     DEFAULT_BACKEND,
@@ -130,8 +130,7 @@ def init(grid: GridSpec, dtype: str = "float32") -> MapState:
     `update` computes in float32 and rounds its results to the state's dtypes, so a narrower
     type halves the map state's bytes (13 -> 7 a voxel) at the price of rounding (module
     docstring, "Storage")."""
-    if dtype not in STORAGE_DTYPES:
-        raise ValueError(f"dtype must be one of {STORAGE_DTYPES}, got {dtype!r}")
+    check_choice("dtype", dtype, STORAGE_DTYPES)
     return MapState(
         attr=jnp.zeros(grid.shape, dtype),
         attr_depth=jnp.full(grid.shape, jnp.inf, dtype),

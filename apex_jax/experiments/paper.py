@@ -131,17 +131,17 @@ checkpoint."""
 @dataclasses.dataclass(frozen=True)
 class PaperConfig:
     """train: every policy cell's run (`PAPER_TRAIN`; the cell sets its alpha, seed, observation
-        and budget). evaluation: the flights (`EvalConfig`: APEX's 200 decisions, 256 x 256 mapping
-        and 512 x 512 grounding frames). methods, ablations: Table 1's and Table 4's rows (`TABLES`;
-    Table 4 names them by `ABLATIONS`). alpha: the policies of
-        Tables 1, 3, 4 and the budget curve (0.2, the paper's best). alphas: Table 2's (0.05, 0.1,
-        0.2, 0.5, 0.8, 1.0). budgets: the curve's training budgets in env steps (1M, 10M, 100M; each
-        run keeps train's split of its steps between the two curriculum stages). task_stride:
-        evaluate every k-th task of the eval split (1: all 120). batch: tasks flown at once.
-        runtime_stride: Table 3 flies every k-th eval task with the agent runtime (20: six tasks),
-        for runtime_steps decisions (40), at latency (the oracle models' seconds, `Latency`'s
-        describe 2.0, segment 0.3, detect 0.2) with every modelled second taking clock wall seconds
-        (0.2); latencies are reported in modelled seconds."""
+    and budget). evaluation: the flights (`EvalConfig`: APEX's 200 decisions, 256 x 256 mapping
+    and 512 x 512 grounding frames). methods, ablations: Table 1's and Table 4's rows (`TABLES`;
+    Table 4 names them by `ABLATIONS`). alpha: the policies of Tables 1, 3, 4 and the budget
+    curve (0.2, the paper's best). alphas: Table 2's (0.05, 0.1, 0.2, 0.5, 0.8, 1.0). budgets:
+    the curve's training budgets in env steps (1M, 10M, 100M; each run keeps train's split of
+    its steps between the two curriculum stages). task_stride: evaluate every k-th task of the
+    eval split (1: all 120). batch: tasks flown at once. runtime_stride: Table 3 flies every
+    k-th eval task with the agent runtime (20: six tasks), for runtime_steps decisions (40), at
+    latency (the oracle models' seconds, `Latency`'s describe 2.0, segment 0.3, detect 0.2)
+    with every modelled second taking clock wall seconds (0.2); latencies are reported in
+    modelled seconds."""
 
     train: TrainConfig = PAPER_TRAIN
     evaluation: EvalConfig = EvalConfig()
@@ -623,6 +623,8 @@ def main(argv=None) -> None:
     train_config, args = parse_flags(parser, PAPER_TRAIN, PAPER_FLAGS, argv)
     if args.max_minutes is not None and not args.max_minutes >= 0:
         parser.error(f"argument --max-minutes: must be >= 0, got {args.max_minutes}")
+    if not args.report or Path(args.report).name != args.report:
+        parser.error(f"argument --report: a file name under --out, got {args.report!r}")
     config = PaperConfig(
         train=train_config, task_stride=args.task_stride, budgets=tuple(args.budgets)
     )

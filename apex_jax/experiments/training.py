@@ -399,9 +399,7 @@ def train(
     if writer:
         (out_dir / "config.json").write_text(json.dumps(config.to_json(), indent=2) + "\n")
 
-    metrics_log = MetricsLog(
-        out_dir, resume, files=writer, upto=int(state.update) if resume else None
-    )
+    metrics_log = MetricsLog(out_dir, resume, files=writer, upto=int(state.update))
     bar = ProgressBar(config.total_updates * config.steps_per_update, progress and writer)
     wall = metrics_log.rows[-1]["wall_s"] if metrics_log.rows else 0.0
     saver = checkpoint.BackgroundWriter()  # the next updates run while a checkpoint is written
