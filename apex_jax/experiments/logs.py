@@ -6,13 +6,18 @@ from __future__ import annotations
 import csv
 import json
 import sys
+import time
 from pathlib import Path
 
 __all__ = ["MetricsLog", "ProgressBar"]
 
 
 class MetricsLog:
-    """Append-only per-update rows to metrics.jsonl, metrics.csv and TensorBoard (if present).
+    """Append-only per-update rows to metrics.jsonl, metrics.csv and TensorBoard (if tensorboardX
+    is installed: one scalar per column at step env_steps, in tb/). The TensorBoard events are
+    written and flushed in the calling thread, one record each: tensorboardX's SummaryWriter
+    hands them to a writer thread through a bounded multiprocessing queue, and on the GPU
+    machine its close took 19 s of a 54 s training process (`schedule_bench --profile`).
     With files=False (the processes of a multi-process run other than the first) the rows are
     kept in memory only: the resumed run's rows are read, nothing is written. A resumed run
     keeps the rows up to its checkpoint's update (`upto`): the rows of updates after the last
@@ -41,9 +46,7 @@ class MetricsLog:
             for row in kept:
                 self.write(row)
         try:
-            from tensorboardX import SummaryWriter
-
-            self.tb = SummaryWriter(str(out_dir / "tb"))
+            self.tb = _EventFile(out_dir / "tb")
         except ImportError:
             pass
 
@@ -60,12 +63,38 @@ class MetricsLog:
                 writer.writeheader()
             writer.writerow(row)
         if self.tb is not None:
-            for name, value in row.items():
-                self.tb.add_scalar(name, value, row["env_steps"])
+            self.tb.write(row)
 
     def close(self) -> None:
         if self.tb is not None:
             self.tb.close()
+
+
+class _EventFile:
+    """A new TensorBoard event file in `directory` (tensorboardX's record format; numbered after
+    the files there, which a resumed run keeps), written and flushed in the calling thread;
+    raises ImportError without tensorboardX."""
+
+    def __init__(self, directory: Path):
+        from tensorboardX.event_file_writer import EventsWriter
+        from tensorboardX.proto.event_pb2 import Event
+        from tensorboardX.summary import scalar
+
+        directory.mkdir(exist_ok=True)
+        number = len(list(directory.glob("events.out.tfevents.*")))
+        self.file = EventsWriter(str(directory / "events"), filename_suffix=f".{number}")
+        self.event, self.scalar = Event, scalar
+
+    def write(self, row: dict) -> None:
+        """One scalar per column of `row`, at step row["env_steps"]."""
+        step, wall_time = row["env_steps"], time.time()
+        for name, value in row.items():
+            summary = self.scalar(name, value)
+            self.file.write_event(self.event(wall_time=wall_time, step=step, summary=summary))
+        self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
 
 
 class ProgressBar:
