@@ -77,7 +77,7 @@ class _EventFile:
 
     def __init__(self, directory: Path):
         from tensorboardX.event_file_writer import EventsWriter
-        from tensorboardX.proto.event_pb2 import Event
+        from tensorboardX.proto.event_pb2 import Event  # pyright: ignore[reportAttributeAccessIssue]
         from tensorboardX.summary import scalar
 
         directory.mkdir(exist_ok=True)
