@@ -27,7 +27,7 @@ import jax
 import numpy as np
 
 from apex_jax.agent.policy import load_policy, saved_config
-from apex_jax.core.config import Parser, add_flags
+from apex_jax.core.config import Parser, add_flags, doc_summary
 from apex_jax.core.geometry import EVAL_CAMERA
 from apex_jax.core.raycast import BACKENDS
 from apex_jax.experiments import evaluation, metrics
@@ -56,7 +56,7 @@ checkpoints serves them all."""
 
 def parse_args(argv=None) -> argparse.Namespace:
     defaults = evaluation.EvalConfig()
-    parser = Parser(description=(__doc__ or "").splitlines()[0])
+    parser = Parser(description=doc_summary(__doc__))
     parser.add_argument(
         "--checkpoint",
         type=Path,

@@ -16,6 +16,7 @@ from __future__ import annotations
 import jax
 
 from apex_jax.agent.policy import load_policy
+from apex_jax.core.config import doc_summary
 from apex_jax.experiments.cli import parse_train_args, user_error
 from apex_jax.experiments.scoring import compare_with_random, format_scores
 from apex_jax.experiments.training import train
@@ -23,7 +24,7 @@ from apex_jax.sim.splits import open_env
 
 
 def main(argv=None) -> None:
-    config, args = parse_train_args(argv, (__doc__ or "").splitlines()[0], compile_cache=True)
+    config, args = parse_train_args(argv, doc_summary(__doc__), compile_cache=True)
     try:
         _, rows = train(
             config,

@@ -18,7 +18,7 @@ import jax
 import numpy as np
 
 from apex_jax.agent.policy import load_policy
-from apex_jax.core.config import replace_path
+from apex_jax.core.config import doc_summary, replace_path
 from apex_jax.experiments import evaluation, metrics, training
 from apex_jax.experiments.benchmarking import provenance
 from apex_jax.experiments.cli import parse_train_args
@@ -27,7 +27,7 @@ from apex_jax.sim.splits import open_env
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=doc_summary(__doc__))
     parser.add_argument("--alphas", type=float, nargs="+", default=[0.05, 0.1, 0.2, 0.5, 0.8, 1.0])
     parser.add_argument("--max-steps", type=int, default=evaluation.EvalConfig().max_steps)
     parser.add_argument("--batch", type=int, default=120, help="eval tasks flown at once")

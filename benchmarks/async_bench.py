@@ -23,7 +23,7 @@ import numpy as np
 
 from apex_jax.agent.policy import load_policy, saved_config
 from apex_jax.agent.runtime import MODES, RuntimeConfig
-from apex_jax.core.config import Parser
+from apex_jax.core.config import Parser, doc_summary
 from apex_jax.experiments import evaluation
 from apex_jax.experiments.benchmarking import provenance, result_path
 from apex_jax.experiments.cli import add_runtime_flags, eval_config, latency_of, positive_int
@@ -34,7 +34,7 @@ from apex_jax.sim.splits import env_of, load_split
 
 
 def main(argv=None) -> None:
-    parser = Parser(description=(__doc__ or "").splitlines()[0])
+    parser = Parser(description=doc_summary(__doc__))
     parser.add_argument("--checkpoint", type=Path, required=True)
     parser.add_argument("--dataset", type=Path, default=DEFAULT_DATASET)
     parser.add_argument("--tasks", type=positive_int("--tasks"), default=6)

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from apex_jax.core import maps
+from apex_jax.core.config import doc_summary
 from apex_jax.core.geometry import make_pose
 from apex_jax.core.raycast import BACKENDS
 from apex_jax.experiments.benchmarking import provenance, result_path, time_steps
@@ -141,7 +142,7 @@ def breakdown(dataset, batch: int, backend: str, repeats: int, map_dtype="float3
 
 def main() -> None:
     on_cpu = jax.devices()[0].platform == "cpu"
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=doc_summary(__doc__))
     parser.add_argument(
         "--batches", type=int, nargs="+", default=[64] if on_cpu else [64, 1024, 4096]
     )

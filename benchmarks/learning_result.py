@@ -22,6 +22,7 @@ import jax
 import numpy as np
 
 from apex_jax.agent.policy import load_policy
+from apex_jax.core.config import doc_summary
 from apex_jax.experiments import training
 from apex_jax.experiments.benchmarking import provenance, result_path
 from apex_jax.experiments.cli import parse_train_args
@@ -31,7 +32,7 @@ from apex_jax.sim.splits import open_env
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=doc_summary(__doc__))
     parser.add_argument("--episodes", type=int, default=8, help="per training task")
     parser.add_argument("--results", type=Path, default=None)
     parser.add_argument(

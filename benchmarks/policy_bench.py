@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from apex_jax.agent.policy import PolicyConfig, apply_policy, init_policy
+from apex_jax.core.config import doc_summary
 from apex_jax.experiments.benchmarking import provenance, result_path, time_steps
 
 ARCHITECTURES = {
@@ -82,7 +83,7 @@ def bench(name: str, config: PolicyConfig, batch: int, repeats: int) -> dict:
 
 def main() -> None:
     on_cpu = jax.devices()[0].platform == "cpu"
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=doc_summary(__doc__))
     parser.add_argument("--batch", type=int, default=256 if on_cpu else 4096)
     parser.add_argument("--repeats", type=int, default=3 if on_cpu else 8)
     parser.add_argument("--out", type=Path, default=None)

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from apex_jax.core import geometry, maps
+from apex_jax.core.config import doc_summary
 from apex_jax.core.raycast import BACKENDS, max_traversal_steps, walk_voxels
 from apex_jax.experiments.benchmarking import provenance, result_path, time_steps
 
@@ -194,7 +195,7 @@ def bench_numpy(side: int, repeats: int, grid: geometry.GridSpec, key) -> dict:
 
 def main() -> None:
     on_cpu = jax.devices()[0].platform == "cpu"
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=doc_summary(__doc__))
     parser.add_argument(
         "--batches", type=int, nargs="+", default=[1, 64] if on_cpu else [1, 64, 1024, 4096]
     )

@@ -28,6 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from apex_jax.core.config import doc_summary
 from apex_jax.experiments.benchmarking import REPO_ROOT, provenance, result_path
 
 PROFILED = ("apex_jax", "train.py", "backend_compile", "checkpoint", "savefig")
@@ -86,7 +87,7 @@ def run_schedule(train_args: list[str], cache: Path, out: Path, profile: bool = 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=doc_summary(__doc__))
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument(
         "--runs", type=Path, default=None, help="keep the two runs here (default: a temp dir)"

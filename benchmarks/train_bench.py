@@ -20,6 +20,7 @@ import numpy as np
 
 from apex_jax.agent.policy import COMPUTE_DTYPES, PolicyConfig
 from apex_jax.core import maps
+from apex_jax.core.config import doc_summary
 from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 from apex_jax.experiments import curriculum, training
 from apex_jax.experiments.benchmarking import provenance, result_path, time_steps
@@ -71,7 +72,7 @@ def bench(
 
 def main() -> None:
     on_cpu = jax.devices()[0].platform == "cpu"
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=doc_summary(__doc__))
     parser.add_argument(
         "--batches", type=int, nargs="+", default=[64] if on_cpu else [64, 1024, 4096]
     )

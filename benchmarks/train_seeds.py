@@ -19,6 +19,7 @@ import json
 import time
 from pathlib import Path
 
+from apex_jax.core.config import doc_summary
 from apex_jax.experiments import training
 from apex_jax.experiments.benchmarking import provenance, result_path
 from apex_jax.experiments.cli import parse_train_args
@@ -26,7 +27,7 @@ from apex_jax.experiments.viz import plot_learning_curve
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=doc_summary(__doc__))
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--results", type=Path, default=None)
     args, rest = parser.parse_known_args()

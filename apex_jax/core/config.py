@@ -31,6 +31,7 @@ from typing import Any, NoReturn
 __all__ = [
     "FlagError",
     "Parser",
+    "doc_summary",
     "json_tree",
     "parse_flags",
     "add_flags",
@@ -210,6 +211,12 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def doc_summary(doc: str | None) -> str:
+    """The first paragraph of a docstring on one line (a command's ``--help`` description; a
+    summary sentence may wrap over several lines)."""
+    return " ".join((doc or "").strip().split("\n\n")[0].split())
 
 
 class FlagError(ValueError):

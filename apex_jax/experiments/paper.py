@@ -1,5 +1,4 @@
-"""The paper's experiments as one resumable pipeline of cells: Tables 1-4 and the training-budget
-curve.
+"""The paper's experiments as resumable cells: Tables 1-4 and the training-budget curve.
 
 A cell is one job: training the policy of one (alpha, seed) (and observation, for the "w/o 3D
 map" ablation, and training budget, for the curve), or evaluating one method with one seed (a
@@ -40,7 +39,7 @@ import numpy as np
 from apex_jax.agent.perception import Latency
 from apex_jax.agent.policy import load_policy, saved_config
 from apex_jax.agent.runtime import RuntimeConfig
-from apex_jax.core.config import Parser, add_flags, parse_flags, replace_path
+from apex_jax.core.config import Parser, add_flags, doc_summary, parse_flags, replace_path
 from apex_jax.core.files import write_atomic
 from apex_jax.experiments import evaluation, metrics
 from apex_jax.experiments.cli import (
@@ -593,7 +592,7 @@ def report(
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = Parser(description=(__doc__ or "").splitlines()[0])
+    parser = Parser(description=doc_summary(__doc__))
     parser.add_argument("step", choices=("run", "report"))
     parser.add_argument("--tables", type=int, nargs="+", default=list(TABLES), choices=TABLES)
     parser.add_argument("--seeds", type=positive_int("seeds", 0), nargs="+", default=[0, 1, 2])

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from apex_jax.agent.policy import load_policy, saved_config
 from apex_jax.agent.runtime import RuntimeConfig
-from apex_jax.core.config import Parser
+from apex_jax.core.config import Parser, doc_summary
 from apex_jax.experiments import evaluation
 from apex_jax.experiments.cli import add_runtime_flags, eval_config, latency_of, positive_int
 from apex_jax.experiments.runtime_eval import fly_task
@@ -29,9 +29,7 @@ from apex_jax.sim.splits import env_of, load_split
 
 
 def parse_args(argv=None):
-    parser = Parser(
-        prog="python -m apex_jax.agent.run", description=(__doc__ or "").splitlines()[0]
-    )
+    parser = Parser(prog="python -m apex_jax.agent.run", description=doc_summary(__doc__))
     parser.add_argument("--checkpoint", type=Path, required=True, help="a train.py run folder")
     parser.add_argument(
         "--task", type=positive_int("--task", 0), required=True, help="task index in the split"
