@@ -297,8 +297,13 @@ def test_build_accel_matches_brute_force():
             for channel, axis in enumerate((None, 0, 1, 2)):
                 expected = ref.chebyshev_distance(labels, cap, layer_axis=axis)
                 np.testing.assert_array_equal(accel[..., channel], expected, f"channel {channel}")
-    stack = np.stack([ref.random_voxels(rng, (6, 6, 4), 0.1) for _ in range(2)])
-    np.testing.assert_array_equal(build_accel(stack)[1], build_accel(stack[1]))
+    stack = np.stack(
+        [ref.random_voxels(rng, (6, 6, 4), density) for density in (0, 0.05, 0.1, 0.3)]
+    )
+    for cap in (2, 255):  # a stack's scenes, built in threads, each as on its own and in order
+        built = build_accel(stack, max_distance=cap)
+        for scene, labels in enumerate(stack):
+            np.testing.assert_array_equal(built[scene], build_accel(labels, max_distance=cap))
 
 
 def test_skipping_changes_nothing():

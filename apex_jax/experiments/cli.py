@@ -74,8 +74,8 @@ overrides it): a second run of the same shapes loads its executables instead of 
 
 ACCEL_CACHE = Path(os.environ.get("APEX_JAX_ACCEL_CACHE", "~/.cache/apex_jax/accel")).expanduser()
 """Where train.py and eval.py keep the scenes' render structures (`render.build_accel`, about
-1.5 s a scene to build; env APEX_JAX_ACCEL_CACHE overrides it; --no-compile-cache turns it off
-with the compilation cache)."""
+1 s a scene to build on one core, the scenes in parallel; env APEX_JAX_ACCEL_CACHE overrides
+it; --no-compile-cache turns it off with the compilation cache)."""
 
 
 def add_compile_cache_flag(parser: argparse.ArgumentParser) -> None:

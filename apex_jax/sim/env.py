@@ -221,9 +221,9 @@ def scene_accel(labels: np.ndarray) -> jax.Array:
     """`render.build_accel` of a scene stack u8[S, X, Y, Z] as a device array, kept for the
     stack last asked for: a process that builds several envs of one dataset (train.py's
     training and its closing comparison; the curriculum's stages share arrays anyway) builds
-    the structure once (about 1.5 s a scene on a 2-core CPU), and with `keep_scene_accel` a
-    later process reads it from a file. Keyed by a digest of the labels' bytes, so another
-    stack is built anew."""
+    the structure once (about 1 s a scene on one core, a thread per core), and with
+    `keep_scene_accel` a later process reads it from a file. Keyed by a digest of the labels'
+    bytes, so another stack is built anew."""
     labels = np.ascontiguousarray(labels)
     digest = hashlib.blake2b(labels.data, digest_size=16)
     digest.update(repr(labels.shape).encode())

@@ -47,6 +47,9 @@ of scenes; it is vmappable (`render_batch`) without copying scenes for either ba
 from __future__ import annotations
 
 import dataclasses
+import os
+from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -133,7 +136,9 @@ def build_accel(labels, max_distance: int = 255) -> np.ndarray:
     grid count as empty (a ray that leaves the box has no return anyway). Offline, on the host
     (NumPy + scipy.ndimage, a dependency of jax); returns a NumPy array. Any smaller positive
     value is also correct (only slower), so capping is always safe; max_distance=1 gives the
-    plain DDA. Size: 4 bytes a voxel (16 MiB for 256 x 256 x 64); about 0.5 s a scene on a CPU.
+    plain DDA. Size: 4 bytes a voxel (16 MiB for 256 x 256 x 64). About 1 s a 320 x 320 x 64
+    scene on one core; a stack's scenes are built in a thread per core (scipy's distance
+    transform runs without the GIL: 12 scenes in 12.4 s on one thread, 5.8 s on two cores).
     """
     from scipy import ndimage
 
@@ -143,7 +148,8 @@ def build_accel(labels, max_distance: int = 255) -> np.ndarray:
     if not 1 <= max_distance <= 255:
         raise ValueError(f"max_distance must be in [1, 255], got {max_distance}")
     if labels.ndim == 4:
-        return np.stack([build_accel(scene, max_distance) for scene in labels])
+        with ThreadPoolExecutor(max_workers=os.cpu_count()) as pool:
+            return np.stack(list(pool.map(partial(build_accel, max_distance=max_distance), labels)))
     empty = labels == 0
     out = np.zeros((*labels.shape, ACCEL_CHANNELS), np.uint8)
     for channel in range(ACCEL_CHANNELS):
