@@ -138,7 +138,7 @@ def build_accel(labels, max_distance: int = 255) -> np.ndarray:
     value is also correct (only slower), so capping is always safe; max_distance=1 gives the
     plain DDA. Size: 4 bytes a voxel (16 MiB for 256 x 256 x 64). About 1 s a 320 x 320 x 64
     scene on one core; a stack's scenes are built in a thread per core (scipy's distance
-    transform runs without the GIL: 12 scenes in 12.4 s on one thread, 5.8 s on two cores).
+    transform runs without the GIL: `benchmarks/accel_bench.py`).
     """
     from scipy import ndimage
 
