@@ -3,6 +3,7 @@ actor-critic (`agent.policy`) per encoder architecture, on random observations.
 
     python -m benchmarks.policy_bench                       # CPU-sized batch (256)
     python -m benchmarks.policy_bench --batch 4096          # the PPO minibatch on a GPU
+    python -m benchmarks.policy_bench --architectures "default, im2col"   # some rows only
 
 A gradient step is `jax.grad` of sum(logits^2) + sum(value^2) followed by an SGD update, eight
 of them in one `lax.scan` (so nothing is hoisted out of the loop); the forward pass is the
@@ -35,6 +36,9 @@ ARCHITECTURES = {
     "default, bf16": PolicyConfig(compute_dtype="bfloat16"),
     "default, fused map encoders": PolicyConfig(fuse_maps=True),
     "default, bf16, fused map encoders": PolicyConfig(compute_dtype="bfloat16", fuse_maps=True),
+    "default, im2col": PolicyConfig(conv_impl="im2col"),
+    "default, xla conv": PolicyConfig(conv_impl="xla"),
+    "default, bf16, im2col": PolicyConfig(compute_dtype="bfloat16", conv_impl="im2col"),
 }
 SCAN_STEPS = 8
 
@@ -87,10 +91,18 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=256 if on_cpu else 4096)
     parser.add_argument("--repeats", type=int, default=3 if on_cpu else 8)
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument(
+        "--architectures",
+        nargs="+",
+        choices=list(ARCHITECTURES),
+        default=list(ARCHITECTURES),
+        metavar="NAME",
+        help="rows to time, by name (default: all)",
+    )
     args = parser.parse_args()
     rows = []
-    for name, config in ARCHITECTURES.items():
-        rows.append(bench(name, config, args.batch, args.repeats))
+    for name in args.architectures:
+        rows.append(bench(name, ARCHITECTURES[name], args.batch, args.repeats))
         print(json.dumps(rows[-1]), flush=True)
     result = provenance(ARCHITECTURES, rows=rows)
     out = args.out or result_path("policy-grad")

@@ -24,6 +24,7 @@ from apex_jax.core.config import doc_summary
 from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 from apex_jax.experiments import curriculum, training
 from apex_jax.experiments.benchmarking import provenance, result_path, time_steps
+from apex_jax.ppo.nn import CONV_IMPLS
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.splits import open_env
@@ -61,6 +62,7 @@ def bench(
         "map_strides": list(network["map_strides"]),
         "compute_dtype": network["compute_dtype"],
         "fuse_maps": network["fuse_maps"],
+        "conv_impl": network["conv_impl"],
         "compile_plus_first_s": timing.compile_s,
         "median_update_s": median,
         "repeats": repeats,
@@ -95,6 +97,12 @@ def main() -> None:
         "--compute-dtype", default=PolicyConfig().compute_dtype, choices=COMPUTE_DTYPES
     )
     parser.add_argument("--fuse-maps", action="store_true", help="PolicyConfig.fuse_maps")
+    parser.add_argument(
+        "--conv-impl",
+        default=PolicyConfig().conv_impl,
+        choices=CONV_IMPLS,
+        help="PolicyConfig.conv_impl",
+    )
     parser.add_argument("--backend", default=DEFAULT_BACKEND, choices=BACKENDS)
     parser.add_argument(
         "--map-dtype", default="float32", choices=maps.STORAGE_DTYPES, help="EnvConfig.map_dtype"
@@ -108,6 +116,7 @@ def main() -> None:
         "map_strides": tuple(args.map_strides),
         "compute_dtype": args.compute_dtype,
         "fuse_maps": args.fuse_maps,
+        "conv_impl": args.conv_impl,
     }
     env_config = EnvConfig(backend=args.backend, map_dtype=args.map_dtype)
     full = open_env(args.dataset, "train", env_config, build=True, log=print)

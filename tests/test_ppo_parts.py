@@ -337,11 +337,14 @@ def test_config_defaults_match_env_crops():
     hash(CONFIG)  # usable as a static jit argument
 
 
-def test_fused_map_encoders_compute_the_same(params):
-    """fuse_maps changes how the two map encoders run, not what they compute."""
+@pytest.mark.parametrize(
+    "change", [{"fuse_maps": True}, {"conv_impl": "xla"}, {"conv_impl": "im2col"}]
+)
+def test_how_the_encoders_run_leaves_what_they_compute(params, change):
+    """fuse_maps and conv_impl change how the encoders run, not what they compute."""
     obs = _random_obs(2, 5)
-    fused = dataclasses.replace(CONFIG, fuse_maps=True)
-    for a, b in zip(apply_jit(params, obs, CONFIG), apply_jit(params, obs, fused), strict=True):
+    other = dataclasses.replace(CONFIG, **change)
+    for a, b in zip(apply_jit(params, obs, CONFIG), apply_jit(params, obs, other), strict=True):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-5, atol=1e-6)
 
 
@@ -369,9 +372,11 @@ def test_bfloat16_forward_pass_on_float32_weights(params):
     assert cosine > 0.99
 
 
-def test_unknown_compute_dtype_is_refused():
+def test_unknown_compute_dtype_or_conv_impl_is_refused():
     with pytest.raises(ValueError, match="compute_dtype"):
         policy.PolicyConfig(compute_dtype="float16")
+    with pytest.raises(ValueError, match="conv_impl"):
+        policy.PolicyConfig(conv_impl="cudnn")
 
 
 IMAGE_CONFIG = policy.PolicyConfig(image_shape=(2, 32, 32))  # the env's "images" default

@@ -91,6 +91,9 @@ class PolicyConfig:
         gradients come back in f32, logits and values are returned as f32).
     fuse_maps: run the attraction and exploration encoders (same architecture, own weights)
         as one vmapped encoder over the two maps instead of two (False: two).
+    conv_impl: how the convolutions run (`ppo.nn.conv`'s impl: "auto", the default, is the
+        k*k-slice einsum ("im2col") on CPU and `lax.conv_general_dilated` elsewhere; "xla" or
+        "im2col" force one). The result is the same up to rounding.
     image_shape: None (APEX: the map crops) or (channels, side, side) of the env's "images"
         observation ((2, 32, 32): depth and attraction, the "w/o 3D map" ablation). When set,
         the inputs are {"image", "state"}: one encoder with map_channels, map_strides and
@@ -115,6 +118,7 @@ class PolicyConfig:
     critic_scale: float = 1.0
     compute_dtype: str = "float32"
     fuse_maps: bool = False
+    conv_impl: str = "auto"
     image_shape: tuple[int, int, int] | None = None
 
     def __post_init__(self):
@@ -122,6 +126,8 @@ class PolicyConfig:
             raise ValueError(
                 f"compute_dtype must be one of {COMPUTE_DTYPES}, got {self.compute_dtype!r}"
             )
+        if self.conv_impl not in nn.CONV_IMPLS:
+            raise ValueError(f"conv_impl must be one of {nn.CONV_IMPLS}, got {self.conv_impl!r}")
         if len(self.map_channels) != len(self.map_strides):
             raise ValueError("map_channels and map_strides must have the same length")
         if len(self.obst_channels) != len(self.obst_strides):
@@ -172,10 +178,10 @@ def _encoder_init(key, shape, channels, strides, features, kernel) -> dict:
     return {"convs": convs, "dense": nn.dense_init(keys[-1], flat, features)}
 
 
-def _encoder_apply(params, x, strides) -> jax.Array:
+def _encoder_apply(params, x, strides, impl) -> jax.Array:
     """x f32[B, C, H, W] -> features f32[B, F] (ReLU after every conv and the dense layer)."""
     for p, s in zip(params["convs"], strides, strict=True):
-        x = nn.relu(nn.conv(p, x, stride=s, padding="SAME"))
+        x = nn.relu(nn.conv(p, x, stride=s, padding="SAME", impl=impl))
     x = x.reshape(x.shape[0], -1)
     return nn.relu(nn.dense(params["dense"], x))
 
@@ -264,12 +270,12 @@ def encode(params: dict, obs: dict, config: PolicyConfig = PolicyConfig()) -> di
         pair = ("attr", "expl")
         stacked = jax.tree.map(lambda *p: jnp.stack(p), *(params[n] for n in pair))
         maps_in = jnp.stack([jnp.asarray(obs[n], jnp.float32) for n in pair])
-        apply = partial(_encoder_apply, strides=config.map_strides)
+        apply = partial(_encoder_apply, strides=config.map_strides, impl=config.conv_impl)
         both = jax.vmap(apply)(cast(stacked), cast(maps_in))
         feats.update(zip(pair, both, strict=True))
     for name in separate:
         _, _, strides, _ = config.encoder_spec(name)
-        feats[name] = _encoder_apply(cast(params[name]), cast(obs[name]), strides)
+        feats[name] = _encoder_apply(cast(params[name]), cast(obs[name]), strides, config.conv_impl)
     feats["state"] = cast(obs["state"])
     return feats
 

@@ -22,6 +22,7 @@ from apex_jax.core.raycast import BACKENDS
 from apex_jax.core.rewards import RewardParams
 from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.experiments.training import DEFAULT_DATASET, TrainConfig
+from apex_jax.ppo.nn import CONV_IMPLS
 from apex_jax.sim.env import OBSERVATIONS, keep_scene_accel
 
 __all__ = [
@@ -57,6 +58,7 @@ TRAIN_FLAGS = (
     "map_strides",
     "compute_dtype",
     "fuse_maps",
+    "conv_impl",
     "seed",
     "env.backend",
     "env.observation",
@@ -209,6 +211,7 @@ def train_parser(
         choices={
             "env.backend": BACKENDS,
             "compute_dtype": COMPUTE_DTYPES,
+            "conv_impl": CONV_IMPLS,
             "env.observation": OBSERVATIONS,
         },
     )

@@ -82,8 +82,8 @@ class TrainConfig:
     quick to write and small enough to carry between machines). map_strides:
     conv strides of the attraction / exploration encoders; compute_dtype: the network's
     forward-pass dtype ("float32", or "bfloat16" on f32 master weights); fuse_maps: one
-    vmapped encoder for the attraction and exploration maps (all three:
-    `agent.policy.PolicyConfig`). ppo:
+    vmapped encoder for the attraction and exploration maps; conv_impl: how the convolutions
+    run ("auto", "xla" or "im2col") (all four: `agent.policy.PolicyConfig`). ppo:
     the learner's hyper-parameters (authors' PPO constants; 64 envs x 32 steps per update in
     minibatches of 64, SB3's batch size: 320 gradient steps per 2048 env steps; its num_updates
     is set to this run's total_updates). env: the training simulator
@@ -100,6 +100,7 @@ class TrainConfig:
     map_strides: tuple[int, ...] = PolicyConfig().map_strides
     compute_dtype: str = PolicyConfig().compute_dtype
     fuse_maps: bool = PolicyConfig().fuse_maps
+    conv_impl: str = PolicyConfig().conv_impl
     ppo: PPOConfig = PPOConfig(num_envs=64, num_steps=32, num_minibatches=32)
     env: EnvConfig = EnvConfig(reward_params=QUICK_REWARD)
 
@@ -136,6 +137,7 @@ class TrainConfig:
             "map_strides": tuple(self.map_strides),
             "compute_dtype": self.compute_dtype,
             "fuse_maps": self.fuse_maps,
+            "conv_impl": self.conv_impl,
         }
 
     @property
