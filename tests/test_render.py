@@ -399,7 +399,9 @@ def test_backends_agree_batched():
             single = _render_np(
                 scenes[int(index[b])], accel[int(index[b])], poses[b], params=params
             )
-            np.testing.assert_array_equal(out[params.backend][0][b], single[0])
+            # The batched and the single pose compile apart: XLA:CPU may contract or vectorise
+            # the ray set-up differently (seen: 1-2 ulp on one CPU, none on another).
+            np.testing.assert_allclose(out[params.backend][0][b], single[0], rtol=1e-6, atol=0)
             np.testing.assert_array_equal(out[params.backend][1][b], single[1])
     np.testing.assert_array_equal(out["jax"][0], out["warp"][0])
     np.testing.assert_array_equal(out["jax"][1], out["warp"][1])
