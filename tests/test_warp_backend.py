@@ -11,7 +11,7 @@ from apex_jax.core import maps
 from apex_jax.core.geometry import Camera, GridSpec, make_pose
 from apex_jax.core.raycast import mark_frame, max_traversal_steps, visible_mask
 
-pytest.importorskip("warp")
+wp = pytest.importorskip("warp")
 
 GRID = GridSpec(shape=(12, 10, 6), voxel_size=5.0, origin=(-30.0, -25.0, -15.0))
 CAMERA = Camera(width=16, height=12, fov_deg=90.0, max_depth=60.0)
@@ -82,3 +82,30 @@ def test_batched_update_backends_agree():
 def test_unknown_backend_is_rejected():
     with pytest.raises(ValueError, match="backend"):
         visible_mask(jnp.zeros(3), jnp.ones((4, 3)), GRID, 8, "cuda")
+
+
+@wp.kernel
+def _offset_rays(
+    shared: wp.array(dtype=wp.float32),
+    per_env: wp.array(dtype=wp.float32),
+    out: wp.array2d(dtype=wp.float32),
+):
+    env, ray = wp.tid()
+    out[env, ray] = shared[ray] + per_env[env]
+
+
+@pytest.mark.parametrize("threaded", [True, False])
+@pytest.mark.parametrize("envs", [1, 2, 3, 7])
+def test_launcher_matches_one_launch(envs, threaded):
+    """`jax_launcher`, with environments sliced over CPU threads or as one `wp.jax_kernel`
+    launch, writes every row from its own environment's inputs."""
+    from apex_jax.core.backends import jax_launcher
+
+    rays = 5
+    call = jax_launcher(
+        _offset_rays, num_outputs=1, dims_from="out", shared=("shared",), threaded=threaded
+    )
+    shared = np.arange(rays, dtype=np.float32) * 0.5
+    per_env = np.arange(envs, dtype=np.float32) * 100.0
+    (out,) = jax.jit(lambda s, p: call(s, p, dims=(envs, rays)))(shared, per_env)
+    np.testing.assert_array_equal(np.asarray(out), per_env[:, None] + shared[None, :])

@@ -7,8 +7,9 @@ store, so races between rays are harmless). The same thread marks its depth poin
 and lowers that voxel's closest depth with an atomic min, so a frame costs one pass over its
 rays and no XLA scatter. Same clipping, same counted walk, same tie rule
 (lowest axis first) as `raycast.walk_voxels`; the tests hold the two to the same visible sets.
-Runs inside `jax.jit` on CPU and CUDA through `warp.jax_kernel`; batches under `jax.vmap`
-(Warp folds vmapped axes into the first launch dimension).
+Runs inside `jax.jit` on CPU and CUDA through `backends.jax_launcher` (on the CPU, environments
+split over threads); batches under `jax.vmap` (Warp folds vmapped axes into the first launch
+dimension).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import warp as wp
 
-from apex_jax.core.backends import init_warp
+from apex_jax.core.backends import init_warp, jax_launcher
 from apex_jax.core.geometry import GridSpec, segment_in_grid
 
 __all__ = ["mark_frame", "visible_mask"]
@@ -125,7 +126,12 @@ def _mark_frame(
 
 @functools.cache
 def _kernel():
-    return wp.jax_kernel(_mark_frame, num_outputs=3, in_out_argnames=["visible", "hit", "closest"])
+    return jax_launcher(
+        _mark_frame,
+        num_outputs=3,
+        dims_from="point_depth",
+        in_out_argnames=("visible", "hit", "closest"),
+    )
 
 
 def mark_frame(

@@ -15,7 +15,7 @@ stack of scenes is one flat array that every environment indexes, never copied p
 `march` is a `jax.custom_batching.custom_vmap` function: under `jax.vmap` its rule folds the
 vmapped axis into the environment axis (and a vmapped scene stack into the stack, offsetting the
 indices), so vmapping a per-environment simulator copies no scene. Runs inside `jax.jit` on CPU
-and CUDA through `warp.jax_kernel`.
+and CUDA through `backends.jax_launcher` (on the CPU, environments split over threads).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import warp as wp
 
-from apex_jax.core.backends import init_warp
+from apex_jax.core.backends import init_warp, jax_launcher
 
 __all__ = ["march"]
 
@@ -210,7 +210,9 @@ def _march_kernel(
 
 @functools.cache
 def _kernel():
-    return wp.jax_kernel(_march_kernel, num_outputs=4)
+    return jax_launcher(
+        _march_kernel, num_outputs=4, dims_from="start_t", shared=("labels", "accel")
+    )
 
 
 def _launch(static, labels, accel, index, origin, direction, inverse, voxel, t):
@@ -234,7 +236,7 @@ def _launch(static, labels, accel, index, origin, direction, inverse, voxel, t):
         max_depth,
         max_iterations,
         skip_empty,
-        launch_dims=(envs, rays),
+        dims=(envs, rays),
     )
     return tuple(x.reshape(*lead, rays) for x in outs)
 
