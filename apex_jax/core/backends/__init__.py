@@ -70,12 +70,12 @@ def _threaded_cpu_callable(
 
     def launch(*args):
         bound = dict(zip((p.name for p in params), args, strict=True))
-        sliced = [
-            name for name, x in bound.items() if isinstance(x, wp.array) and name not in shared
-        ]
+        # Array arguments by their values: the kernels' annotations may be unresolved strings.
+        sliced = {name for name, x in bound.items() if isinstance(x, wp.array)} - set(shared)
         envs, rays = bound[dims_from].shape
         pieces = max(1, min(envs, _CPU_THREADS))
         bounds = [envs * i // pieces for i in range(pieces + 1)]
+        # Loaded here, once, so that the threads never race to load the module themselves.
         wp.load_module(kernel.module, device="cpu")
 
         def run(lo: int, hi: int) -> None:
