@@ -198,8 +198,13 @@ def test_compile_cache_flags(tmp_path):
     _, args = parse_train_args(["--no-compile-cache"], compile_cache=True)
     assert args.no_compile_cache and args.compile_cache == COMPILE_CACHE
     before = jax.config.jax_compilation_cache_dir
+    min_time = jax.config.jax_persistent_cache_min_compile_time_secs
     use_compile_cache(args)
     assert jax.config.jax_compilation_cache_dir == before
-    _, args = parse_train_args(["--compile-cache", str(tmp_path)], compile_cache=True)
-    assert jax.config.jax_compilation_cache_dir == str(tmp_path)
+    try:
+        _, args = parse_train_args(["--compile-cache", str(tmp_path)], compile_cache=True)
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path)
+    finally:  # the rest of the run keeps the suite's cache (conftest)
+        jax.config.update("jax_compilation_cache_dir", before)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", min_time)
     assert "compile_cache" not in vars(parse_train_args([])[1])  # the benchmarks time compiles
