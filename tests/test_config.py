@@ -8,11 +8,15 @@ import ast
 import dataclasses
 import inspect
 import json
+import re
 from pathlib import Path
 
 import pytest
 
 import eval as eval_cli
+from apex_jax.agent.grounding import DetectorParams
+from apex_jax.agent.perception import Latency
+from apex_jax.agent.world import FlightModel
 from apex_jax.core import maps, raycast
 from apex_jax.core.config import add_flags, diff, field_docs, from_dict, from_flags, replace_path
 from apex_jax.core.geometry import DETECTOR_CAMERA, EVAL_CAMERA, TRAIN_CAMERA, Camera, GridSpec
@@ -24,6 +28,8 @@ from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import motion, offline, render
 from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.geodesic import SUCCESS_RADIUS
+from apex_jax.sim.relevance import PerceptionParams
+from apex_jax.sim.scenes.spec import SceneSpec
 from apex_jax.sim.tasks import TaskConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -208,3 +214,25 @@ def test_compile_cache_flags(tmp_path):
         jax.config.update("jax_compilation_cache_dir", before)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", min_time)
     assert "compile_cache" not in vars(parse_train_args([])[1])  # the benchmarks time compiles
+
+
+@pytest.mark.parametrize(
+    ("cls", "field", "bad", "edge", "bound"),
+    [
+        (DetectorParams, "box_threshold", 1.5, 1.0, "in [0, 1]"),
+        (DetectorParams, "max_range", 0.0, 1e-9, "finite and > 0"),
+        (DetectorParams, "box_noise", -1e-9, 0.0, "finite and >= 0"),
+        (PerceptionParams, "goal_mean", float("nan"), 0.0, "in [0, 1]"),
+        (PerceptionParams, "mask_size_slope", -1.0, 1e-9, "finite and > 0"),
+        (Latency, "describe_s", float("inf"), 0.0, "finite and >= 0"),
+        (FlightModel, "clock", -0.5, 0.0, "finite and >= 0"),
+        (SceneSpec, "voxel_size", 0.0, 0.25, "finite and > 0"),
+    ],
+)
+def test_configs_refuse_a_field_out_of_its_range(cls, field, bad, edge, bound):
+    """`core.checks.check_fields` behind the dataclasses' range checks: the bound itself is
+    allowed (unless open), NaN and inf never, and the message names Class.field."""
+    assert getattr(cls(**{field: edge}), field) == edge
+    message = rf"^{cls.__name__}\.{field} must be {re.escape(bound)}, got"
+    with pytest.raises(ValueError, match=message):
+        cls(**{field: bad})

@@ -47,7 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apex_jax.core.checks import as_array, check_array, check_key, check_pose
+from apex_jax.core.checks import as_array, check_array, check_fields, check_key, check_pose
 from apex_jax.core.geometry import (
     Camera,
     Pose,
@@ -207,31 +207,26 @@ class DetectorParams:
     lookalike_frame_prob: float = 0.001
 
     def __post_init__(self):
-        for name in (
-            "box_threshold",
-            "text_threshold",
-            "min_box_fraction",
-            "miss_floor",
-            "miss_scale",
-            "text_goal",
-            "text_distractor",
-            "text_lookalike",
-            "distractor_confusion_prob",
-            "distractor_frame_prob",
-            "lookalike_confusion_prob",
-            "lookalike_frame_prob",
-        ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and 0.0 <= value <= 1.0):
-                raise ValueError(f"{name} must be in [0, 1], got {value!r}")
-        for name in ("area_scale", "occlusion_full", "max_range", "miss_power"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-        for name in ("box_noise", "text_identity_std", "text_frame_std"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        check_fields(
+            self,
+            (
+                "box_threshold",
+                "text_threshold",
+                "min_box_fraction",
+                "miss_floor",
+                "miss_scale",
+                "text_goal",
+                "text_distractor",
+                "text_lookalike",
+                "distractor_confusion_prob",
+                "distractor_frame_prob",
+                "lookalike_confusion_prob",
+                "lookalike_frame_prob",
+            ),
+            high=1.0,
+        )
+        check_fields(self, ("area_scale", "occlusion_full", "max_range", "miss_power"), above=True)
+        check_fields(self, ("box_noise", "text_identity_std", "text_frame_std"))
         if self.miss_floor + self.miss_scale > 1.0:
             raise ValueError(
                 f"miss_floor + miss_scale must be <= 1, got {self.miss_floor!r} + "

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from apex_jax.agent.grounding import DEFAULT_DETECTOR, DetectorParams, detect
+from apex_jax.core.checks import check_fields
 from apex_jax.core.geometry import Camera, body_to_world_rotation, make_pose, pixel_rays
 from apex_jax.sim import relevance
 from apex_jax.sim.scenes import CLASSES, COLOURS
@@ -180,10 +181,7 @@ class Latency:
     detect_s: float = 0.2
 
     def __post_init__(self):
-        for name in ("describe_s", "segment_s", "detect_s"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        check_fields(self, ("describe_s", "segment_s", "detect_s"))
 
     @classmethod
     def zero(cls) -> Latency:

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from apex_jax.agent.perception import Frame
+from apex_jax.core.checks import check_fields
 from apex_jax.sim.env import AerialObjectNav, NavState
 from apex_jax.sim.motion import ACTION_SETS
 from apex_jax.sim.picture import frame_rgb
@@ -45,8 +46,7 @@ class FlightModel:
     def __post_init__(self):
         if not (self.speed_mps > 0 and self.yaw_rate_dps > 0):
             raise ValueError("speed_mps and yaw_rate_dps must be > 0")
-        if not (math.isfinite(self.clock) and self.clock >= 0):
-            raise ValueError(f"clock must be finite and >= 0, got {self.clock!r}")
+        check_fields(self, ("clock",))
 
     def seconds(self, metres: float, turn_rad: float = 0.0) -> float:
         """Modelled seconds of a move of `metres` and a turn of `turn_rad` (done together)."""

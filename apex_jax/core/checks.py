@@ -3,6 +3,9 @@ instead of a shape error deep inside a jitted function."""
 
 from __future__ import annotations
 
+import math
+from collections.abc import Iterable
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,6 +17,7 @@ __all__ = [
     "bad_indices",
     "check_array",
     "check_choice",
+    "check_fields",
     "check_finite",
     "check_ids",
     "check_key",
@@ -89,6 +93,24 @@ def check_choice(name: str, value, allowed) -> None:
     """Raise ValueError unless `value` is one of `allowed`."""
     if value not in tuple(allowed):
         raise ValueError(f"{name} must be one of {tuple(allowed)}, got {value!r}")
+
+
+def check_fields(
+    config, names: Iterable[str], low: float = 0.0, high: float = math.inf, *, above: bool = False
+) -> None:
+    """Raise ValueError unless every field in `names` of the dataclass `config` is a finite
+    number in [low, high] (low itself excluded with `above`); the message names Class.field.
+    For the range checks of the configuration dataclasses' `__post_init__`."""
+    for name in names:
+        value = getattr(config, name)
+        in_range = (value > low if above else value >= low) and value <= high
+        if not (math.isfinite(value) and in_range):
+            bound = (
+                f"in [{low:g}, {high:g}]"
+                if math.isfinite(high)
+                else f"finite and {'>' if above else '>='} {low:g}"
+            )
+            raise ValueError(f"{type(config).__name__}.{name} must be {bound}, got {value!r}")
 
 
 def check_ids(name: str, ids, count: int, shape: tuple) -> np.ndarray:

@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apex_jax.core.checks import as_array, check_array, check_key
+from apex_jax.core.checks import as_array, check_array, check_fields, check_key
 from apex_jax.sim.scenes import CLASSES, COLOURS, TARGETS, class_id
 
 DEFAULT_RELEVANCE = 0.1
@@ -194,11 +194,6 @@ def relevance_matrix() -> np.ndarray:
     return _matrix().copy()
 
 
-def _probability(name: str, value: float) -> None:
-    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
-        raise ValueError(f"PerceptionParams.{name} must be in [0, 1], got {value!r}")
-
-
 @dataclasses.dataclass(frozen=True)
 class PerceptionParams:
     """Error model of the simulated CAP + SEG (hashable: a static argument). Defaults and their
@@ -263,28 +258,25 @@ class PerceptionParams:
     boundary_bleed: float = 0.10
 
     def __post_init__(self):
-        for name in (
-            "goal_mean",
-            "spurious_prob",
-            "spurious_frame_prob",
-            "spurious_min",
-            "distractor_score",
-            "confusion_prob",
-            "confusion_frame_prob",
-            "mask_size_max",
-            "mask_far_max",
-            "boundary_drop",
-            "boundary_bleed",
-        ):
-            _probability(name, getattr(self, name))
-        for name in ("identity_std", "frame_std"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"PerceptionParams.{name} must be finite and >= 0, got {value!r}")
-        for name in ("mask_half_fraction", "mask_size_slope"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"PerceptionParams.{name} must be finite and > 0, got {value!r}")
+        check_fields(
+            self,
+            (
+                "goal_mean",
+                "spurious_prob",
+                "spurious_frame_prob",
+                "spurious_min",
+                "distractor_score",
+                "confusion_prob",
+                "confusion_frame_prob",
+                "mask_size_max",
+                "mask_far_max",
+                "boundary_drop",
+                "boundary_bleed",
+            ),
+            high=1.0,
+        )
+        check_fields(self, ("identity_std", "frame_std"))
+        check_fields(self, ("mask_half_fraction", "mask_size_slope"), above=True)
         # Depth sums are integer decimetres; the far clip bounds them (2000 dm * 1M px < 2^31).
         if not (0.0 <= self.mask_far_start < self.mask_far_end <= 200.0):
             raise ValueError(

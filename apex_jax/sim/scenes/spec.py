@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from apex_jax.core.checks import check_fields
 from apex_jax.core.geometry import GridSpec
 from apex_jax.sim.scenes.classes import CLASSES, class_id
 
@@ -36,8 +37,7 @@ class SceneSpec:
         if len(shape) != 3 or min(shape) < 1:
             raise ValueError(f"SceneSpec.shape must be 3 positive ints, got {self.shape!r}")
         object.__setattr__(self, "shape", shape)
-        if not (math.isfinite(self.voxel_size) and self.voxel_size > 0):
-            raise ValueError(f"SceneSpec.voxel_size must be > 0, got {self.voxel_size!r}")
+        check_fields(self, ("voxel_size",), above=True)
         if self.ground_layers + 2 > shape[2]:
             raise ValueError(
                 f"SceneSpec: {self.ground_layers} ground layers leave no room above the ground "
