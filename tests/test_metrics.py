@@ -244,6 +244,27 @@ def test_bootstrap_interval_over_seeds_and_tasks():
         interval(np.zeros(4))
 
 
+def test_bootstrap_interval_matches_a_replicate_by_replicate_reference():
+    """`interval` against the two-level bootstrap written out: each replicate draws S seeds,
+    then N tasks, with replacement, and averages that block."""
+    from apex_jax.experiments.metrics import interval
+
+    values = np.random.default_rng(5).normal(50.0, 20.0, (3, 17))
+    reps = 500
+    rng = np.random.default_rng(0)
+    rows = rng.integers(0, 3, (reps, 3))
+    cols = rng.integers(0, 17, (reps, 17))
+    means = np.empty(reps)
+    for r in range(reps):
+        total = 0.0
+        for i in rows[r]:
+            for j in cols[r]:
+                total += values[i, j]
+        means[r] = total / (3 * 17)
+    want = (values.mean(), *np.quantile(means, [0.025, 0.975]))
+    np.testing.assert_allclose(interval(values, reps=reps), want, rtol=1e-12)
+
+
 def test_summarize_seeds_means_and_groups():
     from apex_jax.experiments.metrics import episode_values, summarize_seeds
 

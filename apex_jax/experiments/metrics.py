@@ -258,8 +258,11 @@ def interval(
     rng = np.random.default_rng(seed)
     rows = rng.integers(0, seeds, (reps, seeds))
     cols = rng.integers(0, tasks, (reps, tasks))
-    # mean of values[rows][:, cols] without the reps x S x N block: per-seed prefix of columns
-    per_seed = np.stack([values[:, c].mean(axis=1) for c in cols])  # [reps, S]
+    # mean of values[rows][:, cols] without the reps x S x N block: how often each replicate
+    # drew each task, times the values, is every seed's mean over the resampled tasks
+    drawn = np.arange(reps)[:, None] * tasks + cols
+    counts = np.bincount(drawn.ravel(), minlength=reps * tasks).reshape(reps, tasks)
+    per_seed = counts @ values.T / tasks  # [reps, S]
     means = np.take_along_axis(per_seed, rows, axis=1).mean(axis=1)
     low, high = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
     return float(values.mean()), float(low), float(high)
