@@ -146,7 +146,7 @@ def test_hover_random_and_oracle_methods():
     act, grounding = evaluation.method_actor("random", env)
     assert grounding == "none"
     state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
-    many = jax.tree.map(lambda x: jnp.repeat(x[:1], 1400, axis=0), state)
+    many = state.replace(done=jnp.zeros(1400))  # the actor reads only the batch shape
     actions = np.asarray(act(jax.random.PRNGKey(1), many))
     assert evaluation.STOP == -1
     counts = np.bincount(actions + 1, minlength=7)  # STOP, then the 6 actions
