@@ -16,13 +16,8 @@ if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = " ".join(
         [os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0"]
     ).strip()
-# One compilation cache and one render-structure cache for the whole run: the controller makes
-# them before the xdist workers and the four-device subprocess start, and those inherit them, so a
-# program one test file compiled is loaded, not compiled again, by every other that builds it.
-if "APEX_JAX_TEST_CACHES" not in os.environ:
-    os.environ["APEX_JAX_TEST_CACHES"] = tempfile.mkdtemp(prefix="apex-jax-test-caches-")
-os.environ["APEX_JAX_COMPILE_CACHE"] = os.path.join(os.environ["APEX_JAX_TEST_CACHES"], "jax")
-os.environ["APEX_JAX_ACCEL_CACHE"] = os.path.join(os.environ["APEX_JAX_TEST_CACHES"], "accel")
+os.environ["APEX_JAX_COMPILE_CACHE"] = tempfile.mkdtemp(prefix="apex-jax-test-cache-")
+os.environ["APEX_JAX_ACCEL_CACHE"] = tempfile.mkdtemp(prefix="apex-jax-test-accel-")
 
 import jax  # noqa: E402  (after the cache directory is chosen)
 import pytest  # noqa: E402
@@ -32,9 +27,6 @@ _TESTS = Path(__file__).resolve().parent
 for _path in (_TESTS, _TESTS.parent):  # `import reference` and `import apex_jax` without install
     if str(_path) not in sys.path:
         sys.path.insert(0, str(_path))
-
-jax.config.update("jax_compilation_cache_dir", os.environ["APEX_JAX_COMPILE_CACHE"])
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 # The implementation is float32 throughout; the references are float64 NumPy.
 jax.config.update("jax_enable_x64", False)

@@ -210,7 +210,7 @@ def test_compile_cache_flags(tmp_path):
     try:
         _, args = parse_train_args(["--compile-cache", str(tmp_path)], compile_cache=True)
         assert jax.config.jax_compilation_cache_dir == str(tmp_path)
-    finally:  # the rest of the run keeps the suite's cache (conftest)
+    finally:  # the rest of this worker's tests run without a persistent cache, as before
         jax.config.update("jax_compilation_cache_dir", before)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", min_time)
     assert "compile_cache" not in vars(parse_train_args([])[1])  # the benchmarks time compiles

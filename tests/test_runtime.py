@@ -326,10 +326,11 @@ def test_actions_keep_their_rate_while_describe_takes_two_seconds(env, policy):
     if episode.steps < 3:
         pytest.skip("the random policy crashed within two moves")
     # Each gap between actions is the previous move's flight plus the decision's own compute
-    # (a few ms): the two-second describe calls never hold an action back.
+    # (a few ms here, 35 ms on a slow day of the 2-core CI machine): the two-second describe
+    # calls never hold an action back, not even for a tenth of their time.
     gaps = np.diff(episode.action_times)
     flights = clock * np.asarray(episode.flight_s[:-1])
-    assert np.all(gaps >= flights) and np.mean(gaps - flights) < 0.03, (gaps, flights)
+    assert np.all(gaps >= flights) and np.max(gaps - flights) < 0.2, (gaps, flights)
     assert len(episode.timings["mapping"]) <= 1 and not episode.errors
 
 
