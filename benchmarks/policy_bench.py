@@ -9,7 +9,7 @@ A gradient step is `jax.grad` of sum(logits^2) + sum(value^2) followed by an SGD
 of them in one `lax.scan` (so nothing is hoisted out of the loop); the forward pass is the
 jitted `apply_policy`. Median of --repeats calls after a compiling one, the gradient steps fed
 the parameters of the previous call. Writes
-runs/benchmarks/policy-grad-<device>.json (or --out) and prints a table last.
+runs/benchmarks/policy-grad-<device>.json (or --out) after every row and prints a table last.
 """
 
 from __future__ import annotations
@@ -100,14 +100,15 @@ def main() -> None:
         help="rows to time, by name (default: all)",
     )
     args = parser.parse_args()
+    out = args.out or result_path("policy-grad")
+    out.parent.mkdir(parents=True, exist_ok=True)
     rows = []
     for name in args.architectures:
         rows.append(bench(name, ARCHITECTURES[name], args.batch, args.repeats))
         print(json.dumps(rows[-1]), flush=True)
-    result = provenance(ARCHITECTURES, rows=rows)
-    out = args.out or result_path("policy-grad")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+        # Rewritten after every row: a run cut off by a lost machine keeps the rows it timed.
+        result = provenance(ARCHITECTURES, rows=rows)
+        out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"\n{result['device']}  jax {result['jax_version']}  batch {args.batch}  -> {out}")
     print(f"{'architecture':40} {'grad step ms':>12} {'forward ms':>10} {'MFLOP/sample':>12}")
     for r in rows:
