@@ -39,7 +39,7 @@ CONFIG = paper.PaperConfig(
     runtime_stride=3,
     runtime_steps=2,
     latency=Latency(0.02, 0.01, 0.01),
-    clock=1.0,
+    clock=0.1,
 )
 SEEDS = (0, 1)
 TABLES = (1, 2, 3, 4, 5)
