@@ -86,7 +86,20 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument(
         "--out", type=Path, default=None, help="default: the first checkpoint's eval/, or runs/eval"
     )
-    add_flags(parser, defaults, ("max_steps",))
+    parser.add_argument(
+        "--protocol",
+        default="apex",
+        choices=tuple(evaluation.PROTOCOLS),
+        help="APEX's (200 decisions of its 6 actions, success within 10 m; the default) or "
+        "UAV-ON's (150 decisions of its 8 actions with stop, success within 20 m); the oracle "
+        "flies only APEX's, a policy only the action set it was trained on",
+    )
+    parser.add_argument(
+        "--max-steps",
+        type=positive_int("--max-steps"),
+        default=None,
+        help="decisions per episode (default: the protocol's)",
+    )
     add_flags(parser, EnvConfig(), ("backend",), choices={"backend": BACKENDS})
     parser.add_argument(
         "--camera",
@@ -133,6 +146,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--no-progress", action="store_true", help="no progress line")
     add_compile_cache_flag(parser)
     args = parser.parse_args(argv)
+    if args.max_steps is None:
+        args.max_steps = evaluation.PROTOCOLS[args.protocol]["max_steps"]
     try:
         eval_config(args)
     except ValueError as error:
@@ -220,6 +235,7 @@ def write_results(out: Path, args, config, rows, results, timing, tasks, seen) -
         "jax_version": jax.__version__,
         "checkpoints": [str(path) for path in args.checkpoint],
         "eval_config": {
+            "protocol": args.protocol,
             "max_steps": config.max_steps,
             "camera": dataclasses.asdict(config.camera),
             "detector_camera": config.detector_camera

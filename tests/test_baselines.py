@@ -403,6 +403,33 @@ def test_random_action_covers_the_action_set(env, base):
     )
 
 
+def test_safe_random_walk_picks_only_safe_moves_and_covers_them(env, base, random_batches):
+    """Over random maps, every action the walk takes is safe by the loop reference, and over
+    many keys it takes each safe action about equally often."""
+    keys = jax.random.split(jax.random.PRNGKey(5), BATCH)
+    for cases, states in random_batches:
+        got = np.asarray(ACT["safe-random"](env, keys, states))
+        assert got.dtype == np.int32
+        for b, case in enumerate(cases):
+            assert ref_safe(*case)[got[b]]
+    home = centre(HOME)
+    wall = known_maps()
+    wall["obst"][9, 8, 3] = True  # forward blocked: five safe actions remain
+    state = make_state(base, wall, home, 0.0)
+    many = jax.jit(jax.vmap(baselines.safe_random_action, in_axes=(None, 0, None)))
+    counts = np.bincount(
+        np.asarray(many(env, jax.random.split(jax.random.PRNGKey(6), 1000), state)), minlength=6
+    )
+    assert counts[FORWARD] == 0 and (counts[1:] > 140).all()  # 200 expected for each
+
+
+def test_straight_flight_always_goes_forward(env, random_batches):
+    keys = jax.random.split(jax.random.PRNGKey(7), BATCH)
+    for _, states in random_batches[:1]:
+        got = np.asarray(ACT["straight"](env, keys, states))
+        assert got.dtype == np.int32 and (got == FORWARD).all()
+
+
 def test_make_binds_params_and_rejects_bad_names():
     assert baselines.make("heuristic") is baselines.heuristic_action
     bound = baselines.make("fbe", baselines.FrontierParams(exclude_radius=0.0))

@@ -159,6 +159,52 @@ def test_hover_random_and_oracle_methods():
     assert rollout.steps[0] == 2 and rollout.detected[0] and record.success[0]  # seen at 40 m
 
 
+def test_uav_on_protocol_stops_with_its_own_action_and_succeeds_within_20_m():
+    """UAV-ON's protocol: 8 actions whose last is stop; stopping 18 m from the goal is a success
+    (20 m radius), where APEX's protocol (10 m) fails the same flight; random draws stop as one
+    of its 8 actions; the oracle's APEX routes are refused."""
+    data = tent_data()  # goal centre (43, 50, 5); start (20, 48, 8) facing it
+
+    def forward_then_stop(key, state):
+        steps = state.pipeline_state.steps
+        return jnp.where(steps == 0, FORWARD, 7).astype(jnp.int32)
+
+    outcome = {}
+    for name in ("uav-on", "apex"):
+        protocol = evaluation.PROTOCOLS[name]
+        config = evaluation.EvalConfig(
+            max_steps=5,
+            grounding="none",
+            camera=CAMERA,
+            detector_camera=None,
+            action_set=protocol["action_set"],
+            success_radius=protocol["success_radius"],
+        )
+        env = AerialObjectNav(
+            data,
+            "train",
+            evaluation.eval_env_config(config, EnvConfig()),
+            allow_empty_attraction=True,
+        )
+        record, rollout, _ = evaluation.evaluate(
+            env, forward_then_stop, [0], jax.random.PRNGKey(0), config
+        )
+        outcome[name] = (env, record, rollout)
+    env, record, rollout = outcome["uav-on"]
+    assert env.action_size == 8 and evaluation.stop_action(env) == 7
+    assert rollout.detected[0] and rollout.steps[0] == 2 and record.success[0]
+    np.testing.assert_allclose(rollout.point[0], (25.0, 48.0, 8.0), atol=1e-4)  # 5 m forward
+    assert evaluation.stop_action(outcome["apex"][0]) is None
+    assert not outcome["apex"][1].success[0]  # no stop action there: nothing is declared
+    act, _ = evaluation.method_actor("random", env)
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
+    actions = np.asarray(act(jax.random.PRNGKey(1), state.replace(done=jnp.zeros(1600))))
+    counts = np.bincount(actions + 1, minlength=9)  # STOP, then the 8 actions (stop never)
+    assert counts[8] == 0 and counts[:8].min() > 140  # 200 each
+    with pytest.raises(ValueError, match="APEX actions"):
+        evaluation.method_actor("oracle", env)
+
+
 def test_runner_needs_an_evaluation_env():
     data = tent_data()
     env = AerialObjectNav(data, "train", EnvConfig(camera=CAMERA), allow_empty_attraction=True)
@@ -263,11 +309,11 @@ def test_eval_cli_builds_a_missing_dataset(tiny_dir, tmp_path, monkeypatch, caps
 
     built = []
 
-    def build(path, params):
-        built.append(params.backend)
+    def build(tier, path, params):
+        built.append((tier.name, params.backend))
         shutil.copytree(tiny_dir, path)
 
-    monkeypatch.setattr(splits, "build_dataset", build)
+    monkeypatch.setattr(splits, "build_tier", build)
     missing = tmp_path / "data"
     eval_cli.main(
         [
@@ -284,7 +330,7 @@ def test_eval_cli_builds_a_missing_dataset(tiny_dir, tmp_path, monkeypatch, caps
             "0",
         ]
     )
-    assert built == ["jax"] and (missing / "meta.json").is_file()
+    assert built == [("apex-v2", "jax")] and (missing / "meta.json").is_file()
     assert "building the dataset" in capsys.readouterr().out
     assert len((tmp_path / "e" / "episodes.jsonl").read_text().splitlines()) == 2
     with pytest.raises(SystemExit):  # the evaluation is there: --resume or --overwrite
@@ -299,7 +345,7 @@ def test_eval_cli_builds_a_missing_dataset(tiny_dir, tmp_path, monkeypatch, caps
     [
         (["--methods", "random", "--seeds", "0"], "argument --seeds: --seeds must be >= 1"),
         (["--methods", "random", "--camera", "3"], "argument --camera: the frame side must be"),
-        (["--methods", "random", "--max-steps", "0"], "argument --max-steps: max_steps must be"),
+        (["--methods", "random", "--max-steps", "0"], "argument --max-steps: --max-steps must be"),
         (["--methods", "random", "--batch", "x"], "argument --batch: invalid int value: 'x'"),
         (["--methods", "l3mvn"], "argument --methods: unknown ['l3mvn']; choose from apex,"),
         (["--methods", "apex"], "argument --checkpoint: methods apex need a trained run"),

@@ -387,6 +387,8 @@ def test_cli(tmp_path, capsys):
         [
             "build",
             str(out),
+            "--tier",
+            "apex-v1",
             "--seed",
             "2",
             "--shape",
@@ -407,6 +409,7 @@ def test_cli(tmp_path, capsys):
     assert rc == 0 and "wrote" in capsys.readouterr().out
     ds = load_dataset(out)
     assert ds.train_tasks.num_tasks == 2 and ds.eval_tasks.num_tasks == 3 and ds.seed == 2
+    assert json.loads((out / "meta.json").read_text())["tier"] == "apex-v1"
     assert tasks_cli.main(["info", str(out)]) == 0
     assert "3 scenes" in capsys.readouterr().out
     assert tasks_cli.main(["info", str(tmp_path / "missing")]) == 1

@@ -10,6 +10,10 @@ enters a voxel of the obstacle map or leaves the map grid (`safe_moves`). Positi
 the map frame (scene position - `nav.origin`), the frame of the maps and of `env.config.grid`.
 
 - random (paper, baselines): uniform over the action set (APEX's set has no stop action).
+- safe-random: a random walk that only avoids what the obstacle map marks: uniform over the
+  actions `safe_moves` allows (a rule that knows nothing of the goal, and never crashes into
+  what it has seen).
+- straight: the first action of the set (forward) forever: flying straight ahead.
 - fbe (Yamauchi 1997): fly toward the nearest frontier between known-free and unknown space.
 - heuristic (paper appendix C, algorithm "Heuristic Action Decision"): the action whose simulated
   next view promises the highest dense reward (eq. 5-7) under the current maps.
@@ -50,6 +54,8 @@ __all__ = [
     "predicted_view",
     "random_action",
     "safe_moves",
+    "safe_random_action",
+    "straight_action",
 ]
 
 Action = Callable[[AerialObjectNav, jax.Array, State], jax.Array]
@@ -98,6 +104,20 @@ def random_action(env: AerialObjectNav, key: jax.Array, state: State) -> jax.Arr
     """
     del state
     return jax.random.randint(key, (), 0, env.action_size, dtype=jnp.int32)
+
+
+def safe_random_action(env: AerialObjectNav, key: jax.Array, state: State) -> jax.Array:
+    """A random walk that avoids the obstacle map: an action id i32[] uniform over the actions
+    that `safe_moves` allows (never empty: rotations are always safe)."""
+    nav: NavState = state.pipeline_state  # pyright: ignore[reportAssignmentType]  # see NavState
+    safe = safe_moves(env, nav)
+    return jax.random.categorical(key, jnp.where(safe, 0.0, -jnp.inf)).astype(jnp.int32)
+
+
+def straight_action(env: AerialObjectNav, key: jax.Array, state: State) -> jax.Array:
+    """Straight flight: action 0 (forward in both action sets) at every decision, i32[]."""
+    del env, key, state
+    return jnp.int32(0)
 
 
 def safe_moves(env: AerialObjectNav, nav: NavState) -> jax.Array:
@@ -295,6 +315,8 @@ def attraction_peak(maps: MapState, grid: GridSpec) -> tuple[jax.Array, jax.Arra
 
 BASELINES: dict[str, Action] = {
     "random": random_action,
+    "safe-random": safe_random_action,
+    "straight": straight_action,
     "fbe": frontier_action,
     "heuristic": heuristic_action,
 }

@@ -20,7 +20,7 @@ from apex_jax.core.config import Parser, add_flags, flag_name, parse_flags, repl
 from apex_jax.core.geometry import EVAL_CAMERA, Camera
 from apex_jax.core.raycast import BACKENDS
 from apex_jax.core.rewards import RewardParams
-from apex_jax.experiments.evaluation import EvalConfig
+from apex_jax.experiments.evaluation import PROTOCOLS, EvalConfig
 from apex_jax.experiments.training import DEFAULT_DATASET, TrainConfig
 from apex_jax.ppo.nn import CONV_IMPLS
 from apex_jax.sim.env import OBSERVATIONS, keep_scene_accel
@@ -129,15 +129,22 @@ def frame_side(text: str) -> int:
 
 
 def eval_config(args: argparse.Namespace) -> EvalConfig:
-    """The `EvalConfig` of an evaluation command line's --max-steps, --camera and
-    --detector-camera (square frames with EVAL_CAMERA's FOV and range; 0: no detector frame)."""
+    """The `EvalConfig` of an evaluation command line's --max-steps, --camera,
+    --detector-camera (square frames with EVAL_CAMERA's FOV and range; 0: no detector frame)
+    and, where it has one, --protocol (`evaluation.PROTOCOLS`: its action set and success
+    radius)."""
 
     def camera(side):
         return dataclasses.replace(EVAL_CAMERA, width=side, height=side)
 
     detector: Camera | None = camera(args.detector_camera) if args.detector_camera else None
+    protocol = PROTOCOLS[getattr(args, "protocol", "apex")]
     return EvalConfig(
-        max_steps=args.max_steps, camera=camera(args.camera), detector_camera=detector
+        max_steps=args.max_steps,
+        camera=camera(args.camera),
+        detector_camera=detector,
+        action_set=protocol["action_set"],
+        success_radius=protocol["success_radius"],
     )
 
 

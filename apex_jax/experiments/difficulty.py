@@ -20,18 +20,106 @@ import math
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
+from apex_jax.agent.grounding import DetectorParams, detect
+from apex_jax.core.geometry import Camera, make_pose
 from apex_jax.core.raycast import DEFAULT_BACKEND
 from apex_jax.experiments import evaluation, metrics
 from apex_jax.sim import render, visibility
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.scenes import CLASSES, grid
-from apex_jax.sim.tasks import Dataset
+from apex_jax.sim.tasks import Dataset, is_clear
 
-__all__ = ["BASELINES", "main", "render_text", "report", "start_pixels"]
+__all__ = [
+    "BASELINES",
+    "confirming_range",
+    "distractors_in_map",
+    "main",
+    "render_text",
+    "report",
+    "start_pixels",
+]
 
-BASELINES = ("random", "hover", "oracle")
+BASELINES = ("random", "hover", "straight", "safe-random", "oracle")
+"""The methods the report flies: the rules that know nothing, and the oracle."""
+
+CONFIRM_RINGS = (5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 50.0, 60.0, 70.0)
+"""Horizontal distances (m) from the goal at which `confirming_range` looks for it."""
+CONFIRM_AZIMUTHS = 8
+
+
+def confirming_range(
+    dataset: Dataset,
+    split: str,
+    camera: Camera,
+    detector: DetectorParams,
+    params: render.RenderParams,
+) -> np.ndarray:
+    """f32[T]: per task, the farthest of `CONFIRM_RINGS` (m, horizontal) at which the noise-free
+    detector (`agent.grounding.detect` without keys) accepts the goal instance in a `camera`
+    frame taken from a clear pose at the start's height, facing the goal, from one of
+    `CONFIRM_AZIMUTHS` directions; 0 where no ring does. What the goal's size and the
+    detector's box and range terms allow, occlusion included: the grounding module cannot
+    confirm the goal from farther."""
+    tasks = dataset.tasks(split)
+    accel = render.build_accel(dataset.labels)
+    scene_grid = grid(dataset.spec)
+    tables = dataset.colour_tables
+    angles = np.arange(CONFIRM_AZIMUTHS) * 2 * math.pi / CONFIRM_AZIMUTHS
+    rings = np.asarray(CONFIRM_RINGS)
+    offsets = np.stack(
+        [np.outer(rings, np.cos(angles)), np.outer(rings, np.sin(angles))], -1
+    ).reshape(-1, 2)
+    radius = dataset.config.drone_radius
+
+    @jax.jit
+    def accepted(labels, accel, instances, table, scene, positions, yaws, target, colour, value):
+        depth, label, inst = render.render_batch(
+            labels,
+            accel,
+            jnp.full(yaws.shape, scene, jnp.int32),
+            make_pose(positions, yaws),
+            camera,
+            scene_grid,
+            params,
+            instances,
+        )
+        found = jax.vmap(
+            lambda d, lab, i, p, y: detect(
+                lab, i, d, table, target, colour, make_pose(p, y), camera, None, detector
+            )
+        )(depth, label, inst, positions, yaws)
+        return found.found & (found.class_id == target) & (found.instance == value)
+
+    stack = jnp.asarray(dataset.labels), jnp.asarray(accel), jnp.asarray(dataset.instances)
+    out = np.zeros(tasks.num_tasks, np.float32)
+    for t in range(tasks.num_tasks):
+        scene = int(tasks.scene[t])
+        goal = tasks.goal[t].astype(np.float64)
+        positions = np.empty((len(offsets), 3))
+        positions[:, :2] = goal[:2] + offsets
+        positions[:, 2] = tasks.start[t, 2]
+        clear = np.array(
+            [is_clear(dataset.labels[scene], dataset.spec.voxel_size, p, radius) for p in positions]
+        )
+        yaws = np.arctan2(goal[1] - positions[:, 1], goal[0] - positions[:, 0])
+        hit = np.asarray(
+            accepted(
+                *stack,
+                jnp.asarray(tables[scene]),
+                scene,
+                jnp.asarray(positions, jnp.float32),
+                jnp.asarray(yaws, jnp.float32),
+                int(tasks.target[t]),
+                int(tasks.colour[t]),
+                int(tasks.instance[t]),
+            )
+        )
+        ok = (hit & clear).reshape(len(rings), CONFIRM_AZIMUTHS).any(axis=1)
+        out[t] = rings[ok].max() if ok.any() else 0.0
+    return out
 
 
 def _quantiles(x) -> dict[str, float]:
@@ -66,6 +154,19 @@ def start_pixels(dataset: Dataset, split: str, camera, params: render.RenderPara
     return out
 
 
+def distractors_in_map(dataset: Dataset, split: str) -> np.ndarray:
+    """i32[T]: per task, the other instances of the goal's category inside the episode's map
+    region (the map grid's horizontal extent centred on the start)."""
+    tasks = dataset.tasks(split)
+    half = np.array(dataset.config.map_extent[:2]) / 2
+    out = np.zeros(tasks.num_tasks, np.int32)
+    for t in range(tasks.num_tasks):
+        centres = dataset.objects[int(tasks.scene[t])][CLASSES[int(tasks.target[t])]][:, :2]
+        inside = np.all(np.abs(centres - tasks.start[t, :2]) <= half, axis=1)
+        out[t] = int(inside.sum()) - 1
+    return out
+
+
 def report(
     dataset: Dataset,
     config: evaluation.EvalConfig = evaluation.EvalConfig(),
@@ -92,6 +193,9 @@ def report(
         tasks = dataset.tasks(split)
         pixels = start_pixels(dataset, split, dataset.config.view_camera, params)
         names, counts = np.unique([CLASSES[t] for t in tasks.target], return_counts=True)
+        detector_camera = config.detector_camera or config.camera
+        confirm = confirming_range(dataset, split, detector_camera, config.detector, params)
+        ratio = tasks.euclidean / np.maximum(confirm, 1e-6)
         stats = {
             "tasks": tasks.num_tasks,
             "seen": int(tasks.seen.sum()),
@@ -102,6 +206,12 @@ def report(
             "tasks_goal_in_start_frame": int((pixels[:, 0] > 0).sum()),
             "tasks_goal_in_any_start_heading": int((pixels > 0).any(axis=1).sum()),
             "distractors": _quantiles(tasks.distractors),
+            "distractors_in_map_region": _quantiles(distractors_in_map(dataset, split)),
+            "confirming_range_m": _quantiles(confirm),
+            "tasks_never_confirmed": int((confirm == 0).sum()),
+            "start_over_confirming_range": _quantiles(ratio[confirm > 0])
+            if np.any(confirm > 0)
+            else None,
             "categories": {str(n): int(c) for n, c in zip(names, counts, strict=True)},
         }
         env = AerialObjectNav(
@@ -135,16 +245,27 @@ def render_text(result: dict) -> str:
     for split in (name for name in ("train", "eval") if name in result):
         s = result[split]
         lines.append(f"\n[{split}] {s['tasks']} tasks ({s['seen']} in training scenes)")
-        for key in ("euclidean_m", "geodesic_m", "route_actions", "distractors"):
-            q = s[key]
+        for key in (
+            "euclidean_m",
+            "geodesic_m",
+            "route_actions",
+            "distractors",
+            "distractors_in_map_region",
+            "confirming_range_m",
+            "start_over_confirming_range",
+        ):
+            q = s.get(key)
+            if q is None:
+                continue
             lines.append(
-                f"  {key:16s} min {q['min']:6.1f}  p25 {q['p25']:6.1f}  median "
+                f"  {key:27s} min {q['min']:6.1f}  p25 {q['p25']:6.1f}  median "
                 f"{q['median']:6.1f}  p75 {q['p75']:6.1f}  max {q['max']:6.1f}"
             )
         lines.append(
             f"  goal visible at the start: {s['tasks_goal_in_start_frame']} tasks in the "
             f"start frame, {s['tasks_goal_in_any_start_heading']} in any heading"
         )
+        lines.append(f"  goal never confirmed from the rings: {s['tasks_never_confirmed']} tasks")
         lines.append(
             "  goal categories: " + ", ".join(f"{k} {v}" for k, v in s["categories"].items())
         )

@@ -40,10 +40,13 @@ from jax.tree_util import Partial
 from apex_jax.agent.baselines import attraction_peak
 from apex_jax.agent.grounding import DEFAULT_DETECTOR, DetectorParams, detect
 from apex_jax.agent.policy import PolicyConfig
+from apex_jax.core.checks import check_choice
 from apex_jax.core.geometry import DETECTOR_CAMERA, EVAL_CAMERA, Camera, make_pose
 from apex_jax.experiments.metrics import EpisodeRecord, episode_values, is_success
 from apex_jax.ppo import losses
 from apex_jax.sim.env import AerialObjectNav, EnvConfig, NavState
+from apex_jax.sim.geodesic import SUCCESS_RADIUS
+from apex_jax.sim.motion import ACTION_SETS
 
 __all__ = [
     "CPU_SECONDS_PER_EPISODE",
@@ -53,6 +56,7 @@ __all__ = [
     "METHODS",
     "POLICY_METHODS",
     "POLICY_OBSERVATION",
+    "PROTOCOLS",
     "STOP",
     "Act",
     "baseline_actor",
@@ -70,6 +74,7 @@ __all__ = [
     "record_from_rows",
     "Rollout",
     "run_episodes",
+    "stop_action",
     "to_record",
 ]
 
@@ -88,7 +93,9 @@ class EvalConfig:
     score at which the "w/o TG" rule commits to the map's peak (0.9, the authors' key-object
     score). flight_samples: samples of the straight flight to an estimate, checked against the
     scene. camera: the mapping frame (APEX evaluates on 256 x 256 depth); detector_camera: the
-    frame grounding reads (512 x 512), None for the mapping frame."""
+    frame grounding reads (512 x 512), None for the mapping frame. action_set, success_radius:
+    the env's ("apex" and 10 m, APEX's protocol; `PROTOCOLS["uav-on"]`: UAV-ON's action set
+    with its stop action, 20 m, 150 decisions)."""
 
     max_steps: int = 200
     grounding: str = "detector"
@@ -97,12 +104,26 @@ class EvalConfig:
     flight_samples: int = 128
     camera: Camera = EVAL_CAMERA
     detector_camera: Camera | None = DETECTOR_CAMERA
+    action_set: str = "apex"
+    success_radius: float = SUCCESS_RADIUS
 
     def __post_init__(self):
         if self.grounding not in GROUNDING:
             raise ValueError(f"grounding must be one of {GROUNDING}, got {self.grounding!r}")
         if self.max_steps < 1 or self.flight_samples < 2:
             raise ValueError("max_steps must be >= 1 and flight_samples >= 2")
+        check_choice("action_set", self.action_set, ACTION_SETS)
+
+
+PROTOCOLS: dict[str, dict] = {
+    "apex": {"max_steps": 200, "action_set": "apex", "success_radius": SUCCESS_RADIUS},
+    "uav-on": {"max_steps": 150, "action_set": "uav-on", "success_radius": 20.0},
+}
+"""`EvalConfig` fields of each evaluation protocol: APEX's (the default: 200 decisions of its six
+actions, success within 10 m), and UAV-ON's (150 decisions of its fixed-mode actions, 5 m / 2 m
+/ 15 degrees with a stop action, success within 20 m; a collision ends the episode in both), so
+that a number can sit beside UAV-ON's published table. The task's certified route is made of
+APEX actions: the oracle flies only under APEX's protocol."""
 
 
 def eval_env_config(config: EvalConfig, base: EnvConfig = EnvConfig()) -> EnvConfig:
@@ -115,6 +136,8 @@ def eval_env_config(config: EvalConfig, base: EnvConfig = EnvConfig()) -> EnvCon
     policy reads them as in training (`policy_env` sets the mode from a saved policy)."""
     return dataclasses.replace(
         base,
+        action_set=config.action_set,
+        success_radius=config.success_radius,
         camera=config.camera,
         detector_camera=config.detector_camera,
         attraction="online",
@@ -173,13 +196,24 @@ def baseline_actor(env: AerialObjectNav, rule: Callable) -> Act:
     return act
 
 
+def stop_action(env: AerialObjectNav) -> int | None:
+    """Id of the env's stop action (UAV-ON's set), None when its action set has none (APEX's);
+    `run_episodes` treats it as STOP."""
+    names = ACTION_SETS[env.config.action_set][0]
+    return names.index("stop") if "stop" in names else None
+
+
 def random_stop_actor(env: AerialObjectNav) -> Act:
     """The paper's Random Exploration: each decision is uniform over the env's actions and a stop
-    action (APEX's set has none, so one is added), until it stops (STOP): 1 / (A + 1) a step."""
+    action (APEX's set has none, so one is added; UAV-ON's has its own), until it stops (STOP):
+    1 / (A + 1) a step with APEX's set, 1 / A with UAV-ON's."""
+    stop = stop_action(env)
+    choices = env.action_size + (stop is None)
+    stop_id = env.action_size if stop is None else stop
 
     def act(key, state):
-        choice = jax.random.randint(key, state.done.shape, 0, env.action_size + 1)
-        return jnp.where(choice == env.action_size, STOP, choice).astype(jnp.int32)
+        choice = jax.random.randint(key, state.done.shape, 0, choices)
+        return jnp.where(choice == stop_id, STOP, choice).astype(jnp.int32)
 
     return act
 
@@ -199,6 +233,8 @@ def oracle_actor(env: AerialObjectNav) -> Act:
     """An agent that knows the goal: it flies the task's certified route (`sim.tasks`, a
     shortest collision-free action sequence to a pose that sees the goal), then hovers there
     while the grounding module looks. Upper bound on what search can add."""
+    if env.config.action_set != "apex":
+        raise ValueError("the oracle flies certified routes of APEX actions: action_set 'apex'")
     tasks = env.arrays.tasks
 
     def act(key, state):
@@ -281,6 +317,7 @@ def run_episodes(
         and env.config.max_steps > config.max_steps
     ):
         raise ValueError("run_episodes needs an env built with eval_env_config(config)")
+    stop_id = stop_action(env)
     key_reset, key_first, key_run = jax.random.split(key, 3)
     state = jax.vmap(env.reset_to)(tasks, jax.random.split(key_reset, tasks.shape[0]))
     batch = tasks.shape[0]
@@ -326,6 +363,8 @@ def run_episodes(
         state, record, active, index, trajectory = carry
         key_act, key_ground = jax.random.split(jax.random.fold_in(key_run, index))
         action = act(key_act, state)
+        if stop_id is not None:  # the action set's own stop ends the episode as STOP does
+            action = jnp.where(action == stop_id, STOP, action)
         stop, still = action == STOP, (action == STOP) | (action == HOLD)
         stepped = jax.vmap(env.step)(state, jnp.maximum(action, 0))
         state = _select(
@@ -422,6 +461,8 @@ CPU_SECONDS_PER_EPISODE = {
     "hover": 0.17,
     "oracle": 0.58,
     "no-map": 1.1,  # not measured: apex's
+    "safe-random": 1.1,  # not measured: apex's (it reads the obstacle map every decision)
+    "straight": 0.58,  # not measured: oracle's (the detector on every frame, no planning)
 }
 """Measured seconds per episode (200 decisions) of each method on this project's 2-core CPU
 with a 64 x 64 mapping and a 256 x 256 grounding frame, batches of 120: the instance-suite
@@ -439,7 +480,8 @@ def cpu_estimate_s(episodes: dict[str, int], max_steps: int) -> float:
 # attraction peak; "no-map" is "w/o 3D map": a policy trained on the "images" observation,
 # `POLICY_OBSERVATION`, with APEX's grounding); random is the paper's random agent (random actions
 # and a stop action, no grounding); hover never moves and grounds with the detector; oracle knows
-# the goal (module docstring).
+# the goal (module docstring); safe-random (a random walk that avoids the obstacle map) and
+# straight (forward forever) know nothing of the goal and ground with the detector.
 METHODS = {
     "apex": ("policy", "detector"),
     "random": ("random-stop", "none"),
@@ -449,6 +491,8 @@ METHODS = {
     "hover": ("hover", "detector"),
     "oracle": ("oracle", "detector"),
     "no-map": ("policy", "detector"),
+    "safe-random": ("safe-random", "detector"),
+    "straight": ("straight", "detector"),
 }
 POLICY_METHODS = tuple(name for name, (actions, _) in METHODS.items() if actions == "policy")
 POLICY_OBSERVATION = {name: "images" if name == "no-map" else "maps" for name in POLICY_METHODS}

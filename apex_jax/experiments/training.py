@@ -42,6 +42,7 @@ from apex_jax.ppo import checkpoint, sharding
 from apex_jax.ppo.ppo import PPOConfig, TrainState, make_train, state_sharding
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.splits import open_env
+from apex_jax.sim.tasks.tiers import DEFAULT_TIER, TIERS
 
 __all__ = [
     "DEFAULT_DATASET",
@@ -54,7 +55,8 @@ __all__ = [
     "TrainConfig",
 ]
 
-DEFAULT_DATASET = Path("data/apex")
+DEFAULT_DATASET = TIERS[DEFAULT_TIER].directory
+"""The default tier's dataset directory (`sim.tasks.tiers`), built there when missing."""
 
 QUICK_REWARD = RewardParams(saturate_expl=True, attr_once=True, progress_weight=1.0)
 """The training reward of the default (CPU) budget: the paper's eq. 5-7 with bounded dense

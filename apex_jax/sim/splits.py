@@ -5,7 +5,7 @@ from it.
 
 `load_split` reads what a split needs (scenes, its tasks and descriptions, and, for offline
 attraction, the split's offline maps checked against the configured grid); with `build=True`
-it first builds what is missing: the dataset (`sim.tasks.build_dataset`, APEX's splits) and
+it first builds what is missing: the dataset (`sim.tasks.tiers.build_tier`) and
 the offline maps (`sim.offline`, flown with the config's camera on its grid). `env_of` turns
 it into an `AerialObjectNav`; `open_env` does both. Every CLI and the gymnasium entry point
 come through here.
@@ -21,7 +21,8 @@ import numpy as np
 
 from apex_jax.sim import offline
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
-from apex_jax.sim.tasks import Dataset, build_dataset, load_dataset
+from apex_jax.sim.tasks import Dataset, load_dataset
+from apex_jax.sim.tasks.tiers import build_tier, tier_of_dir
 
 __all__ = ["Split", "env_of", "load_split", "open_env"]
 
@@ -49,19 +50,22 @@ def load_split(
 ) -> Split:
     """The `Split` named `split` of the dataset at `dataset_dir`, as `config` reads it.
 
-    build: build a missing dataset (APEX's splits, seed 0) and missing offline maps (coverage
-    flights with `config.camera` on `config.grid`, on `config.backend`), announcing each on
-    `log`; otherwise a missing piece is a FileNotFoundError naming the command that builds it.
+    build: build a missing dataset (the tier named like the directory, `tiers.tier_of_dir`:
+    data/apex is apex-v1, any other name the default tier; seed 0) and missing offline maps
+    (coverage flights with `config.camera` on `config.grid`, on `config.backend`), announcing
+    each on `log`; otherwise a missing piece is a FileNotFoundError naming the command that
+    builds it.
     allow_empty_attraction: with offline attraction and no offline maps on disk, run without
     them (an all-zero channel) instead of failing. Maps of another grid are a ValueError.
     """
     path = Path(dataset_dir)
     if build and not (path / "meta.json").is_file():
+        tier = tier_of_dir(path)
         log(
-            f"building the dataset at {path} (APEX splits, seed 0; about 5 minutes on a 2-core "
+            f"building the dataset at {path} (tier {tier.name}, seed 0; 5-15 minutes on a 2-core "
             "CPU) ..."
         )
-        build_dataset(path, params=config.render_params)
+        build_tier(tier, path, params=config.render_params)
     dataset = load_dataset(path)
     if config.attraction != "offline":
         return Split(dataset, split, None)

@@ -16,7 +16,8 @@ from apex_jax.sim.scenes import (
     CLASSES,
     SceneSpec,
 )
-from apex_jax.sim.tasks.dataset import Dataset, build_dataset, load_dataset
+from apex_jax.sim.tasks.dataset import Dataset, load_dataset
+from apex_jax.sim.tasks.tiers import DEFAULT_TIER, SPLIT_SIZES, TIERS, build_tier
 
 
 def _summary(ds: Dataset) -> str:
@@ -49,11 +50,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     b = sub.add_parser("build", help="generate scenes and tasks into DIR")
     b.add_argument("dir")
+    b.add_argument(
+        "--tier",
+        default=DEFAULT_TIER,
+        choices=tuple(TIERS),
+        help=f"the suite's rules and split sizes (default: {DEFAULT_TIER}; sim.tasks.tiers)",
+    )
     b.add_argument("--seed", type=int, default=0)
-    b.add_argument("--num-train-scenes", type=int, default=9)
-    b.add_argument("--tasks-per-train-scene", type=int, default=4)
-    b.add_argument("--num-unseen-scenes", type=int, default=3)
-    b.add_argument("--tasks-per-eval-scene", type=int, default=10)
+    for size in SPLIT_SIZES:
+        b.add_argument(
+            "--" + size.replace("_", "-"), type=int, default=None, help="default: the tier's"
+        )
+    b.add_argument(
+        "--workers", type=int, default=1, help="scenes built in parallel processes (default 1)"
+    )
     b.add_argument(
         "--shape",
         type=int,
@@ -94,16 +104,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "build":
         t0 = time.perf_counter()
-        ds = build_dataset(
+        ds = build_tier(
+            args.tier,
             args.dir,
             seed=args.seed,
-            num_train_scenes=args.num_train_scenes,
-            tasks_per_train_scene=args.tasks_per_train_scene,
-            num_unseen_scenes=args.num_unseen_scenes,
-            tasks_per_eval_scene=args.tasks_per_eval_scene,
             spec=SceneSpec(tuple(args.shape), args.voxel_size),
+            workers=args.workers,
             verbose=not args.quiet,
             params=render.RenderParams(backend=args.backend),
+            **{size: getattr(args, size) for size in SPLIT_SIZES},
         )
         print(_summary(ds))
         print(f"wrote {args.dir} in {time.perf_counter() - t0:.1f} s")

@@ -4,13 +4,17 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
+import multiprocessing
 import os
 import time
 import zipfile
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -105,6 +109,70 @@ def scene_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([int(seed), 0, int(index)]).generate_state(1)[0])
 
 
+UNSEEN_SEED_BASE = 1 << 20
+"""With `fixed_eval`, held-out scene j has the seed of scene index UNSEEN_SEED_BASE + j: the
+held-out scenes do not move when the training split grows."""
+
+
+class _SceneJob(NamedTuple):
+    """What one scene of `make_dataset` builds: scene `index` of the dataset from `seed_index`
+    (its `scene_seed` index), with `n_train` training tasks and, when `evaluated`, `n_eval`
+    evaluation tasks drawn from `eval_stream`."""
+
+    index: int
+    seed_index: int
+    style: str
+    n_train: int
+    n_eval: int
+    evaluated: bool
+    eval_stream: int
+
+
+def _build_scene_tasks(job: _SceneJob, seed, spec, config, params, fixed_eval, train_count):
+    """(scene, train tasks, eval tasks) of one `_SceneJob` (a process-pool job)."""
+    scene = build_scene(scene_seed(seed, job.seed_index), job.style, spec)
+    caches = {
+        "geodesic": GeodesicOracle(
+            scene.labels,
+            spec.voxel_size,
+            config.cell_size,
+            geodesic_ceiling(spec, config),
+            config.success_radius,
+        ),
+        "stack": scene_stack(scene),
+        "config": config,
+        "params": params,
+    }
+    seen = job.index < train_count
+    common = {"scene_index": job.index, **caches}
+
+    def draw(split, stream, count, avoid):
+        return sample_tasks(
+            scene,
+            count,
+            [seed, stream, job.seed_index],
+            split=split,
+            seen=seen,
+            avoid=avoid,
+            **common,
+        )
+
+    train: list[Task] = []
+    evals: list[Task] = []
+    if fixed_eval:
+        # The evaluation suite first, so that it does not depend on the training split's size.
+        if job.evaluated:
+            evals = draw("eval", job.eval_stream, job.n_eval, ())
+        if job.n_train:
+            train = draw("train", 1, job.n_train, evals)
+    else:
+        if job.n_train:
+            train = draw("train", 1, job.n_train, ())
+        if job.evaluated:
+            evals = draw("eval", job.eval_stream, job.n_eval, train)
+    return scene, train, evals
+
+
 def make_dataset(
     seed: int = 0,
     num_train_scenes: int = 9,
@@ -117,6 +185,8 @@ def make_dataset(
     styles: Sequence[str] = STYLES,
     verbose: bool = False,
     params: render.RenderParams = render.RenderParams(),
+    fixed_eval: bool = False,
+    workers: int = 1,
 ) -> Dataset:
     """Generate scenes and tasks in memory (APEX's splits by default; module docstring).
 
@@ -124,62 +194,74 @@ def make_dataset(
     The eval suite covers the first num_seen_eval_scenes (default min(9, num_train_scenes))
     training scenes and the held-out ones. Scene i has style styles[i % len(styles)]. params:
     the renderer of the visibility checks (its backend; the output does not depend on it).
+    fixed_eval: the evaluation suite does not depend on the training split's size: seen
+    evaluation tasks are drawn before the training tasks of their scene (which then differ from
+    them), and held-out scene j has its own seed (`UNSEEN_SEED_BASE`) and style
+    styles[j % len(styles)]; False is APEX-v1's order (training tasks first, held-out scenes
+    numbered after the training scenes). workers: scenes built in parallel processes (spawned;
+    the result does not depend on it).
     """
     if num_train_scenes < 1 or num_unseen_scenes < 0:
         raise ValueError("need num_train_scenes >= 1 and num_unseen_scenes >= 0")
     seen_eval = min(9, num_train_scenes) if num_seen_eval_scenes is None else num_seen_eval_scenes
     if not 0 <= seen_eval <= num_train_scenes:
         raise ValueError(f"num_seen_eval_scenes must be in [0, {num_train_scenes}]")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     styles = tuple(styles)
     n_scenes = num_train_scenes + num_unseen_scenes
+    jobs = []
+    for i in range(n_scenes):
+        unseen = i - num_train_scenes
+        held_out = unseen >= 0
+        jobs.append(
+            _SceneJob(
+                index=i,
+                seed_index=UNSEEN_SEED_BASE + unseen if held_out and fixed_eval else i,
+                style=styles[(unseen if held_out and fixed_eval else i) % len(styles)],
+                n_train=0 if held_out else tasks_per_train_scene,
+                n_eval=tasks_per_eval_scene,
+                evaluated=held_out or i < seen_eval,
+                eval_stream=3 if held_out and fixed_eval else 2,
+            )
+        )
+    build = functools.partial(
+        _build_scene_tasks,
+        seed=seed,
+        spec=spec,
+        config=config,
+        params=params,
+        fixed_eval=fixed_eval,
+        train_count=num_train_scenes,
+    )
+    t0 = time.perf_counter()
+    if workers == 1:
+        results = map(build, jobs)
+    else:
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        results = pool.map(build, jobs)
     labels = np.empty((n_scenes, *spec.shape), np.uint8)
     instances = np.empty((n_scenes, *spec.shape), np.uint8)
     seeds, scene_styles, objects, colours = [], [], [], []
     train, evals = [], []
-    ceiling = geodesic_ceiling(spec, config)
-    eval_scenes = tuple(range(seen_eval)) + tuple(range(num_train_scenes, n_scenes))
-    for i in range(n_scenes):
-        t0 = time.perf_counter()
-        style = styles[i % len(styles)]
-        scene = build_scene(scene_seed(seed, i), style, spec)
-        labels[i], instances[i] = scene.labels, scene.instance_ids
-        seeds.append(scene.seed)
-        scene_styles.append(style)
-        objects.append(scene.objects)
-        colours.append(scene.colours)
-        caches = {
-            "geodesic": GeodesicOracle(
-                scene.labels, spec.voxel_size, config.cell_size, ceiling, config.success_radius
-            ),
-            "stack": scene_stack(scene),
-            "config": config,
-            "params": params,
-        }
-        mine: list[Task] = []
-        if i < num_train_scenes:
-            mine = sample_tasks(
-                scene,
-                tasks_per_train_scene,
-                [seed, 1, i],
-                scene_index=i,
-                split="train",
-                seen=True,
-                **caches,
-            )
+    try:
+        for job, (scene, mine, theirs) in zip(jobs, results, strict=True):
+            labels[job.index], instances[job.index] = scene.labels, scene.instance_ids
+            seeds.append(scene.seed)
+            scene_styles.append(job.style)
+            objects.append(scene.objects)
+            colours.append(scene.colours)
             train += mine
-        if i in eval_scenes:
-            evals += sample_tasks(
-                scene,
-                tasks_per_eval_scene,
-                [seed, 2, i],
-                scene_index=i,
-                split="eval",
-                seen=i < num_train_scenes,
-                avoid=mine,
-                **caches,
-            )
-        if verbose:
-            print(f"scene {i:3d} {style:12s} {time.perf_counter() - t0:6.2f} s", flush=True)
+            evals += theirs
+            if verbose:
+                print(
+                    f"scene {job.index:3d} {job.style:12s} {time.perf_counter() - t0:7.1f} s",
+                    flush=True,
+                )
+    finally:
+        if workers > 1:
+            pool.shutdown(cancel_futures=True)
+    eval_scenes = tuple(range(seen_eval)) + tuple(range(num_train_scenes, n_scenes))
     return _dataset(
         train,
         evals,
@@ -215,8 +297,9 @@ def _write_atomic(path: Path, write) -> None:
     os.replace(tmp, path)
 
 
-def save_dataset(dataset: Dataset, path) -> Path:
-    """Write `scenes.npz`, `tasks.json` and `meta.json` into directory `path` (created)."""
+def save_dataset(dataset: Dataset, path, tier: str | None = None) -> Path:
+    """Write `scenes.npz`, `tasks.json` and `meta.json` into directory `path` (created); tier:
+    the name of the tier it was built as (`tiers`), recorded in meta.json."""
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
     records = []
@@ -233,6 +316,7 @@ def save_dataset(dataset: Dataset, path) -> Path:
         "colours": list(COLOURS),
         "targets": list(TARGETS),
         "task_config": dataclasses.asdict(dataset.config),
+        **({"tier": tier} if tier else {}),
         "num_scenes": dataset.num_scenes,
         "train_scenes": list(dataset.train_scenes),
         "eval_scenes": list(dataset.eval_scenes),
@@ -273,32 +357,9 @@ def save_dataset(dataset: Dataset, path) -> Path:
     return path
 
 
-def build_dataset(
-    path,
-    seed: int = 0,
-    num_train_scenes: int = 9,
-    tasks_per_train_scene: int = 4,
-    num_unseen_scenes: int = 3,
-    tasks_per_eval_scene: int = 10,
-    num_seen_eval_scenes: int | None = None,
-    spec: SceneSpec = DEFAULT_SPEC,
-    config: TaskConfig = TaskConfig(),
-    verbose: bool = False,
-    params: render.RenderParams = render.RenderParams(),
-) -> Dataset:
-    """`make_dataset(...)` then `save_dataset(..., path)`; returns the dataset."""
-    dataset = make_dataset(
-        seed,
-        num_train_scenes,
-        tasks_per_train_scene,
-        num_unseen_scenes,
-        tasks_per_eval_scene,
-        num_seen_eval_scenes,
-        spec,
-        config,
-        verbose=verbose,
-        params=params,
-    )
+def build_dataset(path, *args, **kwargs) -> Dataset:
+    """`make_dataset(*args, **kwargs)` then `save_dataset(..., path)`; returns the dataset."""
+    dataset = make_dataset(*args, **kwargs)
     save_dataset(dataset, path)
     return dataset
 

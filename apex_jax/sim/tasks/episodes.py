@@ -20,6 +20,7 @@ from apex_jax.sim.scenes import (
     SceneSpec,
     class_id,
 )
+from apex_jax.sim.tasks.goals import CONTEXT_CLASSES, CONTEXT_RADIUS
 
 __all__ = [
     "DEFAULT_SPEC",
@@ -58,6 +59,16 @@ class TaskConfig:
     actions. min_view_fraction: share of the frame the goal covers at the route's end.
     min_view_box: the least height and width of its pixel box there (fraction of the width).
     drone_radius, sweep_step: the environment's collision model (`EnvConfig`'s).
+    goal_classes: the categories a goal may have (empty: every target class). min_distractors:
+    other instances of the goal's category that lie inside the episode's map region and at
+    least distractor_gap metres from the goal (candidates elsewhere that an agent must check).
+    context_classes, context_radius: what the description may name as the goal's surroundings
+    (`goals.context_of`). context_pixels: when > 0, the goal must have such a context object and
+    it must cover at least this many pixels of one start heading's view_camera frame (what
+    points to the goal is visible from the start); 0: no such rule. max_start_pixels: the most
+    pixels of the goal that one start heading's view_camera frame may show (0: hidden; a few
+    pixels are a speck no detector confirms: `min_view_box` asks for a box of 15 x 15 px at
+    256 x 256).
     """
 
     altitude: tuple[float, float] = (6.0, 10.0)
@@ -76,6 +87,25 @@ class TaskConfig:
     min_view_box: float = 1.5 * 20.0 / 512.0
     drone_radius: float = motion.DRONE_RADIUS
     sweep_step: float = motion.SWEEP_STEP
+    goal_classes: tuple[str, ...] = ()
+    min_distractors: int = 0
+    distractor_gap: float = 15.0
+    context_classes: tuple[str, ...] = CONTEXT_CLASSES
+    context_radius: float = CONTEXT_RADIUS
+    context_pixels: int = 0
+    max_start_pixels: int = 0
+
+    def __post_init__(self):
+        unknown = [c for c in self.goal_classes if c not in TARGETS]
+        if unknown:
+            raise ValueError(f"TaskConfig.goal_classes: {unknown} are not target classes")
+        unknown = [c for c in self.context_classes if c not in CLASSES]
+        if unknown:
+            raise ValueError(f"TaskConfig.context_classes: unknown classes {unknown}")
+        if min(self.min_distractors, self.context_pixels, self.max_start_pixels) < 0:
+            raise ValueError(
+                "TaskConfig: min_distractors, context_pixels and max_start_pixels must be >= 0"
+            )
 
     @property
     def map_extent(self) -> tuple[float, float, float]:

@@ -15,7 +15,14 @@ from apex_jax.sim.scenes import (
     class_id,
 )
 
-__all__ = ["describable_goals", "describe", "Goal"]
+__all__ = [
+    "context_of",
+    "CONTEXT_CLASSES",
+    "CONTEXT_RADIUS",
+    "describable_goals",
+    "describe",
+    "Goal",
+]
 
 
 class Goal(NamedTuple):
@@ -27,12 +34,13 @@ class Goal(NamedTuple):
     centre: np.ndarray
 
 
-def describable_goals(scene: Scene) -> list[Goal]:
+def describable_goals(scene: Scene, categories: tuple[str, ...] = ()) -> list[Goal]:
     """The instances a description identifies in `scene`: of each coloured target category, the
     instances whose colour no other instance of the category has; of each uncoloured one, the
-    instance if it is the only one. Ordered by class, then instance."""
+    instance if it is the only one. Ordered by class, then instance. categories: only these
+    target categories (empty: every one of `scenes.TARGETS`)."""
     out = []
-    for name in TARGETS:
+    for name in categories or TARGETS:
         centres = scene.objects.get(name)
         if centres is None or not len(centres):
             continue
@@ -50,7 +58,7 @@ def describable_goals(scene: Scene) -> list[Goal]:
     return out
 
 
-_CONTEXT = (
+CONTEXT_CLASSES: tuple[str, ...] = (
     "tree",
     "house",
     "building",
@@ -69,20 +77,38 @@ _CONTEXT = (
     "lamp post",
     "beach chair",
 )
-_CONTEXT_RADIUS = 12.0
+"""Classes a description may name as the goal's surroundings ("near the tree"), by default."""
+CONTEXT_RADIUS = 12.0
+"""Metres (horizontal) within which the nearest object of a context class is named."""
 
 
-def describe(goal: Goal, scene: Scene) -> str:
-    """The goal's text: "the {colour} {category}" and, when an object of another class stands
-    within 12 m, " near the {nearest one's class}" ("the red tent near the tree")."""
+def context_of(
+    goal: Goal,
+    scene: Scene,
+    classes: tuple[str, ...] = CONTEXT_CLASSES,
+    radius: float = CONTEXT_RADIUS,
+) -> tuple[str, int] | None:
+    """(class name, index into scene.objects[name]) of the object of another class in `classes`
+    whose centre is horizontally nearest the goal's, within `radius` metres; None if none is."""
     name = CLASSES[goal.target]
-    text = f"the {COLOURS[goal.colour]} {name}" if goal.colour else f"the {name}"
-    best, best_d = None, _CONTEXT_RADIUS
-    for other in _CONTEXT:
+    best, best_d = None, radius
+    for other in classes:
         centres = scene.objects.get(other)
         if other == name or centres is None or not len(centres):
             continue
-        d = float(np.min(np.linalg.norm(centres[:, :2] - goal.centre[:2], axis=1)))
-        if d < best_d:
-            best, best_d = other, d
-    return text if best is None else f"{text} near the {best}"
+        gaps = np.linalg.norm(centres[:, :2] - goal.centre[:2], axis=1)
+        index = int(np.argmin(gaps))
+        if gaps[index] < best_d:
+            best, best_d = (other, index), float(gaps[index])
+    return best
+
+
+def describe(goal: Goal, scene: Scene, context: tuple[str, int] | None = None) -> str:
+    """The goal's text: "the {colour} {category}" and, for a context object (`context_of`'s,
+    computed with its defaults when None), " near the {its class}" ("the red tent near the
+    tree")."""
+    name = CLASSES[goal.target]
+    text = f"the {COLOURS[goal.colour]} {name}" if goal.colour else f"the {name}"
+    if context is None:
+        context = context_of(goal, scene)
+    return text if context is None else f"{text} near the {context[0]}"

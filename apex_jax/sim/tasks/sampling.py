@@ -7,6 +7,8 @@ import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from apex_jax.core.geometry import GridSpec
@@ -16,9 +18,10 @@ from apex_jax.sim.scenes import (
     CLASSES,
     Scene,
     SceneSpec,
+    class_id,
 )
 from apex_jax.sim.tasks.episodes import Task, TaskConfig
-from apex_jax.sim.tasks.goals import Goal, describable_goals, describe
+from apex_jax.sim.tasks.goals import Goal, context_of, describable_goals, describe
 
 __all__ = [
     "certified_route",
@@ -67,39 +70,48 @@ def is_clear(labels: np.ndarray, voxel_size: float, point, radius: float) -> boo
 
 
 class SceneStack(NamedTuple):
-    """One scene as the renderer and the collision check take it: stacks of one."""
+    """One scene as the renderer and the collision check take it: stacks of one, on the JAX
+    device (put there once: the visibility checks render hundreds of frames of one scene)."""
 
-    labels: np.ndarray  # u8[1, X, Y, Z]
-    accel: np.ndarray  # u8[1, X, Y, Z, 4]
-    instances: np.ndarray  # u8[1, X, Y, Z]
+    labels: jax.Array  # u8[1, X, Y, Z]
+    accel: jax.Array  # u8[1, X, Y, Z, 4]
+    instances: jax.Array  # u8[1, X, Y, Z]
 
 
 def scene_stack(scene: Scene) -> SceneStack:
     """The `SceneStack` of a scene (builds its render acceleration structure)."""
     labels = scene.labels[None]
-    return SceneStack(labels, render.build_accel(labels), scene.instance_ids[None])
+    return SceneStack(
+        jnp.asarray(labels),
+        jnp.asarray(render.build_accel(labels)),
+        jnp.asarray(scene.instance_ids[None]),
+    )
 
 
 # The hidden-start check renders this quick frame first: a goal it sees is in view anyway.
 _PREVIEW = 64
 
 
-def _hidden(
+def _start_pixels(
     stack: SceneStack,
     scene: Scene,
     start,
-    goal: Goal,
+    target: int,
+    value: int,
     config: TaskConfig,
     params: render.RenderParams,
-) -> bool:
-    """No pixel of the goal in the four headings at `start` (module docstring)."""
+    enough: int,
+) -> int:
+    """The most pixels that instance `value` of class `target` covers in one of the four
+    headings at `start` (view_camera frames); a quick 64 x 64 pass first, returned when it
+    already reaches `enough`."""
     yaws = np.arange(4) * math.pi / 2
     positions = np.tile(start, (4, 1))
-    grid = _scene_grid(scene)
     camera = config.view_camera
     cameras = [camera]
     if camera.width > _PREVIEW:
         cameras.insert(0, dataclasses.replace(camera, width=_PREVIEW, height=_PREVIEW))
+    most = 0
     for cam in cameras:
         pixels = visibility.instance_pixels(
             stack.labels,
@@ -108,15 +120,16 @@ def _hidden(
             0,
             positions,
             yaws,
-            goal.target,
-            goal.instance,
+            target,
+            value,
             cam,
-            grid,
+            _scene_grid(scene),
             params,
         )
-        if np.any(np.asarray(pixels) > 0):
-            return False
-    return True
+        most = int(np.max(np.asarray(pixels)))
+        if most >= enough:
+            return most
+    return most
 
 
 def _scene_grid(scene: Scene) -> GridSpec:
@@ -200,6 +213,15 @@ def certified_route(
     return None
 
 
+def _distractors_in_map(scene: Scene, goal: Goal, start, config: TaskConfig) -> int:
+    """Instances of the goal's category, the goal excepted, inside the map region of an episode
+    starting at `start` and at least config.distractor_gap metres (horizontally) from the goal."""
+    centres = scene.objects[CLASSES[goal.target]][:, :2].astype(np.float64)
+    inside = np.all(np.abs(centres - start[:2]) <= np.array(config.map_extent[:2]) / 2, axis=1)
+    apart = np.linalg.norm(centres - goal.centre[:2], axis=1) >= config.distractor_gap
+    return int(np.sum(inside & apart))
+
+
 def sample_tasks(
     scene: Scene,
     num_tasks: int,
@@ -234,7 +256,15 @@ def sample_tasks(
             scene.labels, s, config.cell_size, geodesic_ceiling(spec, config), config.success_radius
         )
     stack = scene_stack(scene) if stack is None else stack
-    goals = describable_goals(scene)
+    contexts = {
+        (g.target, g.instance): context_of(g, scene, config.context_classes, config.context_radius)
+        for g in describable_goals(scene, config.goal_classes)
+    }
+    goals = [
+        g
+        for g in describable_goals(scene, config.goal_classes)
+        if not config.context_pixels or contexts[g.target, g.instance] is not None
+    ]
     if not goals and num_tasks:
         raise RuntimeError(f"scene {scene_index} ({scene.style}) has no describable goal")
     counts = rejections if rejections is not None else {}
@@ -261,6 +291,7 @@ def sample_tasks(
             for g in goals
             if config.distance[0] <= np.linalg.norm(g.centre - start) <= config.distance[1]
             and np.all(np.abs(g.centre[:2] - start[:2]) <= half)
+            and _distractors_in_map(scene, g, start, config) >= config.min_distractors
         ]
         if not eligible:
             refuse("no goal in range")
@@ -292,9 +323,23 @@ def sample_tasks(
         if not math.isfinite(distance):
             refuse("unreachable")
             continue
-        if not _hidden(stack, scene, start, goal, config, params):
+        most = config.max_start_pixels
+        if (
+            _start_pixels(stack, scene, start, goal.target, goal.instance, config, params, most + 1)
+            > most
+        ):
             refuse("goal visible at the start")
             continue
+        context = contexts[goal.target, goal.instance]
+        if config.context_pixels and context is not None:
+            name, index = context
+            need = config.context_pixels
+            seen_px = _start_pixels(
+                stack, scene, start, class_id(name), index + 1, config, params, need
+            )
+            if seen_px < need:
+                refuse("context not visible at the start")
+                continue
         route = certified_route(stack, scene, start, yaw, goal, config, params)
         if route is None:
             refuse("no certified route")
@@ -308,7 +353,7 @@ def sample_tasks(
             instance=goal.instance,
             colour=goal.colour,
             goal=goal.centre.astype(np.float32),
-            description=describe(goal, scene),
+            description=describe(goal, scene, contexts[goal.target, goal.instance]),
             geodesic=float(np.float32(distance)),
             euclidean=float(np.float32(euclid)),
             distractors=same,

@@ -1,0 +1,152 @@
+"""Named tiers of the task suite: the sampling rules, styles and split sizes of a dataset.
+
+- "apex-v1": the suite APEX-sized splits were first built with (9 training scenes x 4 tasks,
+  12 evaluation scenes x 10 tasks, goals of every category 20-60 m away). A reactive search
+  nearly matches a trained policy on it (docs/benchmark.md): goals of a few metres fill the
+  detector's smallest box from about 40 m, so a few moves in any free direction reveal them.
+  Shipped in `data/apex` with its committed tables.
+- "apex-v2" (the default): UAV-ON's shape (docs/benchmark.md). The goal is a small object
+  (bench, picnic table, beach chair, sandbox, campfire: the detector's 20 x 20 px box of the
+  512 x 512 frame takes them from about 10-25 m), 50-100 m from the start, with at least
+  `min_distractors` others of its category elsewhere in the map region, and named "near" a
+  landmark (fountain, playground, tent, umbrella, boat, pier, bus, pool) that is in view from
+  the start: following what the attraction map sees from afar pays, a random walk does not.
+  The evaluation suite is fixed (`make_dataset`'s fixed_eval): 6 training scenes x 10 seen
+  tasks and 6 held-out scenes x 10 unseen tasks, whatever the training split's size, which
+  scales by `num_train_scenes` / `tasks_per_train_scene` (the CPU default 9 x 4; e.g. 120 x 20
+  for thousands of tasks on a GPU). Downtown is left out: its small objects are on sidewalks,
+  with no landmark near them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from apex_jax.sim import render
+from apex_jax.sim.scenes import STYLES, SceneSpec
+from apex_jax.sim.tasks.dataset import Dataset, make_dataset, save_dataset
+from apex_jax.sim.tasks.episodes import DEFAULT_SPEC, TaskConfig
+
+__all__ = [
+    "DEFAULT_TIER",
+    "LANDMARKS",
+    "SMALL_TARGETS",
+    "SPLIT_SIZES",
+    "TIERS",
+    "Tier",
+    "build_tier",
+    "tier_of_dir",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class Tier:
+    """A named suite. config: the task rules; styles: scene styles, cycled over the scenes;
+    num_train_scenes, tasks_per_train_scene, num_unseen_scenes, tasks_per_eval_scene,
+    num_seen_eval_scenes: the split sizes (`make_dataset`'s); fixed_eval: the evaluation suite
+    does not depend on the training split's size; directory: where the CLIs keep it."""
+
+    name: str
+    config: TaskConfig
+    styles: tuple[str, ...]
+    num_train_scenes: int
+    tasks_per_train_scene: int
+    num_unseen_scenes: int
+    tasks_per_eval_scene: int
+    num_seen_eval_scenes: int | None
+    fixed_eval: bool
+    directory: Path
+
+
+SMALL_TARGETS = ("bench", "picnic table", "beach chair", "sandbox", "campfire")
+"""Goal categories of apex-v2: objects of about 1-3 m that the detector confirms only up close."""
+LANDMARKS = ("fountain", "playground", "tent", "umbrella", "boat", "pier", "bus", "pool")
+"""What an apex-v2 description may name as the goal's surroundings: objects visible from afar."""
+
+TIERS: dict[str, Tier] = {
+    "apex-v1": Tier(
+        name="apex-v1",
+        config=TaskConfig(),
+        styles=STYLES,
+        num_train_scenes=9,
+        tasks_per_train_scene=4,
+        num_unseen_scenes=3,
+        tasks_per_eval_scene=10,
+        num_seen_eval_scenes=None,
+        fixed_eval=False,
+        directory=Path("data/apex"),
+    ),
+    "apex-v2": Tier(
+        name="apex-v2",
+        config=TaskConfig(
+            distance=(50.0, 100.0),
+            goal_classes=SMALL_TARGETS,
+            min_distractors=2,
+            context_classes=LANDMARKS,
+            context_radius=15.0,
+            context_pixels=20,
+            max_start_pixels=12,
+        ),
+        styles=("residential", "park", "waterfront"),
+        num_train_scenes=9,
+        tasks_per_train_scene=4,
+        num_unseen_scenes=6,
+        tasks_per_eval_scene=10,
+        num_seen_eval_scenes=6,
+        fixed_eval=True,
+        directory=Path("data/apex-v2"),
+    ),
+}
+"""The tiers by name (module docstring)."""
+
+DEFAULT_TIER = "apex-v2"
+
+
+def tier_of_dir(path) -> Tier:
+    """The tier whose `directory` has the name of `path`'s last part, else the default tier."""
+    name = Path(path).name
+    return next((t for t in TIERS.values() if t.directory.name == name), TIERS[DEFAULT_TIER])
+
+
+SPLIT_SIZES = (
+    "num_train_scenes",
+    "tasks_per_train_scene",
+    "num_unseen_scenes",
+    "tasks_per_eval_scene",
+    "num_seen_eval_scenes",
+)
+"""The `Tier` fields (and `make_dataset` arguments) that size the splits."""
+
+
+def build_tier(
+    tier: str | Tier,
+    path,
+    seed: int = 0,
+    spec: SceneSpec = DEFAULT_SPEC,
+    workers: int = 1,
+    verbose: bool = False,
+    params: render.RenderParams = render.RenderParams(),
+    **sizes: int | None,
+) -> Dataset:
+    """Build tier `tier` (a name of `TIERS` or a `Tier`) into directory `path` and return it.
+    sizes: `SPLIT_SIZES` to change (None or absent: the tier's), e.g. num_train_scenes=120,
+    tasks_per_train_scene=20 for a training split of thousands of tasks."""
+    t = TIERS[tier] if isinstance(tier, str) else tier
+    unknown = sorted(set(sizes) - set(SPLIT_SIZES))
+    if unknown:
+        raise ValueError(f"build_tier: unknown split sizes {unknown}; sizes are {SPLIT_SIZES}")
+    chosen = {k: getattr(t, k) if sizes.get(k) is None else sizes[k] for k in SPLIT_SIZES}
+    dataset = make_dataset(
+        seed,
+        **chosen,
+        spec=spec,
+        config=t.config,
+        styles=t.styles,
+        verbose=verbose,
+        params=params,
+        fixed_eval=t.fixed_eval,
+        workers=workers,
+    )
+    save_dataset(dataset, path, tier=t.name)
+    return dataset
