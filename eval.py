@@ -2,15 +2,17 @@
 
     python eval.py --checkpoint runs/s0 runs/s1 runs/s2 --methods apex,heuristic,fbe,random,no-tg
 
-Every task of the eval split (12 scenes x 10: 9 seen, 3 unseen) is flown once per method and
-seed for up to 200 decisions with online attraction (simulated CAP + SEG with their error
-models) and target grounding (`apex_jax.experiments.evaluation`). Policy methods run once per
-checkpoint (seed i flies checkpoint i); the other methods run --seeds times (at least once per
-checkpoint). Means come with 95 % bootstrap intervals over seeds and tasks. Writes under --out:
-episodes.jsonl (one row per method, seed and task), summary.json (seen / unseen / overall per
-method), table.md (the markdown tables printed last) and trajectory PNGs of the first --plots
-tasks per method. A missing dataset is built first. --resume keeps the methods (and seeds)
-already in --out/episodes.jsonl and runs the rest, so a long evaluation can go in pieces.
+Every task of the eval split (the default tier apex-v2: 12 scenes x 10, 6 seen and 6 unseen;
+apex-v1 in data/apex: 9 seen, 3 unseen) is flown once per method and seed for up to 200
+decisions (--protocol uav-on: UAV-ON's 150 decisions, action set and 20 m) with online
+attraction (simulated CAP + SEG with their error models) and target grounding
+(`apex_jax.experiments.evaluation`). Policy methods run once per checkpoint (seed i flies
+checkpoint i); the other methods run --seeds times (at least once per checkpoint). Means come
+with 95 % bootstrap intervals over seeds and tasks. Writes under --out: episodes.jsonl (one row
+per method, seed and task), summary.json (seen / unseen / overall per method), table.md (the
+markdown tables printed last) and trajectory PNGs of the first --plots tasks per method. A
+missing dataset is built first. --resume keeps the methods (and seeds) already in
+--out/episodes.jsonl and runs the rest, so a long evaluation can go in pieces.
 """
 
 from __future__ import annotations
@@ -43,8 +45,8 @@ from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.splits import env_of, load_split
 
 QUICK = {"camera": 64, "detector_camera": 256, "task_stride": 10}
-"""--quick: one task per scene (every 10th: 9 seen, 3 unseen), 64 x 64 mapping and 256 x 256
-grounding frames, one seed."""
+"""--quick: one task per scene (every 10th), 64 x 64 mapping and 256 x 256 grounding frames, one
+seed."""
 
 
 DEFAULT_METHODS = tuple(

@@ -2,6 +2,7 @@
 # The apex-v2 suite's GPU steps (benchmarks/results/suite-v2/README.md), one step per device call,
 # each resumable: what a step finishes stays under runs/ on the warm machine and is copied to
 # $OUT (the difficulty reports, the paper cells' JSON and logs; no policy files).
+#   bash benchmarks/suite_gpu.sh small-data   # data/apex-v2 (15 scenes, 36 + 120 tasks)
 #   bash benchmarks/suite_gpu.sh difficulty   # rules that know nothing + oracle, both tiers
 #   bash benchmarks/suite_gpu.sh large        # the training split of thousands of tasks
 #   bash benchmarks/suite_gpu.sh paper MIN    # Tables 1 and 4 on the large split, 3 seeds
@@ -21,6 +22,11 @@ copy_cells() {  # the finished cells' results, not the policies or checkpoints
 }
 
 case $step in
+  small-data)  # the default tier's dataset (CPU: about 25 minutes; committed as data/apex-v2)
+    [ -f data/apex-v2/meta.json ] || XLA_PYTHON_CLIENT_PREALLOCATE=false python -m \
+      apex_jax.sim.tasks build data/apex-v2 --tier apex-v2 --workers 15 | tee "$OUT/v2-build.txt"
+    cp -r data/apex-v2 "$OUT/"
+    ;;
   difficulty)
     for tier in apex-v2 apex; do
       python -m apex_jax.sim.tasks stats "data/$tier" --camera 256 --detector-camera 512 \

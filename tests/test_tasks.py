@@ -418,7 +418,8 @@ def test_cli(tmp_path, capsys):
 
 def test_stats_cli_reports_the_difficulty(tmp_path, capsys):
     """`python -m apex_jax.sim.tasks stats DIR`: distances, visibility at the start (none),
-    distractors and the SR of random, hover and oracle, as text and JSON."""
+    distractors, the confirming range and the SR of the rules that know nothing and the
+    oracle, as text and JSON."""
     data = small_dataset(seed=2, train_scenes=1, train_tasks=1, unseen_scenes=1, eval_tasks=1)
     save_dataset(data, tmp_path / "data")
     out = tmp_path / "stats.json"
@@ -449,7 +450,10 @@ def test_stats_cli_reports_the_difficulty(tmp_path, capsys):
     for split in ("eval",):
         s = report[split]
         assert s["tasks_goal_in_any_start_heading"] == 0 and s["goal_pixels_in_start_frame"] == 0
-        assert set(s["SR"]) == {"random", "hover", "oracle"}
+        assert set(s["SR"]) == {"random", "hover", "straight", "safe-random", "oracle"}
+        ranges = s["confirming_range_m"]
+        assert 0.0 <= ranges["min"] <= ranges["max"] <= 70.0
+        assert s["distractors_in_map_region"]["min"] >= 0
         assert s["euclidean_m"]["min"] >= TASKS.distance[0] - 1e-3
 
 
