@@ -114,6 +114,12 @@ UNSEEN_SEED_BASE = 1 << 20
 held-out scenes do not move when the training split grows."""
 
 
+TRAIN_TRIES_PER_TASK = 400
+"""With `fixed_eval`, candidate starts tried per training task asked for: a scene whose
+evaluation tasks (drawn first, which the training tasks must differ from) leave few starts gives
+fewer training tasks."""
+
+
 class _SceneJob(NamedTuple):
     """What one scene of `make_dataset` builds: scene `index` of the dataset from `seed_index`
     (its `scene_seed` index), with `n_train` training tasks and, when `evaluated`, `n_eval`
@@ -146,7 +152,7 @@ def _build_scene_tasks(job: _SceneJob, seed, spec, config, params, fixed_eval, t
     seen = job.index < train_count
     common = {"scene_index": job.index, **caches}
 
-    def draw(split, stream, count, avoid):
+    def draw(split, stream, count, avoid, **limits):
         return sample_tasks(
             scene,
             count,
@@ -155,6 +161,7 @@ def _build_scene_tasks(job: _SceneJob, seed, spec, config, params, fixed_eval, t
             seen=seen,
             avoid=avoid,
             **common,
+            **limits,
         )
 
     train: list[Task] = []
@@ -164,7 +171,16 @@ def _build_scene_tasks(job: _SceneJob, seed, spec, config, params, fixed_eval, t
         if job.evaluated:
             evals = draw("eval", job.eval_stream, job.n_eval, ())
         if job.n_train:
-            train = draw("train", 1, job.n_train, evals)
+            # Where the evaluation tasks leave too few starts, the scene trains on fewer tasks
+            # (at least one in a seen scene) rather than search without end.
+            train = draw(
+                "train",
+                1,
+                job.n_train,
+                evals,
+                max_tries=TRAIN_TRIES_PER_TASK * job.n_train,
+                at_least=1 if job.evaluated else 0,
+            )
     else:
         if job.n_train:
             train = draw("train", 1, job.n_train, ())
@@ -196,7 +212,8 @@ def make_dataset(
     the renderer of the visibility checks (its backend; the output does not depend on it).
     fixed_eval: the evaluation suite does not depend on the training split's size: seen
     evaluation tasks are drawn before the training tasks of their scene (which then differ from
-    them), and held-out scene j has its own seed (`UNSEEN_SEED_BASE`) and style
+    them; a scene gives up to tasks_per_train_scene of them, `TRAIN_TRIES_PER_TASK`), and
+    held-out scene j has its own seed (`UNSEEN_SEED_BASE`) and style
     styles[j % len(styles)]; False is APEX-v1's order (training tasks first, held-out scenes
     numbered after the training scenes). workers: scenes built in parallel processes (spawned;
     the result does not depend on it).

@@ -237,6 +237,7 @@ def sample_tasks(
     max_tries: int = 20000,
     params: render.RenderParams = render.RenderParams(),
     rejections: dict[str, int] | None = None,
+    at_least: int | None = None,
 ) -> list[Task]:
     """Draw `num_tasks` tasks in `scene` following the module's sampling rules.
 
@@ -245,8 +246,8 @@ def sample_tasks(
     uniformly in the start band.
     `avoid`: tasks (of this scene) the new ones must differ from. `geodesic`, `stack`: caches of
     the scene's geodesic search and render stack (built when None). `rejections`, if given,
-    counts why candidate starts were refused. Raises RuntimeError if max_tries candidates do
-    not yield enough tasks.
+    counts why candidate starts were refused. Raises RuntimeError if max_tries candidates
+    yield fewer than `at_least` tasks (None: num_tasks); otherwise returns those found.
     """
     rng = np.random.default_rng(seed)
     spec = scene.spec
@@ -365,7 +366,7 @@ def sample_tasks(
         others.append(task)
         uses_class[goal.target] = uses_class.get(goal.target, 0) + 1
         uses_goal[goal.target, goal.instance] = uses_goal.get((goal.target, goal.instance), 0) + 1
-    if len(tasks) < num_tasks:
+    if len(tasks) < (num_tasks if at_least is None else at_least):
         raise RuntimeError(
             f"scene {scene_index} ({scene.style}, seed {scene.seed}): only {len(tasks)} of "
             f"{num_tasks} tasks after {max_tries} tries (refused: {counts})"
