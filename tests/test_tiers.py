@@ -16,6 +16,7 @@ from apex_jax.sim import render, tasks, visibility
 from apex_jax.sim.scenes import CLASSES, build_scene, class_id, grid
 from apex_jax.sim.tasks import (
     TaskConfig,
+    dataset,
     load_dataset,
     make_dataset,
     sample_tasks,
@@ -129,11 +130,17 @@ def test_the_committed_v2_suite_is_what_the_builder_makes():
     assert committed.config == tier.config and committed.seed == 0
     assert committed.train_tasks.num_tasks == 36 and committed.eval_tasks.num_tasks == 120
     assert committed.eval_tasks.seen.sum() == 60
-    scene = build_scene(tasks.scene_seed(0, 0), tier.styles[0])
+    # scene 0's seed index: 0, or a redraw of it (`dataset.SCENE_REDRAWS`)
+    index = next(
+        k * dataset.REDRAW_STRIDE
+        for k in range(dataset.SCENE_REDRAWS)
+        if tasks.scene_seed(0, k * dataset.REDRAW_STRIDE) == committed.scene_seeds[0]
+    )
+    scene = build_scene(committed.scene_seeds[0], tier.styles[0])
     np.testing.assert_array_equal(scene.labels, committed.labels[0])
     np.testing.assert_array_equal(scene.instance_ids, committed.instances[0])
     fresh = stack_tasks(
-        sample_tasks(scene, 3, [0, 2, 0], split="eval", config=tier.config),
+        sample_tasks(scene, 3, [0, 2, index], split="eval", config=tier.config),
         tier.config.route_budget,
     )
     mine = np.flatnonzero(committed.eval_tasks.scene == 0)[:3]

@@ -118,6 +118,13 @@ TRAIN_TRIES_PER_TASK = 400
 """With `fixed_eval`, candidate starts tried per training task asked for: a scene whose
 evaluation tasks (drawn first, which the training tasks must differ from) leave few starts gives
 fewer training tasks."""
+EVAL_TRIES_PER_TASK = 600
+"""With `fixed_eval`, candidate starts tried per evaluation task before the scene is redrawn."""
+SCENE_REDRAWS = 8
+REDRAW_STRIDE = 1 << 24
+"""With `fixed_eval`, a scene that cannot give its evaluation tasks (or, seen, one training task
+within TRAIN_TRIES_PER_TASK tries) is redrawn from the seed of index + REDRAW_STRIDE (up to
+SCENE_REDRAWS draws): the outcome depends on the scene, not on the training split's size."""
 
 
 class _SceneJob(NamedTuple):
@@ -134,9 +141,8 @@ class _SceneJob(NamedTuple):
     eval_stream: int
 
 
-def _build_scene_tasks(job: _SceneJob, seed, spec, config, params, fixed_eval, train_count):
-    """(scene, train tasks, eval tasks) of one `_SceneJob` (a process-pool job)."""
-    scene = build_scene(scene_seed(seed, job.seed_index), job.style, spec)
+def _scene_and_caches(seed, seed_index, style, spec, config, params):
+    scene = build_scene(scene_seed(seed, seed_index), style, spec)
     caches = {
         "geodesic": GeodesicOracle(
             scene.labels,
@@ -149,44 +155,69 @@ def _build_scene_tasks(job: _SceneJob, seed, spec, config, params, fixed_eval, t
         "config": config,
         "params": params,
     }
+    return scene, caches
+
+
+def _build_scene_tasks(job: _SceneJob, seed, spec, config, params, fixed_eval, train_count):
+    """(scene, train tasks, eval tasks) of one `_SceneJob` (a process-pool job)."""
     seen = job.index < train_count
-    common = {"scene_index": job.index, **caches}
-
-    def draw(split, stream, count, avoid, **limits):
-        return sample_tasks(
-            scene,
-            count,
-            [seed, stream, job.seed_index],
-            split=split,
-            seen=seen,
-            avoid=avoid,
-            **common,
-            **limits,
-        )
-
-    train: list[Task] = []
-    evals: list[Task] = []
-    if fixed_eval:
-        # The evaluation suite first, so that it does not depend on the training split's size.
-        if job.evaluated:
-            evals = draw("eval", job.eval_stream, job.n_eval, ())
+    if not fixed_eval:
+        scene, caches = _scene_and_caches(seed, job.seed_index, job.style, spec, config, params)
+        common = {"scene_index": job.index, "split": "train", "seen": seen, **caches}
+        train = evals = []
         if job.n_train:
-            # Where the evaluation tasks leave too few starts, the scene trains on fewer tasks
-            # (at least one in a seen scene) rather than search without end.
-            train = draw(
-                "train",
-                1,
+            train = sample_tasks(scene, job.n_train, [seed, 1, job.seed_index], **common)
+        if job.evaluated:
+            common |= {"split": "eval", "avoid": train}
+            evals = sample_tasks(scene, job.n_eval, [seed, 2, job.seed_index], **common)
+        return scene, train, evals
+    for redraw in range(SCENE_REDRAWS):
+        seed_index = job.seed_index + redraw * REDRAW_STRIDE
+        scene, caches = _scene_and_caches(seed, seed_index, job.style, spec, config, params)
+        common = {"scene_index": job.index, "seen": seen, **caches}
+        try:
+            # The evaluation suite first, so that it does not depend on the training split.
+            evals = []
+            if job.evaluated:
+                evals = sample_tasks(
+                    scene,
+                    job.n_eval,
+                    [seed, job.eval_stream, seed_index],
+                    split="eval",
+                    max_tries=EVAL_TRIES_PER_TASK * job.n_eval,
+                    **common,
+                )
+            train_seed = [seed, 1, seed_index]
+            if job.evaluated and job.n_train:  # a seen scene must host a training task
+                sample_tasks(
+                    scene,
+                    1,
+                    train_seed,
+                    split="train",
+                    avoid=evals,
+                    max_tries=TRAIN_TRIES_PER_TASK,
+                    **common,
+                )
+        except RuntimeError:
+            continue
+        train = []
+        if job.n_train:
+            # Tasks are drawn in order: the first is the one found above. Where the evaluation
+            # tasks leave few starts, the scene trains on fewer than asked for.
+            train = sample_tasks(
+                scene,
                 job.n_train,
-                evals,
+                train_seed,
+                split="train",
+                avoid=evals,
                 max_tries=TRAIN_TRIES_PER_TASK * job.n_train,
-                at_least=1 if job.evaluated else 0,
+                at_least=0,
+                **common,
             )
-    else:
-        if job.n_train:
-            train = draw("train", 1, job.n_train, ())
-        if job.evaluated:
-            evals = draw("eval", job.eval_stream, job.n_eval, train)
-    return scene, train, evals
+        return scene, train, evals
+    raise RuntimeError(
+        f"scene {job.index} ({job.style}): no draw of {SCENE_REDRAWS} gave its tasks"
+    )
 
 
 def make_dataset(
@@ -212,11 +243,11 @@ def make_dataset(
     the renderer of the visibility checks (its backend; the output does not depend on it).
     fixed_eval: the evaluation suite does not depend on the training split's size: seen
     evaluation tasks are drawn before the training tasks of their scene (which then differ from
-    them; a scene gives up to tasks_per_train_scene of them, `TRAIN_TRIES_PER_TASK`), and
-    held-out scene j has its own seed (`UNSEEN_SEED_BASE`) and style
-    styles[j % len(styles)]; False is APEX-v1's order (training tasks first, held-out scenes
-    numbered after the training scenes). workers: scenes built in parallel processes (spawned;
-    the result does not depend on it).
+    them; a scene gives up to tasks_per_train_scene of them, `TRAIN_TRIES_PER_TASK`; a scene
+    that cannot host its tasks is redrawn, `SCENE_REDRAWS`), and held-out scene j has its own
+    seed (`UNSEEN_SEED_BASE`) and style styles[j % len(styles)]; False is APEX-v1's order
+    (training tasks first, held-out scenes numbered after the training scenes). workers: scenes
+    built in parallel processes (spawned; the result does not depend on it).
     """
     if num_train_scenes < 1 or num_unseen_scenes < 0:
         raise ValueError("need num_train_scenes >= 1 and num_unseen_scenes >= 0")
