@@ -38,6 +38,12 @@ Splits (APEX): train = 9 scenes x 4 tasks; eval = 12 scenes x 10 tasks, the firs
 being the 9 training scenes ("seen") and the last 3 held-out scenes ("unseen"). Styles cycle
 through `scenes.STYLES` over the scene index. `num_train_scenes` scales the training set.
 
+Tiers (`tiers`): named rule sets and split sizes. "apex-v1" is the above; "apex-v2" (the default)
+adds rules through `TaskConfig` (small goal categories, 50-100 m, distractors in the map region,
+a landmark named in the description and in view at the start, at most a speck of the goal at
+the start) and a fixed evaluation suite (`make_dataset(fixed_eval=True)`: drawn before the
+training tasks, held-out scenes seeded apart, so the training split scales without moving it).
+
 Dataset directory (`build_dataset` / `save_dataset` / `load_dataset`):
 - `scenes.npz`: `labels` and `instances` uint8[S, X, Y, Z] (compressed);
 - `tasks.json`: {"format_version", "tasks": [task dict, ...]} with every field of a task plus
@@ -45,10 +51,12 @@ Dataset directory (`build_dataset` / `save_dataset` / `load_dataset`):
 - `meta.json`: format version, the scene spec, the class table, the task configuration, the
   seeds, per-scene style / seed / split, object centres and colours, the split scene lists.
 
-Modules: `episodes` (TaskConfig, Task, TaskBatch), `goals` (describable goals and their text),
-`sampling` (hidden starts, certified routes), `dataset` (splits, the directory) and `__main__`.
+Modules: `episodes` (TaskConfig, Task, TaskBatch), `goals` (describable goals, their context
+and text), `sampling` (hidden starts, certified routes), `dataset` (splits, the directory),
+`tiers` (the named suites) and `__main__`.
 
-CLI: `python -m apex_jax.sim.tasks build DIR [--seed S] ...`, `... info DIR` and `... stats DIR`
+CLI: `python -m apex_jax.sim.tasks build DIR [--tier T] [--seed S] [--workers N] ...`, `... info
+DIR` and `... stats DIR`
 (the difficulty report, `apex_jax.experiments.difficulty`).
 """
 
