@@ -13,7 +13,7 @@ from tiny import SPEC, TENT, ground_scene, hand_dataset, task_batch
 
 import eval as eval_cli
 from apex_jax.agent.grounding import DetectorParams
-from apex_jax.agent.policy import save_policy
+from apex_jax.agent.policy import PolicyConfig, save_policy
 from apex_jax.core.geometry import Camera
 from apex_jax.experiments import evaluation, metrics
 from apex_jax.experiments.training import policy_config
@@ -203,6 +203,8 @@ def test_uav_on_protocol_stops_with_its_own_action_and_succeeds_within_20_m():
     assert counts[8] == 0 and counts[:8].min() > 140  # 200 each
     with pytest.raises(ValueError, match="APEX actions"):
         evaluation.method_actor("oracle", env)
+    with pytest.raises(ValueError, match="6 actions"):  # a policy of APEX's set
+        evaluation.policy_env(env, PolicyConfig())
 
 
 def test_runner_needs_an_evaluation_env():

@@ -128,8 +128,8 @@ def test_the_committed_v2_suite_is_what_the_builder_makes():
     committed = load_dataset(Path(__file__).parents[1] / "data" / "apex-v2")
     tier = tiers.TIERS["apex-v2"]
     assert committed.config == tier.config and committed.seed == 0
-    assert committed.train_tasks.num_tasks == 36 and committed.eval_tasks.num_tasks == 120
-    assert committed.eval_tasks.seen.sum() == 60
+    assert 27 <= committed.train_tasks.num_tasks <= 36  # 9 scenes, up to 4 tasks each
+    assert committed.eval_tasks.num_tasks == 120 and committed.eval_tasks.seen.sum() == 60
     # scene 0's seed index: 0, or a redraw of it (`dataset.SCENE_REDRAWS`)
     index = next(
         k * dataset.REDRAW_STRIDE

@@ -173,7 +173,13 @@ def _policy_greedy(policy, key, state):
 
 def policy_env(env: AerialObjectNav, policy: PolicyConfig) -> AerialObjectNav:
     """`env` in the observation mode that `policy` reads (`AerialObjectNav.with_config`, no
-    arrays copied): "images" of its image side for an image policy, else "maps"."""
+    arrays copied): "images" of its image side for an image policy, else "maps". A policy of
+    another action set than env's (e.g. APEX's six under UAV-ON's protocol) is a ValueError."""
+    if policy.num_actions != env.action_size:
+        raise ValueError(
+            f"the policy chooses among {policy.num_actions} actions, the env's "
+            f"{env.config.action_set!r} action set has {env.action_size}: train it on that set"
+        )
     if policy.image_shape is None:
         return env.with_config(observation="maps")
     return env.with_config(observation="images", image_side=policy.image_shape[1])
