@@ -59,9 +59,10 @@ class TaskConfig:
     actions. min_view_fraction: share of the frame the goal covers at the route's end.
     min_view_box: the least height and width of its pixel box there (fraction of the width).
     drone_radius, sweep_step: the environment's collision model (`EnvConfig`'s).
-    goal_classes: the categories a goal may have (empty: every target class). min_distractors:
-    other instances of the goal's category that lie inside the episode's map region and at
-    least distractor_gap metres from the goal (candidates elsewhere that an agent must check).
+    goal_classes: the categories a goal may have (empty: every target class).
+    min_distractors, distractor_gap: the least number of other instances of the goal's category
+    that lie inside the episode's map region and at least distractor_gap metres from the goal
+    (candidates elsewhere that an agent must check).
     context_classes, context_radius: what the description may name as the goal's surroundings
     (`goals.context_of`). context_pixels: when > 0, the goal must have such a context object and
     it must cover at least this many pixels of one start heading's view_camera frame (what

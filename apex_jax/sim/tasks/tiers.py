@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 from apex_jax.sim import render
 from apex_jax.sim.scenes import STYLES, SceneSpec
@@ -136,7 +137,9 @@ def build_tier(
     unknown = sorted(set(sizes) - set(SPLIT_SIZES))
     if unknown:
         raise ValueError(f"build_tier: unknown split sizes {unknown}; sizes are {SPLIT_SIZES}")
-    chosen = {k: getattr(t, k) if sizes.get(k) is None else sizes[k] for k in SPLIT_SIZES}
+    chosen: dict[str, Any] = {
+        k: getattr(t, k) if sizes.get(k) is None else sizes[k] for k in SPLIT_SIZES
+    }
     dataset = make_dataset(
         seed,
         **chosen,
