@@ -88,7 +88,7 @@ def scene_stack(scene: Scene) -> SceneStack:
     )
 
 
-# The hidden-start check renders this quick frame first: a goal it sees is in view anyway.
+# The start checks render this quick frame first: a count it reaches, the full frame reaches too.
 _PREVIEW = 64
 
 
@@ -257,13 +257,14 @@ def sample_tasks(
             scene.labels, s, config.cell_size, geodesic_ceiling(spec, config), config.success_radius
         )
     stack = scene_stack(scene) if stack is None else stack
+    describable = describable_goals(scene, config.goal_classes)
     contexts = {
         (g.target, g.instance): context_of(g, scene, config.context_classes, config.context_radius)
-        for g in describable_goals(scene, config.goal_classes)
+        for g in describable
     }
     goals = [
         g
-        for g in describable_goals(scene, config.goal_classes)
+        for g in describable
         if not config.context_pixels or contexts[g.target, g.instance] is not None
     ]
     if not goals and num_tasks:
