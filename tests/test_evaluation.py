@@ -3,6 +3,7 @@ to end on a small suite."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import jax
@@ -19,7 +20,7 @@ from apex_jax.experiments import evaluation, metrics
 from apex_jax.experiments.training import policy_config
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.scenes import COLOURS
-from apex_jax.sim.tasks import load_dataset
+from apex_jax.sim.tasks import TaskConfig, load_dataset
 
 FORWARD, LEFT = 0, 1
 CAMERA = Camera(width=32, height=32, fov_deg=90.0, max_depth=100.0)
@@ -90,6 +91,21 @@ def test_the_detector_reads_the_first_frame():
     """A goal in view at the start is grounded before any decision (0 steps)."""
     _, rollout, _, record = fly(tent_data(), "detector")
     assert rollout.detected[0] and rollout.steps[0] == 0 and record.success[0]
+
+
+def test_the_suites_box_rule_holds_in_the_runner():
+    """The tent 20 m ahead is about 5 px of the 32 px frame: the paper's box (2 px there) takes
+    it, a suite that confirms only on boxes of a quarter of the width does not."""
+    data = tent_data()
+    strict = dataclasses.replace(data, config=TaskConfig(confirm_box=0.25))
+
+    def turn(key, state):  # stays 20 m away, the tent out of view after the first frame
+        return jnp.full(state.done.shape, LEFT, jnp.int32)
+
+    assert fly(data, "detector", turn)[1].detected[0]
+    env, rollout, _, record = fly(strict, "detector", turn)
+    assert env.task_config.confirm_box == 0.25
+    assert not rollout.detected[0] and not record.success[0]
 
 
 def test_a_distractor_in_view_is_not_the_goal():

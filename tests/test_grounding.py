@@ -20,7 +20,13 @@ import pytest
 import reference_grounding as ref
 
 from apex_jax.agent import grounding as gd
-from apex_jax.agent.grounding import Detection, DetectorParams, candidates, detect
+from apex_jax.agent.grounding import (
+    Detection,
+    DetectorParams,
+    candidates,
+    detect,
+    suite_detector,
+)
 from apex_jax.core.geometry import Camera, GridSpec, body_to_world_rotation, make_pose
 from apex_jax.sim.render import build_accel, render
 from apex_jax.sim.scenes import CLASSES, COLOURS, class_id
@@ -242,6 +248,20 @@ def test_small_boxes_dropped():
     assert not bool(detect(*thin, TABLE, CAR, 0, POSE, CAM, None).found)
     ok = _put(_blank(), CAR, 1, (30, 33), (10, 50), 10.0)  # 3 rows: accepted
     assert bool(detect(*ok, TABLE, CAR, 0, POSE, CAM, None).found)
+
+
+def test_a_suite_box_rule_raises_the_smallest_box():
+    paper = DetectorParams()
+    assert suite_detector(paper, 0.0) is paper
+    assert suite_detector(paper, 10.0 / 512.0) is paper  # below the paper's 20 / 512: no change
+    v2 = suite_detector(paper, 30.0 / 512.0)
+    assert v2.min_box_side(512) == 30 and v2.min_box_side(64) == 4  # 3.75 -> 4
+    assert dataclasses.replace(v2, min_box_fraction=paper.min_box_fraction) == paper
+    ok = _put(_blank(), CAR, 1, (30, 33), (10, 50), 10.0)  # 3 rows of a 64 px frame
+    assert bool(detect(*ok, TABLE, CAR, 0, POSE, CAM, None, paper).found)
+    assert not bool(detect(*ok, TABLE, CAR, 0, POSE, CAM, None, v2).found)
+    four = _put(_blank(), CAR, 1, (30, 34), (10, 50), 10.0)
+    assert bool(detect(*four, TABLE, CAR, 0, POSE, CAM, None, v2).found)
 
 
 @jax.jit

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from tiny import SPEC, TASKS
 
+from apex_jax.agent.grounding import DetectorParams
 from apex_jax.sim import render, tasks, visibility
 from apex_jax.sim.scenes import CLASSES, build_scene, class_id, grid
 from apex_jax.sim.tasks import (
@@ -116,6 +117,10 @@ def test_tiers_and_their_directories():
     v1, v2 = tiers.TIERS["apex-v1"], tiers.TIERS["apex-v2"]
     assert v1.config == TaskConfig() and not v1.fixed_eval
     assert v2.config.distance[0] >= 50.0 and set(v2.config.goal_classes) == set(tiers.SMALL_TARGETS)
+    # apex-v2's detector confirms on the certified route's end view, not on a smaller box
+    assert v2.config.confirm_box == v2.config.min_view_box > DetectorParams().min_box_fraction
+    with pytest.raises(ValueError, match="confirm_box"):
+        TaskConfig(confirm_box=1.0)
     with pytest.raises(ValueError, match="unknown split sizes"):
         tiers.build_tier("apex-v2", "nowhere", num_scenes=3)
 

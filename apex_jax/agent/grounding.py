@@ -261,6 +261,16 @@ class DetectorParams:
         return max(1, math.ceil(self.min_box_fraction * width - 1e-9))
 
 
+def suite_detector(params: DetectorParams, confirm_box: float) -> DetectorParams:
+    """`params` for a task suite whose goals are confirmed only on boxes with both sides at least
+    `confirm_box` of the frame's width (`sim.tasks.TaskConfig.confirm_box`; apex-v2: 30 px of
+    512, where the paper's GD takes 20, sec. 3.4): `min_box_fraction` raised to it, `params`
+    itself when it is not larger."""
+    if confirm_box <= params.min_box_fraction:
+        return params
+    return dataclasses.replace(params, min_box_fraction=float(confirm_box))
+
+
 # Named default: a call in the signature would trip ruff's B008 (pyproject lists immutable calls).
 DEFAULT_DETECTOR = DetectorParams()
 
@@ -709,4 +719,5 @@ __all__ = [
     "range_term",
     "silhouette_areas",
     "size_term",
+    "suite_detector",
 ]

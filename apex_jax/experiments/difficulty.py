@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apex_jax.agent.grounding import DetectorParams, detect
+from apex_jax.agent.grounding import DetectorParams, detect, suite_detector
 from apex_jax.core.geometry import Camera, make_pose
 from apex_jax.core.raycast import DEFAULT_BACKEND
 from apex_jax.experiments import evaluation, metrics
@@ -58,7 +58,8 @@ def confirming_range(
     params: render.RenderParams,
 ) -> np.ndarray:
     """f32[T]: per task, the farthest of `CONFIRM_RINGS` (m, horizontal) at which the noise-free
-    detector (`agent.grounding.detect` without keys) accepts the goal instance in a `camera`
+    detector (`agent.grounding.detect` without keys, under the dataset's box rule:
+    `agent.grounding.suite_detector`) accepts the goal instance in a `camera`
     frame taken from a clear pose at the start's height, facing the goal, from one of
     `CONFIRM_AZIMUTHS` directions; 0 where no ring does. What the goal's size and the
     detector's box and range terms allow, occlusion included: the grounding module cannot
@@ -73,6 +74,7 @@ def confirming_range(
         [np.outer(rings, np.cos(angles)), np.outer(rings, np.sin(angles))], -1
     ).reshape(-1, 2)
     radius = dataset.config.drone_radius
+    detector = suite_detector(detector, dataset.config.confirm_box)
 
     @jax.jit
     def accepted(labels, accel, instances, table, scene, positions, yaws, target, colour, value):

@@ -38,7 +38,7 @@ from brax.envs.base import State
 from jax.tree_util import Partial
 
 from apex_jax.agent.baselines import attraction_peak
-from apex_jax.agent.grounding import DEFAULT_DETECTOR, DetectorParams, detect
+from apex_jax.agent.grounding import DEFAULT_DETECTOR, DetectorParams, detect, suite_detector
 from apex_jax.agent.policy import PolicyConfig
 from apex_jax.core.checks import check_choice
 from apex_jax.core.geometry import DETECTOR_CAMERA, EVAL_CAMERA, Camera, make_pose
@@ -89,7 +89,8 @@ Act = Callable[[jax.Array, State], jax.Array]
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
     """max_steps: decisions per episode (200, APEX's evaluation). grounding: see the module
-    docstring. detector: the simulated GD's thresholds and error model. peak_trigger: attraction
+    docstring. detector: the simulated GD's thresholds and error model (raised to the suite's box
+    rule, `TaskConfig.confirm_box`, by `agent.grounding.suite_detector`). peak_trigger: attraction
     score at which the "w/o TG" rule commits to the map's peak (0.9, the authors' key-object
     score). flight_samples: samples of the straight flight to an estimate, checked against the
     scene. camera: the mapping frame (APEX evaluates on 256 x 256 depth); detector_camera: the
@@ -261,6 +262,7 @@ def _ground(
     if config.grounding == "detector":
         tasks = env.arrays.tasks
         camera = env.config.detector_camera or env.config.camera
+        detector = suite_detector(config.detector, env.task_config.confirm_box)
         keys = jax.random.split(key, nav.task.shape[0])
         found = jax.vmap(
             lambda labels, inst, depth, task, position, yaw, k, ident: detect(
@@ -273,7 +275,7 @@ def _ground(
                 make_pose(position, yaw),
                 camera,
                 k,
-                config.detector,
+                detector,
                 identity_key=ident,
             )
         )(

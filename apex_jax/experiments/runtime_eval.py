@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from apex_jax.agent.grounding import suite_detector
 from apex_jax.agent.perception import Goal, Latency, OraclePerception
 from apex_jax.agent.runtime import Episode, Runtime, RuntimeConfig
 from apex_jax.agent.world import FlightModel, SimWorld
@@ -50,7 +51,7 @@ def fly_task(
         np.asarray(env.arrays.colours[int(tasks.scene[task])]),
         env.config.num_masks,
         env.config.perception,
-        config.detector,
+        suite_detector(config.detector, env.task_config.confirm_box),
         scaled,
         seed=runtime.seed,
     )

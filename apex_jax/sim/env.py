@@ -331,7 +331,8 @@ class AerialObjectNav(Env):
     dataset: a `sim.tasks.Dataset`; split: "train" or "eval"; offline_attr: f32[T, X, Y, Z], one
     attraction map per task of the split (`sim.offline`), required for attraction="offline"
     unless you want an empty attraction channel (then pass None explicitly with
-    allow_empty_attraction=True).
+    allow_empty_attraction=True). The env keeps the dataset's `TaskConfig` as `task_config`
+    (the suite's rules an evaluation reads, e.g. its detector's box: `TaskConfig.confirm_box`).
     """
 
     def __init__(
@@ -359,6 +360,7 @@ class AerialObjectNav(Env):
         self.split = split
         self.scene_grid = scenes.grid(dataset.spec)
         self.descriptions = dataset.descriptions(split)
+        self.task_config = dataset.config
         self.arrays = SceneArrays(
             labels=jnp.asarray(dataset.labels),
             accel=scene_accel(dataset.labels),
@@ -371,13 +373,13 @@ class AerialObjectNav(Env):
         self.action_names, self._moves = ACTION_SETS[config.action_set]
 
     def tree_flatten(self):
-        static = (self.config, self.split, self.scene_grid, self.descriptions)
+        static = (self.config, self.split, self.scene_grid, self.descriptions, self.task_config)
         return (self.arrays, self.reward_scale), static
 
     @classmethod
     def tree_unflatten(cls, static, children):
         env = object.__new__(cls)
-        env.config, env.split, env.scene_grid, env.descriptions = static
+        env.config, env.split, env.scene_grid, env.descriptions, env.task_config = static
         env.arrays, env.reward_scale = children
         env.action_names, env._moves = ACTION_SETS[env.config.action_set]
         return env
@@ -395,12 +397,7 @@ class AerialObjectNav(Env):
         another reward or map period. Shape-changing fields (camera, grid) are not allowed."""
         if {"camera", "grid", "crop_spec"} & set(changes):
             raise ValueError("with_config cannot change camera, grid or crop_spec")
-        static = (
-            dataclasses.replace(self.config, **changes),
-            self.split,
-            self.scene_grid,
-            self.descriptions,
-        )
+        static = (dataclasses.replace(self.config, **changes), *self.tree_flatten()[1][1:])
         return AerialObjectNav.tree_unflatten(static, (self.arrays, self.reward_scale))
 
     # --- brax Env interface -------------------------------------------------------------------

@@ -69,7 +69,9 @@ class TaskConfig:
     points to the goal is visible from the start); 0: no such rule. max_start_pixels: the most
     pixels of the goal that one start heading's view_camera frame may show (0: hidden; a few
     pixels are a speck no detector confirms: `min_view_box` asks for a box of 15 x 15 px at
-    256 x 256).
+    256 x 256). confirm_box: when above the detector's own `min_box_fraction`, the least side
+    (fraction of the frame's width) of a box the evaluation's detector confirms this suite's
+    goals on (`agent.grounding.suite_detector`); 0: the detector's rule alone.
     """
 
     altitude: tuple[float, float] = (6.0, 10.0)
@@ -95,6 +97,7 @@ class TaskConfig:
     context_radius: float = CONTEXT_RADIUS
     context_pixels: int = 0
     max_start_pixels: int = 0
+    confirm_box: float = 0.0
 
     def __post_init__(self):
         unknown = [c for c in self.goal_classes if c not in TARGETS]
@@ -107,6 +110,8 @@ class TaskConfig:
             raise ValueError(
                 "TaskConfig: min_distractors, context_pixels and max_start_pixels must be >= 0"
             )
+        if not 0.0 <= self.confirm_box < 1.0:
+            raise ValueError(f"TaskConfig.confirm_box must be in [0, 1), got {self.confirm_box!r}")
 
     @property
     def map_extent(self) -> tuple[float, float, float]:

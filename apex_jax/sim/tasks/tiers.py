@@ -6,12 +6,13 @@
   detector's smallest box from about 40 m, so a few moves in any free direction reveal them.
   Shipped in `data/apex` with its committed tables.
 - "apex-v2" (the default): UAV-ON's shape (docs/benchmark.md). The goal is a small object
-  (bench, picnic table, beach chair, sandbox, campfire: the detector's 20 x 20 px box of the
-  512 x 512 frame takes them from about 10-25 m), 50-100 m from the start, with at least
-  `min_distractors` others of its category elsewhere in the map region, and named "near" a
-  landmark (fountain, playground, tent, umbrella, boat, pier, bus, pool) that is in view from
-  the start: following what the attraction map sees from afar pays, a random walk does not.
-  The evaluation suite is fixed (`make_dataset`'s fixed_eval): 6 training scenes x 10 seen
+  (bench, picnic table, beach chair, sandbox, campfire) that the detector confirms only on a
+  box of 30 x 30 px of the 512 x 512 frame (`TaskConfig.confirm_box`, the certified route's
+  end view; the paper's GD takes 20 x 20): from about 10-15 m. It is 70-100 m from the start,
+  with at least `min_distractors` others of its category elsewhere in the map region, and named
+  "near" a landmark (fountain, playground, tent, umbrella, boat, pier, bus, pool) that is in
+  view from the start: following what the attraction map sees from afar pays, a random walk
+  does not. The evaluation suite is fixed (`make_dataset`'s fixed_eval): 6 training scenes x 10 seen
   tasks and 6 held-out scenes x 10 unseen tasks, whatever the training split's size, which
   scales by `num_train_scenes` / `tasks_per_train_scene` (the CPU default 9 x 4; e.g. 120 x 20
   for thousands of tasks on a GPU). Downtown is left out: its small objects are on sidewalks,
@@ -81,13 +82,14 @@ TIERS: dict[str, Tier] = {
     "apex-v2": Tier(
         name="apex-v2",
         config=TaskConfig(
-            distance=(50.0, 100.0),
+            distance=(70.0, 100.0),
             goal_classes=SMALL_TARGETS,
             min_distractors=2,
             context_classes=LANDMARKS,
             context_radius=15.0,
             context_pixels=20,
             max_start_pixels=12,
+            confirm_box=1.5 * 20.0 / 512.0,
         ),
         styles=("residential", "park", "waterfront"),
         num_train_scenes=9,
