@@ -3,11 +3,13 @@
 # each resumable: what a step finishes stays under runs/ on the warm machine and is copied to
 # $OUT (the difficulty reports, the paper cells' JSON and logs; no policy files).
 #   bash benchmarks/suite_gpu.sh small-data   # data/apex-v2 (15 scenes, 36 + 120 tasks)
-#   bash benchmarks/suite_gpu.sh difficulty   # rules that know nothing + oracle, both tiers
+#   bash benchmarks/suite_gpu.sh difficulty [DIRS]  # rules that know nothing + oracle
+#                                                   # (default: data/apex-v2 data/apex)
 #   bash benchmarks/suite_gpu.sh large        # the training split of thousands of tasks
 #   bash benchmarks/suite_gpu.sh paper MIN    # Tables 1 and 4 on the large split, 3 seeds
 #   bash benchmarks/suite_gpu.sh budget MIN   # 1M and 10M steps on the large split
 #   bash benchmarks/suite_gpu.sh small MIN    # 1M and 10M steps on the 36 training tasks
+#   bash benchmarks/suite_gpu.sh small-tables MIN  # Tables 1 and 4 on the 36 training tasks
 set -euo pipefail
 export PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
 OUT=${OUT:-runs/out}
@@ -28,9 +30,12 @@ case $step in
     cp -r data/apex-v2 "$OUT/"
     ;;
   difficulty)
-    for tier in apex-v2 apex; do
-      python -m apex_jax.sim.tasks stats "data/$tier" --camera 256 --detector-camera 512 \
-        --seeds 3 --splits eval --out "$OUT/difficulty-$tier.json" | tail -25
+    shift
+    dirs=("$@")
+    [ ${#dirs[@]} -gt 0 ] || dirs=(data/apex-v2 data/apex)
+    for dir in "${dirs[@]}"; do
+      python -m apex_jax.sim.tasks stats "$dir" --camera 256 --detector-camera 512 \
+        --seeds 3 --splits eval --out "$OUT/difficulty-$(basename "$dir").json" | tail -25
     done
     ;;
   large)
@@ -48,6 +53,11 @@ case $step in
     python -m apex_jax.experiments.paper run --tables 5 --budgets 1000000 10000000 \
       --seeds 0 1 2 --dataset data/apex-v2-large --out runs/paper-v2-large --max-minutes "$minutes"
     copy_cells paper-v2-large
+    ;;
+  small-tables)
+    python -m apex_jax.experiments.paper run --tables 1 4 --seeds 0 1 2 \
+      --dataset data/apex-v2 --out runs/paper-v2-small --max-minutes "$minutes"
+    copy_cells paper-v2-small
     ;;
   small)
     python -m apex_jax.experiments.paper run --tables 5 --budgets 1000000 10000000 \

@@ -8,7 +8,7 @@
 - "apex-v2" (the default): UAV-ON's shape (docs/benchmark.md). The goal is a small object
   (bench, picnic table, beach chair, sandbox, campfire) that the detector confirms only on a
   box of 30 x 30 px of the 512 x 512 frame (`TaskConfig.confirm_box`, the certified route's
-  end view; the paper's GD takes 20 x 20): from about 10-15 m. It is 70-100 m from the start,
+  end view; the paper's GD takes 20 x 20): from about 10-15 m. It is 60-100 m from the start,
   with at least `min_distractors` others of its category elsewhere in the map region, and named
   "near" a landmark (fountain, playground, tent, umbrella, boat, pier, bus, pool) that is in
   view from the start: following what the attraction map sees from afar pays, a random walk
@@ -82,7 +82,7 @@ TIERS: dict[str, Tier] = {
     "apex-v2": Tier(
         name="apex-v2",
         config=TaskConfig(
-            distance=(70.0, 100.0),
+            distance=(60.0, 100.0),
             goal_classes=SMALL_TARGETS,
             min_distractors=2,
             context_classes=LANDMARKS,
