@@ -102,7 +102,8 @@ def test_the_suites_box_rule_holds_in_the_runner():
     def turn(key, state):  # stays 20 m away, the tent out of view after the first frame
         return jnp.full(state.done.shape, LEFT, jnp.int32)
 
-    assert fly(data, "detector", turn)[1].detected[0]
+    paper = fly(data, "detector")[1]  # the paper's box: grounded from the start
+    assert paper.detected[0] and paper.steps[0] == 0
     env, rollout, _, record = fly(strict, "detector", turn)
     assert env.task_config.confirm_box == 0.25
     assert not rollout.detected[0] and not record.success[0]
