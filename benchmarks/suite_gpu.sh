@@ -2,14 +2,14 @@
 # The apex-v2 suite's GPU steps (benchmarks/results/suite-v2/README.md), one step per device call,
 # each resumable: what a step finishes stays under runs/ on the warm machine and is copied to
 # $OUT (the difficulty reports, the paper cells' JSON and logs; no policy files).
-#   bash benchmarks/suite_gpu.sh small-data   # data/apex-v2 (15 scenes, 36 + 120 tasks)
+#   bash benchmarks/suite_gpu.sh small-data   # data/apex-v2 (15 scenes, 33 + 120 tasks)
 #   bash benchmarks/suite_gpu.sh difficulty [DIRS]  # rules that know nothing + oracle
 #                                                   # (default: data/apex-v2 data/apex)
 #   bash benchmarks/suite_gpu.sh large        # the training split of thousands of tasks
 #   bash benchmarks/suite_gpu.sh paper MIN    # Tables 1 and 4 on the large split, 3 seeds
 #   bash benchmarks/suite_gpu.sh budget MIN   # 1M and 10M steps on the large split
-#   bash benchmarks/suite_gpu.sh small MIN    # 1M and 10M steps on the 36 training tasks
-#   bash benchmarks/suite_gpu.sh small-tables MIN  # Tables 1 and 4 on the 36 training tasks
+#   bash benchmarks/suite_gpu.sh small MIN    # 1M and 10M steps on the small training split
+#   bash benchmarks/suite_gpu.sh small-tables MIN  # Tables 1 and 4 on the small training split
 set -euo pipefail
 export PYTHONUNBUFFERED=1 NCCL_NVLS_ENABLE=0
 OUT=${OUT:-runs/out}
