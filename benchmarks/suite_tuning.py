@@ -6,7 +6,8 @@ least start distance: the measurements apex-v2's `distance` and `confirm_box` we
 
 Writes {"tasks", "euclidean", "route", method: [[success per task] per seed]} after each method;
 prints SR per method and per 10 m band of start distance. Frames: 64 x 64 mapping and
-256 x 256 grounding (the CPU's difficulty report)."""
+256 x 256 grounding (the CPU's difficulty report). --min-box can only raise the box: the runner
+applies the dataset's own `TaskConfig.confirm_box` as well (apex-v2 as shipped: 30 / 512)."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ import numpy as np
 from apex_jax.agent.grounding import DetectorParams, suite_detector
 from apex_jax.core.geometry import Camera
 from apex_jax.experiments import evaluation
+from apex_jax.experiments.cli import positive_int
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.tasks import load_dataset
 
@@ -29,10 +31,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("dataset")
     parser.add_argument("--methods", nargs="+", default=["safe-random"])
-    parser.add_argument("--seeds", type=int, default=2)
+    parser.add_argument("--seeds", type=positive_int("--seeds"), default=2)
     parser.add_argument("--min-box", type=float, default=DetectorParams().min_box_fraction)
     parser.add_argument("--min-distance", type=float, default=0.0)
-    parser.add_argument("--batch", type=int, default=40)
+    parser.add_argument("--batch", type=positive_int("--batch"), default=40)
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
     data = load_dataset(args.dataset)
