@@ -27,6 +27,7 @@ from apex_jax.core.config import doc_summary
 from apex_jax.core.geometry import make_pose
 from apex_jax.core.raycast import BACKENDS
 from apex_jax.experiments.benchmarking import provenance, result_path, time_steps
+from apex_jax.sim import observe
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.splits import load_split
 
@@ -100,7 +101,8 @@ def copy_bandwidth(megabytes: int = 1024, repeats: int = 5) -> dict:
 def breakdown(dataset, batch: int, backend: str, repeats: int, map_dtype="float32") -> dict:
     """Milliseconds of each part of one vmapped step at `batch` envs, each jitted alone on the
     same reset state: the whole step, the swept collision check, the render, maps.update, the
-    render + update + merges (`_observe`), and one observation's crops."""
+    render and the map marks in one pass (`sim.observe.render_and_mark`, what the step runs), the
+    render + marks + fold + merges (`_observe`), and one observation's crops."""
     env, state = reset_envs(dataset, batch, backend, map_dtype)
     nav = state.pipeline_state
     actions = jnp.zeros(batch, jnp.int32)
@@ -123,11 +125,28 @@ def breakdown(dataset, batch: int, backend: str, repeats: int, map_dtype="float3
             offline_attr=e.arrays.offline_attr[n.task],
         )
 
+    def render_and_mark(e, n):
+        cfg = e.config
+        return observe.render_and_mark(
+            e.arrays.labels,
+            e.arrays.accel,
+            None,
+            e.arrays.tasks.scene[n.task],
+            make_pose(n.position, n.yaw),
+            n.origin,
+            cfg.camera,
+            e.scene_grid,
+            cfg.grid,
+            cfg.render_params,
+            cfg.map_params,
+        )
+
     parts = {
         "step": (lambda e, s: e.step(s, actions[0]), (env, state)),
         "collide": (lambda e, n: e._collides(n.task, n.position, n.position + 10.0), (env, nav)),
         "render": (render_depth, (env, nav)),
         "map_update": (update, (env, nav, depth)),
+        "render_and_mark": (render_and_mark, (env, nav)),
         "observe": (lambda e, n: e._observe(n, refresh[0]), (env, nav)),
         "crops": (lambda e, n: e._obs(n), (env, nav)),
     }

@@ -196,7 +196,9 @@ def test_the_default_budget_trains_with_bounded_terms_and_paper_reward_restores_
     assert alpha == RewardParams(alpha=0.5)
 
 
-def test_compile_cache_flags(tmp_path):
+def test_compile_cache_flags(tmp_path, monkeypatch):
+    import os
+
     import jax
 
     from apex_jax.experiments.cli import COMPILE_CACHE, use_compile_cache
@@ -207,9 +209,12 @@ def test_compile_cache_flags(tmp_path):
     min_time = jax.config.jax_persistent_cache_min_compile_time_secs
     use_compile_cache(args)
     assert jax.config.jax_compilation_cache_dir == before
+    monkeypatch.setenv("WARP_CACHE_PATH", "")  # restored (unset) after the test
+    monkeypatch.delenv("WARP_CACHE_PATH")
     try:
         _, args = parse_train_args(["--compile-cache", str(tmp_path)], compile_cache=True)
         assert jax.config.jax_compilation_cache_dir == str(tmp_path)
+        assert os.environ["WARP_CACHE_PATH"] == str(tmp_path / "warp")  # Warp's kernels beside
     finally:  # the rest of this worker's tests run without a persistent cache, as before
         jax.config.update("jax_compilation_cache_dir", before)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", min_time)

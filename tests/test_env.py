@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -350,3 +352,23 @@ def test_narrow_map_storage_stays_within_its_bound_of_the_float32_maps(dataset, 
         assert error.max() <= n * half_unit * expl.max() + 1e-6
         np.testing.assert_array_equal(maps_a.obst, maps_b.obst)
         assert float(b.reward) == pytest.approx(float(a.reward), abs=64 * half_unit)
+
+
+def test_brax_training_wrappers_run_the_env_without_brax_imported_by_it(dataset):
+    """The env speaks brax's Env / State API (`sim.brax_api`) without importing brax: brax's
+    own training wrappers (episode length, vmap, auto-reset) run it, and importing the env in
+    a fresh process leaves brax unimported."""
+    from brax.envs.wrappers import training as brax_training
+
+    wrapped = brax_training.wrap(make_env(dataset), episode_length=2)
+    state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 3))
+    step = jax.jit(wrapped.step)
+    for _ in range(3):
+        state = step(state, jnp.full(3, LEFT, jnp.int32))
+    assert state.obs["attr"].shape == (3, 10, 20, 20)
+    assert np.asarray(state.info["steps"]).tolist() == [1.0, 1.0, 1.0]  # reset after 2 steps
+    assert wrapped.unwrapped.action_size == 6
+
+    code = "import sys, apex_jax.experiments.training; print('brax' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

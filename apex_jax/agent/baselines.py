@@ -30,12 +30,12 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import State
 
 from apex_jax.core import geometry, rewards
 from apex_jax.core.geometry import Camera, GridSpec
 from apex_jax.core.maps import MapState, UpdateInfo
 from apex_jax.core.raycast import max_traversal_steps, walk_voxels
+from apex_jax.sim.brax_api import State
 from apex_jax.sim.env import AerialObjectNav, NavState
 from apex_jax.sim.motion import ACTION_SETS
 

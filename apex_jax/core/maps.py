@@ -49,9 +49,12 @@ __all__ = [
     "crop",
     "Crops",
     "CropSpec",
+    "fold",
+    "FrameMarks",
     "init",
     "MapParams",
     "MapState",
+    "mark",
     "pixel_voxels",
     "update",
     "update_batch",
@@ -214,6 +217,90 @@ def _obstacles_core(obst: jax.Array, depth: jax.Array, pose: Pose, *, camera, gr
 _obstacles_jit = jax.jit(_obstacles_core, static_argnames=("camera", "grid"))
 
 
+class FrameMarks(NamedTuple):
+    """What one frame marks in the grid, before any map is touched (`mark`); `fold` adds it to
+    the maps. visible: bool[num_voxels] (flat, C order), traversed by some ray (eq. 1). hit:
+    bool[num_voxels], holds a valid depth point (eq. 4). closest: f32[num_voxels], the smallest
+    planar depth (m) of the depth points in each voxel, +inf where none. point_voxel: i32[H, W],
+    each pixel's depth-point voxel (`pixel_voxels`; num_voxels for none)."""
+
+    visible: jax.Array
+    hit: jax.Array
+    closest: jax.Array
+    point_voxel: jax.Array
+
+
+def mark(
+    depth: jax.Array, pose: Pose, camera: Camera, grid: GridSpec, params: MapParams
+) -> FrameMarks:
+    """The ray pass of `update` (eq. 1 and 4): every camera -> depth-point segment (to max_depth
+    for a no return) clipped to params.max_range metres walked through `grid`, each depth point's
+    voxel and closest depth. depth f32[H, W] planar metres, pose: the camera in the grid's frame
+    (non-finite: nothing marked). Traceable (no checks); `sim.observe` fuses it with the render."""
+    hit, no_return, _, position, rays, safe_depth, point_voxel = _depth_points(
+        depth, pose, camera, grid
+    )
+    # A pixel that casts no ray gets a NaN end, which the walk skips.
+    casts = hit | no_return
+    planar_reach = jnp.where(hit, depth, camera.max_depth)
+    planar_reach = jnp.minimum(planar_reach, params.max_range / jnp.linalg.norm(rays, axis=-1))
+    ends = jnp.where(casts[..., None], position + planar_reach[..., None] * rays, jnp.nan)
+    steps = max_traversal_steps(grid, params.max_range)
+    visible, hit_voxels, closest = mark_frame(
+        position, ends, point_voxel, safe_depth, grid, steps, params.backend
+    )
+    return FrameMarks(visible, hit_voxels, closest, point_voxel)
+
+
+def fold(
+    state: MapState,
+    marks: FrameMarks,
+    depth: jax.Array,
+    pose: Pose,
+    grid: GridSpec,
+    params: MapParams,
+    masks: jax.Array | None = None,
+    scores: jax.Array | None = None,
+    offline_attr: jax.Array | None = None,
+) -> tuple[MapState, UpdateInfo]:
+    """Fold a frame's `mark`s into the maps: exploration (eq. 2-3), obstacles (eq. 4) and
+    attraction (eq. 8) in the attraction mode of `update`; returns what `update` returns. depth,
+    pose: the frame the marks came from (pixels' depths for mask ownership, the camera position
+    for eq. 2's distances). Traceable (no checks)."""
+    pose_ok = geometry.pose_is_finite(pose)
+    position = jnp.where(pose_ok, pose.position, 0.0)
+    distance = jnp.where(pose_ok, _center_distances(position, grid), jnp.inf)
+    gain = jnp.where(marks.visible, params.gain * jnp.exp(-params.decay * distance), 0.0)
+
+    # Attraction (eq. 8): a candidate (score, depth) per voxel, kept only if closer. Stored maps
+    # of a narrower type are read as float32 and the results rounded back (module docstring).
+    attr = state.attr.ravel().astype(jnp.float32)
+    attr_depth = state.attr_depth.ravel().astype(jnp.float32)
+    if masks is not None and masks.shape[0] > 0:  # zero detections: nothing to attribute
+        assert scores is not None  # given with masks (`_validate`)
+        # A pixel without a depth point has point_voxel num_voxels, which no slot holds.
+        has_point = marks.point_voxel < grid.num_voxels
+        s_new, d_new = _owned_observation(marks.point_voxel, has_point, depth, masks, scores, grid)
+    elif offline_attr is not None:
+        s_new = jnp.nan_to_num(offline_attr.ravel(), nan=0.0, posinf=0.0, neginf=0.0)
+        d_new = marks.closest
+    else:
+        s_new, d_new = attr, attr_depth
+    closer = d_new < attr_depth
+
+    def grid_shaped(x):
+        return x.reshape(grid.shape)
+
+    new_state = MapState(
+        attr=grid_shaped(jnp.where(closer, s_new, attr)).astype(state.attr.dtype),
+        attr_depth=grid_shaped(jnp.where(closer, d_new, attr_depth)).astype(state.attr_depth.dtype),
+        expl=(state.expl.astype(jnp.float32) + grid_shaped(gain)).astype(state.expl.dtype),
+        obst=state.obst | grid_shaped(marks.hit),
+    )
+    info = UpdateInfo(grid_shaped(marks.visible), grid_shaped(marks.hit), grid_shaped(distance))
+    return new_state, info
+
+
 def _update_core(
     state: MapState,
     depth: jax.Array,
@@ -226,48 +313,8 @@ def _update_core(
     grid: GridSpec,
     params: MapParams,
 ) -> tuple[MapState, UpdateInfo]:
-    hit, no_return, pose_ok, position, rays, safe_depth, point_voxel = _depth_points(
-        depth, pose, camera, grid
-    )
-    # Exploration (eq. 1-3): segments to the depth point (or to max_depth for no return), clipped
-    # to max_range metres; a pixel that casts no ray gets a NaN end, which the walk skips.
-    # One pass over the rays also marks the obstacles (eq. 4) and each voxel's closest point.
-    casts = hit | no_return
-    planar_reach = jnp.where(hit, depth, camera.max_depth)
-    planar_reach = jnp.minimum(planar_reach, params.max_range / jnp.linalg.norm(rays, axis=-1))
-    ends = jnp.where(casts[..., None], position + planar_reach[..., None] * rays, jnp.nan)
-    steps = max_traversal_steps(grid, params.max_range)
-    visible, hit_voxels, closest_point = mark_frame(
-        position, ends, point_voxel, safe_depth, grid, steps, params.backend
-    )
-    distance = jnp.where(pose_ok, _center_distances(position, grid), jnp.inf)
-    gain = jnp.where(visible, params.gain * jnp.exp(-params.decay * distance), 0.0)
-
-    # Attraction (eq. 8): a candidate (score, depth) per voxel, kept only if closer. Stored maps
-    # of a narrower type are read as float32 and the results rounded back (module docstring).
-    attr = state.attr.ravel().astype(jnp.float32)
-    attr_depth = state.attr_depth.ravel().astype(jnp.float32)
-    if masks is not None and masks.shape[0] > 0:  # zero detections: nothing to attribute
-        assert scores is not None  # given with masks (`_validate`)
-        s_new, d_new = _owned_observation(point_voxel, hit, depth, masks, scores, grid)
-    elif offline_attr is not None:
-        s_new = jnp.nan_to_num(offline_attr.ravel(), nan=0.0, posinf=0.0, neginf=0.0)
-        d_new = closest_point
-    else:
-        s_new, d_new = attr, attr_depth
-    closer = d_new < attr_depth
-
-    def grid_shaped(x):
-        return x.reshape(grid.shape)
-
-    new_state = MapState(
-        attr=grid_shaped(jnp.where(closer, s_new, attr)).astype(state.attr.dtype),
-        attr_depth=grid_shaped(jnp.where(closer, d_new, attr_depth)).astype(state.attr_depth.dtype),
-        expl=(state.expl.astype(jnp.float32) + grid_shaped(gain)).astype(state.expl.dtype),
-        obst=state.obst | grid_shaped(hit_voxels),
-    )
-    info = UpdateInfo(grid_shaped(visible), grid_shaped(hit_voxels), grid_shaped(distance))
-    return new_state, info
+    marks = mark(depth, pose, camera, grid, params)
+    return fold(state, marks, depth, pose, grid, params, masks, scores, offline_attr)
 
 
 _STATIC = ("camera", "grid", "params")

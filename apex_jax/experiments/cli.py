@@ -97,9 +97,13 @@ def use_compile_cache(args: argparse.Namespace) -> None:
     """Turn JAX's persistent compilation cache on in args.compile_cache unless
     args.no_compile_cache (every executable that took over a second to compile is kept), and
     with it the files of the scenes' render structures (`sim.env.keep_scene_accel`, in
-    ACCEL_CACHE)."""
+    ACCEL_CACHE) and Warp's compiled kernels, in args.compile_cache / "warp" (unless
+    WARP_CACHE_PATH names another place): one folder holds every compiled kernel of a run, so
+    clearing it makes the next process start cold. Call it before any Warp kernel is loaded
+    (the backends initialise Warp when first imported)."""
     if args.no_compile_cache:
         return
+    os.environ.setdefault("WARP_CACHE_PATH", str(Path(args.compile_cache) / "warp"))
     jax.config.update("jax_compilation_cache_dir", str(args.compile_cache))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     keep_scene_accel(ACCEL_CACHE)

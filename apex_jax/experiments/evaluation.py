@@ -34,7 +34,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from brax.envs.base import State
 from jax.tree_util import Partial
 
 from apex_jax.agent.baselines import attraction_peak
@@ -44,6 +43,7 @@ from apex_jax.core.checks import check_choice
 from apex_jax.core.geometry import DETECTOR_CAMERA, EVAL_CAMERA, Camera, make_pose
 from apex_jax.experiments.metrics import EpisodeRecord, episode_values, is_success
 from apex_jax.ppo import losses
+from apex_jax.sim.brax_api import State
 from apex_jax.sim.env import AerialObjectNav, EnvConfig, NavState
 from apex_jax.sim.geodesic import SUCCESS_RADIUS
 from apex_jax.sim.motion import ACTION_SETS

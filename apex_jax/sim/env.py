@@ -2,8 +2,9 @@
 
 One environment is a UAV in a procedural scene (`sim.scenes`) looking for a target class. Each
 step moves the UAV by a discrete action, checks the swept move for collisions, renders planar
-depth + labels (`sim.render`), folds the frame into the three maps (`maps.update`, in the
-episode's map frame centred on the start), and computes the paper's reward (eq. 5-7). The
+depth + labels and marks the frame in the map grid in one march of its rays
+(`sim.observe.render_and_mark`), folds it into the three maps (`maps.fold`, as `maps.update`,
+in the episode's map frame centred on the start), and computes the paper's reward (eq. 5-7). The
 observation is the policy's egocentric crops plus a self-state vector, or, in the "images"
 observation mode (the paper's "w/o 3D map" ablation, Table 4), the frame's depth and attraction
 images plus the self state (`frame_image`). Everything is a pure function of arrays: batch with
@@ -35,14 +36,14 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from brax.envs.base import Env, State
 
 from apex_jax.core import geometry, maps, rewards
 from apex_jax.core.checks import check_choice
 from apex_jax.core.files import write_atomic
 from apex_jax.core.geometry import TRAIN_CAMERA, Camera, GridSpec, make_pose, world_to_grid
 from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
-from apex_jax.sim import motion, relevance, render, scenes
+from apex_jax.sim import motion, observe, relevance, render, scenes
+from apex_jax.sim.brax_api import Env, State
 from apex_jax.sim.geodesic import SUCCESS_RADIUS
 from apex_jax.sim.motion import ACTION_SETS
 from apex_jax.sim.tasks import Dataset, TaskBatch
@@ -546,7 +547,8 @@ class AerialObjectNav(Env):
             reward=reward,
             done=flag(done),
             metrics=metrics,
-            info=info,
+            # Keys a wrapper keeps in info (brax's episode and auto-reset wrappers) pass through.
+            info={**state.info, **info},
         )
 
     # --- pieces -------------------------------------------------------------------------------
@@ -634,7 +636,20 @@ class AerialObjectNav(Env):
         cfg = self.config
         tasks = self.arrays.tasks
         online = cfg.attraction == "online"
-        frame = self._render(nav, cfg.camera, online or cfg.expose_frame)
+        # One march of the camera's rays renders the frame and marks it in the map grid.
+        frame, marks = observe.render_and_mark(
+            self.arrays.labels,
+            self.arrays.accel,
+            self.arrays.instances if online or cfg.expose_frame else None,
+            tasks.scene[nav.task],
+            make_pose(nav.position, nav.yaw),
+            nav.origin,
+            cfg.camera,
+            self.scene_grid,
+            cfg.grid,
+            cfg.render_params,
+            cfg.map_params,
+        )
         depth = frame[0]
         map_pose = make_pose(nav.position - nav.origin, nav.yaw)
         if online:
@@ -654,8 +669,8 @@ class AerialObjectNav(Env):
             kwargs = {"masks": masks, "scores": scores}
         else:
             kwargs = {"offline_attr": self.arrays.offline_attr[nav.task]}
-        updated, observed = maps.update(
-            nav.maps, depth, map_pose, cfg.camera, cfg.grid, cfg.map_params, **kwargs
+        updated, observed = maps.fold(
+            nav.maps, marks, depth, map_pose, cfg.grid, cfg.map_params, **kwargs
         )
         merged = maps.MapState(
             attr=jnp.where(refresh, updated.attr, nav.maps.attr),

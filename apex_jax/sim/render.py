@@ -73,6 +73,7 @@ __all__ = [
     "ACCEL_CHANNELS",
     "DEFAULT_MAX_ITERATIONS",
     "build_accel",
+    "hit_instances",
     "march_jax",
     "RayStart",
     "render",
@@ -387,6 +388,14 @@ def march_jax(
 # Public functions
 
 
+def hit_instances(scene_instances: jax.Array, scene_index: jax.Array, voxel: jax.Array):
+    """u8[R]: the instance id of each ray's hit voxel (`march_jax`'s voxel i32[R], -1 for no
+    return, which gets 0) in scene scene_index (i32[]) of the stack u8[S, X, Y, Z]."""
+    flat = scene_instances.reshape(scene_instances.shape[0], -1)
+    instance = flat[scene_index, jnp.maximum(voxel, 0)]
+    return jnp.where(voxel >= 0, instance, jnp.uint8(0)).astype(jnp.uint8)
+
+
 def _render_indexed_impl(
     scene_labels, scene_accel, scene_instances, scene_index, pose, camera, grid, params, count
 ):
@@ -404,9 +413,7 @@ def _render_indexed_impl(
         its = its[0] if count else None
     out = [depth, label]
     if scene_instances is not None:
-        flat = scene_instances.reshape(scene_instances.shape[0], -1)
-        instance = flat[scene_index, jnp.maximum(voxel, 0)]
-        out.append(jnp.where(voxel >= 0, instance, jnp.uint8(0)).astype(jnp.uint8))
+        out.append(hit_instances(scene_instances, scene_index, voxel))
     if count:
         out.append(its)
     return tuple(x.reshape(camera.height, camera.width) for x in out)

@@ -23,7 +23,7 @@ import warp as wp
 from apex_jax.core.backends import init_warp, jax_launcher
 from apex_jax.core.geometry import GridSpec, segment_in_grid
 
-__all__ = ["mark_frame", "visible_mask"]
+__all__ = ["mark_frame", "mark_point", "visible_mask", "walk_segment"]
 
 init_warp()
 
@@ -59,27 +59,36 @@ def _next_face(voxel: int, step: int, p: float, d: float) -> float:
     return (face - p) / d
 
 
-@wp.kernel
-def _mark_frame(
-    directions: wp.array2d(dtype=wp.vec3),
-    origins: wp.array(dtype=wp.vec3),
-    point_voxel: wp.array2d(dtype=wp.int32),
-    point_depth: wp.array2d(dtype=wp.float32),
-    visible: wp.array2d(dtype=wp.uint8),
+@wp.func
+def mark_point(
     hit: wp.array2d(dtype=wp.uint8),
     closest: wp.array2d(dtype=wp.float32),
+    env: int,
+    point: int,
+    depth: float,
+    size: int,
+):
+    """Eq. 4 and eq. 8's closest point for one ray: mark its depth point's voxel `point` (flat;
+    outside [0, size) marks nothing) as hit and lower the voxel's closest depth to `depth`."""
+    if point >= 0 and point < size:
+        hit[env, point] = wp.uint8(1)
+        wp.atomic_min(closest, env, point, depth)
+
+
+@wp.func
+def walk_segment(
+    visible: wp.array2d(dtype=wp.uint8),
+    env: int,
+    p0: wp.vec3,
+    d: wp.vec3,
     nx: int,
     ny: int,
     nz: int,
     max_steps: int,
 ):
-    env, ray = wp.tid()
-    point = point_voxel[env, ray]
-    if point >= 0 and point < nx * ny * nz:
-        hit[env, point] = wp.uint8(1)
-        wp.atomic_min(closest, env, point, point_depth[env, ray])
-    p0 = origins[env]
-    d = directions[env, ray]
+    """Eq. 1's V(r) for one segment p0 -> p0 + d (grid coordinates): clip it to the grid box and
+    mark every voxel of its counted walk in row `env` of `visible` (`raycast.walk_voxels`' walk,
+    at most max_steps voxels). A non-finite segment marks nothing."""
     for axis in range(3):
         if not wp.isfinite(p0[axis]) or not wp.isfinite(d[axis]):
             return
@@ -122,6 +131,25 @@ def _mark_frame(
             iz += sz
             lz -= 1
             tz = wp.where(lz == 0, float(wp.inf), tz + 1.0 / wp.abs(d[2]))
+
+
+@wp.kernel
+def _mark_frame(
+    directions: wp.array2d(dtype=wp.vec3),
+    origins: wp.array(dtype=wp.vec3),
+    point_voxel: wp.array2d(dtype=wp.int32),
+    point_depth: wp.array2d(dtype=wp.float32),
+    visible: wp.array2d(dtype=wp.uint8),
+    hit: wp.array2d(dtype=wp.uint8),
+    closest: wp.array2d(dtype=wp.float32),
+    nx: int,
+    ny: int,
+    nz: int,
+    max_steps: int,
+):
+    env, ray = wp.tid()
+    mark_point(hit, closest, env, point_voxel[env, ray], point_depth[env, ray], nx * ny * nz)
+    walk_segment(visible, env, origins[env], directions[env, ray], nx, ny, nz, max_steps)
 
 
 @functools.cache

@@ -29,7 +29,7 @@ import warp as wp
 
 from apex_jax.core.backends import init_warp, jax_launcher
 
-__all__ = ["march"]
+__all__ = ["march", "march_ray", "scene_vmap"]
 
 init_warp()
 
@@ -97,34 +97,27 @@ def _box_exit(times: wp.vec3) -> float:
     return wp.min(wp.min(times[0], times[1]), times[2])
 
 
-@wp.kernel
-def _march_kernel(
+@wp.func
+def march_ray(
     labels: wp.array(dtype=wp.uint8),
     accel: wp.array(dtype=wp.uint8),
-    scene_index: wp.array(dtype=wp.int32),
-    origins: wp.array(dtype=wp.vec3),
-    dirs: wp.array2d(dtype=wp.vec3),
-    inverses: wp.array2d(dtype=wp.vec3),
-    start_voxel: wp.array2d(dtype=wp.vec3i),
-    start_t: wp.array2d(dtype=wp.float32),
+    base: int,
+    p: wp.vec3,
+    d: wp.vec3,
+    inv: wp.vec3,
+    v: wp.vec3i,
+    t: float,
     nx: int,
     ny: int,
     nz: int,
     max_depth: float,
     max_iterations: int,
     skip_empty: int,
-    depth: wp.array2d(dtype=wp.float32),
-    label: wp.array2d(dtype=wp.uint8),
-    voxel: wp.array2d(dtype=wp.int32),
-    iterations: wp.array2d(dtype=wp.int32),
 ):
-    env, ray = wp.tid()
-    base = scene_index[env] * (nx * ny * nz)
-    p = origins[env]
-    d = dirs[env, ray]
-    inv = inverses[env, ray]
-    v = start_voxel[env, ray]
-    t = start_t[env, ray]
+    """March one ray (`render.march_jax`'s march) from voxel v at parameter t through the scene
+    starting at flat offset `base` of the stack. Returns (depth, label, voxel, iterations): the
+    planar depth and label of the hit (max_depth and 0 for no return), the hit voxel's flat index
+    within its scene (-1 for no return) and the iterations used (-1: unresolved)."""
     its = int(0)  # noqa: UP018 (a mutable Warp variable, not a constant)
     for _ in range(max_iterations):
         inside = v[0] >= 0 and v[0] < nx and v[1] >= 0 and v[1] < ny and v[2] >= 0 and v[2] < nz
@@ -199,12 +192,51 @@ def _march_kernel(
         if lab == wp.uint8(0):
             its = -1  # still in empty space: unresolved within max_iterations
     if lab != wp.uint8(0):
-        depth[env, ray] = t
-        voxel[env, ray] = flat
-    else:
-        depth[env, ray] = max_depth
-        voxel[env, ray] = -1
-    label[env, ray] = lab
+        return t, lab, flat, its
+    return max_depth, lab, -1, its
+
+
+@wp.kernel
+def _march_kernel(
+    labels: wp.array(dtype=wp.uint8),
+    accel: wp.array(dtype=wp.uint8),
+    scene_index: wp.array(dtype=wp.int32),
+    origins: wp.array(dtype=wp.vec3),
+    dirs: wp.array2d(dtype=wp.vec3),
+    inverses: wp.array2d(dtype=wp.vec3),
+    start_voxel: wp.array2d(dtype=wp.vec3i),
+    start_t: wp.array2d(dtype=wp.float32),
+    nx: int,
+    ny: int,
+    nz: int,
+    max_depth: float,
+    max_iterations: int,
+    skip_empty: int,
+    depth: wp.array2d(dtype=wp.float32),
+    label: wp.array2d(dtype=wp.uint8),
+    voxel: wp.array2d(dtype=wp.int32),
+    iterations: wp.array2d(dtype=wp.int32),
+):
+    env, ray = wp.tid()
+    hit_depth, hit_label, hit_voxel, its = march_ray(
+        labels,
+        accel,
+        scene_index[env] * (nx * ny * nz),
+        origins[env],
+        dirs[env, ray],
+        inverses[env, ray],
+        start_voxel[env, ray],
+        start_t[env, ray],
+        nx,
+        ny,
+        nz,
+        max_depth,
+        max_iterations,
+        skip_empty,
+    )
+    depth[env, ray] = hit_depth
+    label[env, ray] = hit_label
+    voxel[env, ray] = hit_voxel
     iterations[env, ray] = its
 
 
@@ -241,38 +273,44 @@ def _launch(static, labels, accel, index, origin, direction, inverse, voxel, t):
     return tuple(x.reshape(*lead, rays) for x in outs)
 
 
-@functools.cache
-def _march_fn(static):
-    """custom_vmap'd march for one static configuration (grid shape, range, iterations, skip)."""
+def scene_vmap(launch):
+    """`launch(labels, accel, index, *env_args)` as a `jax.custom_batching.custom_vmap` function
+    that batches without copying scenes: `launch` must accept any leading environment shape
+    L = index.shape (env_args shaped [*L, ...]) and return outputs shaped [*L, ...]. Under
+    `jax.vmap` the vmapped axis is folded into L, and a vmapped scene stack [N, S, ...] into one
+    stack of N * S scenes with the indices offset (only a stack that is not vmapped while the
+    other is gets broadcast, i.e. copied)."""
 
     @jax.custom_batching.custom_vmap
-    def march_nd(labels, accel, index, origin, direction, inverse, voxel, t):
-        return _launch(static, labels, accel, index, origin, direction, inverse, voxel, t)
+    def batched_launch(labels, accel, index, *env_args):
+        return launch(labels, accel, index, *env_args)
 
-    @march_nd.def_vmap
-    def _rule(axis_size, in_batched, labels, accel, index, origin, direction, inverse, voxel, t):
+    @batched_launch.def_vmap
+    def _rule(axis_size, in_batched, labels, accel, index, *env_args):
         labels_b, accel_b, *env_b = in_batched
 
         def batched(x, b):
             return x if b else jnp.broadcast_to(x, (axis_size, *x.shape))
 
-        env_args = (index, origin, direction, inverse, voxel, t)
-        index, origin, direction, inverse, voxel, t = (
-            batched(x, b) for x, b in zip(env_args, env_b, strict=True)
-        )
+        index, *env_args = (batched(x, b) for x, b in zip((index, *env_args), env_b, strict=True))
         if labels_b or accel_b:
-            # Per-environment stacks [N, S, ...]: fold them into one stack of N * S scenes.
-            # (Only a stack that is not vmapped while the other is gets broadcast, i.e. copied.)
             labels, accel = batched(labels, labels_b), batched(accel, accel_b)
             scenes = labels.shape[1]
             labels = labels.reshape(axis_size * scenes, *labels.shape[2:])
             accel = accel.reshape(axis_size * scenes, *accel.shape[2:])
             offset = jnp.arange(axis_size, dtype=jnp.int32) * scenes
             index = index + offset.reshape((axis_size,) + (1,) * (index.ndim - 1))
-        outs = march_nd(labels, accel, index, origin, direction, inverse, voxel, t)
+        outs = batched_launch(labels, accel, index, *env_args)
         return outs, (True,) * len(outs)
 
-    return march_nd
+    return batched_launch
+
+
+@functools.cache
+def _march_fn(static):
+    """The scene-vmapped march for one static configuration (grid shape, range, iterations,
+    skip)."""
+    return scene_vmap(functools.partial(_launch, static))
 
 
 def march(scene_labels, scene_accel, scene_index, start, grid, max_depth, params):
