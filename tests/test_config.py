@@ -19,7 +19,14 @@ from apex_jax.agent.perception import Latency
 from apex_jax.agent.world import FlightModel
 from apex_jax.core import maps, raycast
 from apex_jax.core.config import add_flags, diff, field_docs, from_dict, from_flags, replace_path
-from apex_jax.core.geometry import DETECTOR_CAMERA, EVAL_CAMERA, TRAIN_CAMERA, Camera, GridSpec
+from apex_jax.core.geometry import (
+    DETECTOR_CAMERA,
+    EVAL_CAMERA,
+    MAP_GRID,
+    TRAIN_CAMERA,
+    Camera,
+    GridSpec,
+)
 from apex_jax.core.rewards import RewardParams
 from apex_jax.experiments import evaluation, metrics
 from apex_jax.experiments.cli import parse_train_args
@@ -133,7 +140,8 @@ def test_each_value_is_defined_once():
         (TRAIN_CAMERA.fov_deg, TRAIN_CAMERA.max_depth)
     }
     # the episode map
-    assert EnvConfig().grid == offline.CoverageConfig().grid == TaskConfig().map_grid == GridSpec()
+    grids = (EnvConfig().grid, offline.CoverageConfig().grid, TaskConfig().map_grid)
+    assert all(grid is MAP_GRID for grid in grids) and MAP_GRID == GridSpec()
     # success radius: the env's, the task builder's and the metrics' are one constant
     assert EnvConfig().success_radius == TaskConfig().success_radius == SUCCESS_RADIUS
     assert inspect.signature(metrics.is_success).parameters["radius"].default == SUCCESS_RADIUS

@@ -228,7 +228,6 @@ def test_online_attraction_scores_observed_voxels(dataset):
 
 
 def test_curriculum_stage_one_drops_attraction_and_success_rewards(dataset):
-    from apex_jax.core.rewards import RewardParams
     from apex_jax.experiments import curriculum
 
     target = (39.9, 48.0, 8.0)  # reached by the first forward move
@@ -242,7 +241,6 @@ def test_curriculum_stage_one_drops_attraction_and_success_rewards(dataset):
     (first,) = run(stage_one, [FORWARD])
     assert float(full.info["success"]) == float(first.info["success"]) == 1.0
     assert float(full.reward) == pytest.approx(50.0) and float(first.reward) == 0.0
-    assert curriculum.stage_reward(1, RewardParams()).attr_weight == 0.0
     with pytest.raises(ValueError, match="camera"):
         env.with_config(camera=Camera(width=8, height=8))
 

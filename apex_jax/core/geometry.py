@@ -20,6 +20,7 @@ import jax.numpy as jnp
 __all__ = [
     "DETECTOR_CAMERA",
     "EVAL_CAMERA",
+    "MAP_GRID",
     "TRAIN_CAMERA",
     "backproject",
     "body_to_world_rotation",
@@ -120,6 +121,11 @@ class GridSpec:
         """Size of the grid in metres along each axis."""
         x, y, z = self.shape
         return (x * self.voxel_size, y * self.voxel_size, z * self.voxel_size)
+
+
+MAP_GRID = GridSpec()
+"""APEX's episode map (the `GridSpec` default): the grid the env's maps, the task rules' map
+region and the offline coverage flights all default to, one object."""
 
 
 def intrinsics(camera: Camera) -> tuple[float, float, float, float]:

@@ -2,8 +2,9 @@
 
 R = attr_weight * R_attr + alpha * R_expl + R_sparse. The dense terms sum over the voxels visible
 in this update (eq. 1) that lie closer than d_thresh, each weighted by the linear decay
-(1 - |p_v - t| / d_thresh). The two-stage curriculum switches R_attr and the success reward off in
-stage 1 through `attr_weight = 0` and `success_reward = 0`.
+(1 - |p_v - t| / d_thresh). The two-stage curriculum switches R_attr, the success reward and
+the progress term off in stage 1 by scaling them with factors the env carries as array leaves
+(`experiments.curriculum.stage_env`), not through these constants.
 """
 
 from __future__ import annotations
@@ -30,8 +31,8 @@ class RewardParams:
     """Reward constants; defaults are the paper's and the authors' code's.
 
     d_thresh: metres of the linear decay (30). epsilon: exploration saturation point (0.4).
-    alpha: exploration weight (the paper's best, 0.2). attr_weight: attraction weight (1; 0 in
-    curriculum stage 1). success_reward / failure_penalty: sparse terms (+50 / -50; failure =
+    alpha: exploration weight (the paper's best, 0.2). attr_weight: attraction weight (1).
+    success_reward / failure_penalty: sparse terms (+50 / -50; failure =
     collision or leaving the grid, nothing on truncation). key_bonus: the authors' code adds
     5 * decay for voxels scoring >= key_score; off (0) by default, as the paper has none.
     key_score: the score of a key object (0.9).

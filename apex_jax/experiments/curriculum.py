@@ -6,30 +6,17 @@ carried over and the reward normaliser is reset, as the authors did.
 
 from __future__ import annotations
 
-import dataclasses
-
-from apex_jax.core.rewards import RewardParams
 from apex_jax.ppo import normalize
 from apex_jax.ppo.ppo import TrainState
 from apex_jax.sim.env import AerialObjectNav
 
-__all__ = ["begin_stage_two", "stage_env", "stage_reward"]
-
-
-def stage_reward(stage: int, full: RewardParams) -> RewardParams:
-    """Reward constants of curriculum stage 1 (exploration + safety) or 2 (the full reward): what
-    `stage_env`'s factors make of `full`."""
-    if stage == 1:
-        return dataclasses.replace(full, attr_weight=0.0, success_reward=0.0, progress_weight=0.0)
-    if stage == 2:
-        return full
-    raise ValueError(f"stage must be 1 or 2, got {stage}")
+__all__ = ["begin_stage_two", "stage_env"]
 
 
 def stage_env(env: AerialObjectNav, stage: int) -> AerialObjectNav:
     """`env` (same scenes, tasks and static config) with the reward of `stage`: stage 1 scales
-    attraction, success and progress by 0 (`stage_reward`), stage 2 by 1. The factors are env
-    leaves, so both stages run one compiled update."""
+    attraction, success and progress by 0, stage 2 by 1 (`with_reward_scale`). The factors are
+    env leaves, so both stages run one compiled update."""
     if stage not in (1, 2):
         raise ValueError(f"stage must be 1 or 2, got {stage}")
     on = float(stage == 2)

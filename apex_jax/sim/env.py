@@ -40,7 +40,14 @@ import numpy as np
 from apex_jax.core import geometry, maps, rewards
 from apex_jax.core.checks import check_choice
 from apex_jax.core.files import write_atomic
-from apex_jax.core.geometry import TRAIN_CAMERA, Camera, GridSpec, make_pose, world_to_grid
+from apex_jax.core.geometry import (
+    MAP_GRID,
+    TRAIN_CAMERA,
+    Camera,
+    GridSpec,
+    make_pose,
+    world_to_grid,
+)
 from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 from apex_jax.sim import motion, observe, relevance, render, scenes
 from apex_jax.sim.brax_api import Env, State
@@ -110,7 +117,7 @@ class EnvConfig:
     """
 
     camera: Camera = TRAIN_CAMERA
-    grid: GridSpec = GridSpec()
+    grid: GridSpec = MAP_GRID
     map_params: maps.MapParams = maps.MapParams()
     reward_params: rewards.RewardParams = rewards.RewardParams()
     render_params: render.RenderParams = render.RenderParams()

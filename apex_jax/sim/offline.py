@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from apex_jax.core import maps
-from apex_jax.core.geometry import TRAIN_CAMERA, Camera, GridSpec, Pose
+from apex_jax.core.geometry import MAP_GRID, TRAIN_CAMERA, Camera, GridSpec, Pose
 from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 from apex_jax.sim import relevance, render, scenes
 from apex_jax.sim.tasks import Dataset, load_dataset
@@ -61,7 +61,7 @@ class CoverageConfig:
     pitch_deg: float = -30.0
     num_masks: int = 8
     camera: Camera = TRAIN_CAMERA
-    grid: GridSpec = GridSpec()
+    grid: GridSpec = MAP_GRID
     perception: relevance.PerceptionParams = relevance.PerceptionParams()
     seed: int = 0
 

@@ -1,4 +1,6 @@
-"""Warp kernels behind the JAX functions (`raycast.visible_mask`, `render`'s march).
+"""Warp kernels behind the JAX functions: `warp_raycast` (`raycast.mark_frame`: what a frame
+marks in the map grid), `warp_render` (`sim.render`'s march) and `warp_observe` (the two in one
+pass over a frame's rays, `sim.observe`).
 
 Importing a backend module initialises Warp quietly (`init_warp`); `jax_launcher` wraps a kernel
 for `jax.jit`.

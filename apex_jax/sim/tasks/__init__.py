@@ -62,6 +62,7 @@ DIR` and `... stats DIR`
 
 from apex_jax.sim.tasks.dataset import (
     Dataset,
+    SplitSizes,
     build_dataset,
     load_dataset,
     make_dataset,
@@ -94,6 +95,7 @@ __all__ = [
     "Dataset",
     "Goal",
     "SceneStack",
+    "SplitSizes",
     "Task",
     "TaskBatch",
     "TaskConfig",

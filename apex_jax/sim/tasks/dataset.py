@@ -42,7 +42,37 @@ from apex_jax.sim.tasks.episodes import (
 )
 from apex_jax.sim.tasks.sampling import geodesic_ceiling, sample_tasks, scene_stack
 
-__all__ = ["build_dataset", "Dataset", "load_dataset", "make_dataset", "save_dataset", "scene_seed"]
+__all__ = [
+    "build_dataset",
+    "Dataset",
+    "load_dataset",
+    "make_dataset",
+    "save_dataset",
+    "scene_seed",
+    "SplitSizes",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class SplitSizes:
+    """How many scenes and tasks each split has; the defaults are APEX's (paper sec. 4): 9
+    training scenes, an evaluation suite of 10 tasks in each of 9 seen and 3 unseen scenes.
+
+    num_train_scenes: scenes of the training split. tasks_per_train_scene: training tasks in
+    each. num_unseen_scenes: held-out scenes, evaluation only. tasks_per_eval_scene: evaluation
+    tasks in each evaluation scene. num_seen_eval_scenes: training scenes the evaluation suite
+    covers too (None: all of them, at most 9).
+    """
+
+    num_train_scenes: int = 9
+    tasks_per_train_scene: int = 4
+    num_unseen_scenes: int = 3
+    tasks_per_eval_scene: int = 10
+    num_seen_eval_scenes: int | None = None
+
+
+_MAX_SEEN_EVAL_SCENES = SplitSizes.num_train_scenes
+"""APEX's seen evaluation scenes: its training scenes (`SplitSizes.num_seen_eval_scenes`)."""
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -222,11 +252,11 @@ def _build_scene_tasks(job: _SceneJob, seed, spec, config, params, fixed_eval, t
 
 def make_dataset(
     seed: int = 0,
-    num_train_scenes: int = 9,
-    tasks_per_train_scene: int = 4,
-    num_unseen_scenes: int = 3,
-    tasks_per_eval_scene: int = 10,
-    num_seen_eval_scenes: int | None = None,
+    num_train_scenes: int = SplitSizes.num_train_scenes,
+    tasks_per_train_scene: int = SplitSizes.tasks_per_train_scene,
+    num_unseen_scenes: int = SplitSizes.num_unseen_scenes,
+    tasks_per_eval_scene: int = SplitSizes.tasks_per_eval_scene,
+    num_seen_eval_scenes: int | None = SplitSizes.num_seen_eval_scenes,
     spec: SceneSpec = DEFAULT_SPEC,
     config: TaskConfig = TaskConfig(),
     styles: Sequence[str] = STYLES,
@@ -235,11 +265,12 @@ def make_dataset(
     fixed_eval: bool = False,
     workers: int = 1,
 ) -> Dataset:
-    """Generate scenes and tasks in memory (APEX's splits by default; module docstring).
+    """Generate scenes and tasks in memory (the split sizes are `SplitSizes`' fields, APEX's
+    by default; module docstring).
 
     Scenes 0..num_train_scenes-1 are training scenes, the next num_unseen_scenes are held out.
-    The eval suite covers the first num_seen_eval_scenes (default min(9, num_train_scenes))
-    training scenes and the held-out ones. Scene i has style styles[i % len(styles)]. params:
+    The eval suite covers the first num_seen_eval_scenes (None: all, at most 9) training
+    scenes and the held-out ones. Scene i has style styles[i % len(styles)]. params:
     the renderer of the visibility checks (its backend; the output does not depend on it).
     fixed_eval: the evaluation suite does not depend on the training split's size: seen
     evaluation tasks are drawn before the training tasks of their scene (which then differ from
@@ -251,7 +282,9 @@ def make_dataset(
     """
     if num_train_scenes < 1 or num_unseen_scenes < 0:
         raise ValueError("need num_train_scenes >= 1 and num_unseen_scenes >= 0")
-    seen_eval = min(9, num_train_scenes) if num_seen_eval_scenes is None else num_seen_eval_scenes
+    seen_eval = num_seen_eval_scenes
+    if seen_eval is None:
+        seen_eval = min(_MAX_SEEN_EVAL_SCENES, num_train_scenes)
     if not 0 <= seen_eval <= num_train_scenes:
         raise ValueError(f"num_seen_eval_scenes must be in [0, {num_train_scenes}]")
     if workers < 1:

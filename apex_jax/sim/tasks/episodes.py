@@ -10,7 +10,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from apex_jax.core.geometry import EVAL_CAMERA, Camera, GridSpec
+from apex_jax.core.geometry import EVAL_CAMERA, MAP_GRID, Camera, GridSpec
 from apex_jax.sim import motion
 from apex_jax.sim.geodesic import SUCCESS_RADIUS
 from apex_jax.sim.scenes import (
@@ -77,7 +77,7 @@ class TaskConfig:
     altitude: tuple[float, float] = (6.0, 10.0)
     distance: tuple[float, float] = (20.0, 60.0)
     clearance: float = 3.0
-    map_grid: GridSpec = GridSpec()
+    map_grid: GridSpec = MAP_GRID
     goal_margin: float = 10.0
     min_start_band: float = 20.0
     edge_margin: float = 10.0

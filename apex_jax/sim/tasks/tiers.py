@@ -27,7 +27,7 @@ from typing import Any
 
 from apex_jax.sim import render
 from apex_jax.sim.scenes import STYLES, SceneSpec
-from apex_jax.sim.tasks.dataset import Dataset, make_dataset, save_dataset
+from apex_jax.sim.tasks.dataset import Dataset, SplitSizes, make_dataset, save_dataset
 from apex_jax.sim.tasks.episodes import DEFAULT_SPEC, TaskConfig
 
 __all__ = [
@@ -45,18 +45,13 @@ __all__ = [
 @dataclasses.dataclass(frozen=True)
 class Tier:
     """A named suite. config: the task rules; styles: scene styles, cycled over the scenes;
-    num_train_scenes, tasks_per_train_scene, num_unseen_scenes, tasks_per_eval_scene,
-    num_seen_eval_scenes: the split sizes (`make_dataset`'s); fixed_eval: the evaluation suite
-    does not depend on the training split's size; directory: where the CLIs keep it."""
+    sizes: the split sizes; fixed_eval: the evaluation suite does not depend on the training
+    split's size; directory: where the CLIs keep it."""
 
     name: str
     config: TaskConfig
     styles: tuple[str, ...]
-    num_train_scenes: int
-    tasks_per_train_scene: int
-    num_unseen_scenes: int
-    tasks_per_eval_scene: int
-    num_seen_eval_scenes: int | None
+    sizes: SplitSizes
     fixed_eval: bool
     directory: Path
 
@@ -71,11 +66,7 @@ TIERS: dict[str, Tier] = {
         name="apex-v1",
         config=TaskConfig(),
         styles=STYLES,
-        num_train_scenes=9,
-        tasks_per_train_scene=4,
-        num_unseen_scenes=3,
-        tasks_per_eval_scene=10,
-        num_seen_eval_scenes=None,
+        sizes=SplitSizes(),
         fixed_eval=False,
         directory=Path("data/apex"),
     ),
@@ -92,11 +83,7 @@ TIERS: dict[str, Tier] = {
             confirm_box=1.5 * 20.0 / 512.0,
         ),
         styles=("residential", "park", "waterfront"),
-        num_train_scenes=9,
-        tasks_per_train_scene=4,
-        num_unseen_scenes=6,
-        tasks_per_eval_scene=10,
-        num_seen_eval_scenes=6,
+        sizes=SplitSizes(num_unseen_scenes=6, num_seen_eval_scenes=6),
         fixed_eval=True,
         directory=Path("data/apex-v2"),
     ),
@@ -112,14 +99,8 @@ def tier_of_dir(path) -> Tier:
     return next((t for t in TIERS.values() if t.directory.name == name), TIERS[DEFAULT_TIER])
 
 
-SPLIT_SIZES = (
-    "num_train_scenes",
-    "tasks_per_train_scene",
-    "num_unseen_scenes",
-    "tasks_per_eval_scene",
-    "num_seen_eval_scenes",
-)
-"""The `Tier` fields (and `make_dataset` arguments) that size the splits."""
+SPLIT_SIZES = tuple(field.name for field in dataclasses.fields(SplitSizes))
+"""The `SplitSizes` fields (and `make_dataset` arguments) that size the splits."""
 
 
 def build_tier(
@@ -140,7 +121,7 @@ def build_tier(
     if unknown:
         raise ValueError(f"build_tier: unknown split sizes {unknown}; sizes are {SPLIT_SIZES}")
     chosen: dict[str, Any] = {
-        k: getattr(t, k) if sizes.get(k) is None else sizes[k] for k in SPLIT_SIZES
+        k: getattr(t.sizes, k) if sizes.get(k) is None else sizes[k] for k in SPLIT_SIZES
     }
     dataset = make_dataset(
         seed,
