@@ -18,7 +18,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-from apex_jax.agent import openai_perception
 from apex_jax.agent.openai_perception import OpenAIConfig, OpenAIPerception
 from apex_jax.agent.perception import Box, Caption, Frame, Goal, Perception, PerceptionError
 from apex_jax.core.geometry import Camera
@@ -264,9 +263,11 @@ def test_5xx_and_429_are_retried_with_exponential_backoff(
     stub: Stub, frame: Frame, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     sleeps: list[float] = []
-    monkeypatch.setattr(openai_perception.time, "sleep", sleeps.append)
+    perception = client(stub, retries=2, backoff_s=0.5)
+    # the backoff is a wait on the adapter's closed event (close() wakes it): record, return
+    monkeypatch.setattr(perception._sockets.closed, "wait", lambda s: sleeps.append(s) or False)
     stub.replies = [(500, "busy"), (429, "slow down"), (200, json.dumps(OBJECTS))]
-    assert client(stub, retries=2, backoff_s=0.5).describe(frame, GOAL) == CAPTIONS
+    assert perception.describe(frame, GOAL) == CAPTIONS
     assert stub.hits == 3
     assert sleeps == [0.5, 1.0]
 

@@ -7,6 +7,16 @@ model's job: pair this adapter with a segmentation backend.
 
 Only the standard library and NumPy: HTTP through `urllib.request`, the PNG written with `zlib`
 and `struct`, so a served model needs no extra dependency on the agent's side.
+
+Faults: every reply that does not parse (not JSON, nested past the parser's depth, wrong types,
+numbers beyond float range, NaN or inf, no choices) is a `PerceptionError` quoting at most
+`_QUOTE_CHARS` characters of it. `close()` ends the calls in flight from another thread: the
+socket of each (connecting, sending, waiting for or reading the reply) is shut down and a
+backoff sleep is woken, so each call raises `PerceptionError` within moments; only a host-name
+lookup in progress runs on to the system resolver's own timeout (an IP address in `base_url`,
+as the default, needs none). Without `close()` one call lasts at most
+(retries + 1) * (2 * timeout_s + a connect of at most timeout_s) + backoff_s * (2**retries - 1)
+(`OpenAIConfig`); with it, the runtime's `stop()` (`agent.runtime`) leaves no worker behind.
 """
 
 from __future__ import annotations
@@ -18,7 +28,9 @@ import json
 import math
 import os
 import re
+import socket
 import struct
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -33,6 +45,9 @@ from apex_jax.agent.perception import Box, Caption, Frame, Goal, PerceptionError
 __all__ = ["OpenAIConfig", "OpenAIPerception"]
 
 _QUOTE_CHARS = 200  # how much of an unparsable reply an error message quotes
+_VALUE_CHARS = 40  # how much of one bad value an error message shows
+_MAX_REPLY_BYTES = 8 << 20  # a chat completion is kilobytes; more is a server gone wrong
+_CHUNK_BYTES = 1 << 16
 _FENCE = re.compile(r"```(?:json)?\s*(.*?)```", re.DOTALL | re.IGNORECASE)
 
 
@@ -44,7 +59,9 @@ class OpenAIConfig:
     model: the served model's name, sent as the request's "model".
     api_key_env: name of the environment variable holding the API key; the key is read at each
         call and sent as `Authorization: Bearer <key>` only when the variable is set and non-empty.
-    timeout_s: seconds; the socket timeout of one attempt (connect, and each wait for data).
+    timeout_s: seconds; the socket timeout of one attempt (connect, and each wait for data);
+        the reply's body must also be complete within timeout_s of its headers (a server that
+        trickles it is a timeout).
     retries: extra attempts after a connection error, timeout, HTTP 429 or 5xx (0: one attempt).
     backoff_s: seconds; the sleep after failed attempt k (0-based) is backoff_s * 2**k.
     max_tokens: the reply's token limit, sent as "max_tokens".
@@ -95,12 +112,30 @@ class OpenAIPerception:
 
     call_seconds: (role, wall seconds) of every `describe`/`detect` call in order, retries and
     backoff included, failed calls too, so the runtime can log model latency (it may clear it).
+
+    `close()` (any thread) cuts the calls in flight short: each raises `PerceptionError` within
+    moments (module docstring), and later calls raise at once until `prepare` opens the
+    adapter again, as the runtime does at the start of each episode.
     """
 
     def __init__(self, config: OpenAIConfig) -> None:
         self.config = config
         self.url = config.base_url.rstrip("/") + "/chat/completions"
         self.call_seconds: list[tuple[str, float]] = []
+        self._sockets = _Sockets()
+        self._opener = urllib.request.build_opener(
+            _HTTPHandler(self._sockets), _HTTPSHandler(self._sockets)
+        )
+
+    def prepare(self, mapping: Frame, grounding: Frame, goal: Goal) -> None:
+        """Open the adapter again after `close()` (the runtime calls it before each episode;
+        the frames and goal are not sent: a served model needs no compiling)."""
+        self._sockets.closed.clear()
+
+    def close(self) -> None:
+        """End every call in flight (its socket is shut down, a backoff sleep woken); each
+        raises `PerceptionError`, as does every later call until `prepare`."""
+        self._sockets.close()
 
     def describe(self, frame: Frame, goal: Goal) -> list[Caption]:
         """CAP: the objects in view related to finding `goal.text`, in the model's order.
@@ -203,20 +238,22 @@ class OpenAIPerception:
         }
         start = time.perf_counter()
         try:
-            raw = self._post(json.dumps(body).encode("utf-8"))
+            raw = self._post(json.dumps(body).encode("utf-8"), role, start)
         finally:
             self.call_seconds.append((role, time.perf_counter() - start))
+        reply = raw.decode("utf-8", "replace")
         try:
-            content = json.loads(raw)["choices"][0]["message"]["content"]
-        except (ValueError, LookupError, TypeError) as error:
-            reply = raw.decode("utf-8", "replace")
+            content = json.loads(reply)["choices"][0]["message"]["content"]
+        except (ValueError, LookupError, TypeError, RecursionError) as error:
+            # RecursionError: a reply nested deeper than the parser goes (JSON has no depth cap).
             raise PerceptionError(f"{role}: not a chat completion: {_quote(reply)}") from error
         if not isinstance(content, str):
-            raise PerceptionError(f"{role}: reply content is not text: {_quote(repr(content))}")
+            raise PerceptionError(f"{role}: reply content is not text: {_quote(reply)}")
         return content
 
-    def _post(self, data: bytes) -> bytes:
-        """POST `data` as JSON with the retry policy of `OpenAIConfig`; the response body."""
+    def _post(self, data: bytes, role: str, start: float) -> bytes:
+        """POST `data` as JSON with the retry policy of `OpenAIConfig`; the response body.
+        `start`: when the call began (perf_counter), for the message of a call `close` cut."""
         headers = {"Content-Type": "application/json"}
         key = os.environ.get(self.config.api_key_env)
         if key:
@@ -226,12 +263,9 @@ class OpenAIPerception:
         for attempt in range(attempts):
             request = urllib.request.Request(self.url, data=data, headers=headers, method="POST")
             try:
-                with urllib.request.urlopen(request, timeout=self.config.timeout_s) as response:
-                    return response.read()
+                return self._attempt(request)
             except urllib.error.HTTPError as error:
-                detail = error.read().decode("utf-8", "replace")
-                error.close()
-                last_error = f"HTTP {error.code}: {_quote(detail)}"
+                last_error = f"HTTP {error.code}: {_quote(_error_body(error))}"
                 # Other 4xx (bad request, auth, unknown model) will not change on a retry.
                 if error.code != 429 and error.code < 500:
                     raise PerceptionError(
@@ -240,9 +274,148 @@ class OpenAIPerception:
             except (OSError, http.client.HTTPException) as error:
                 # OSError: refused or reset connections, URLError and socket timeouts.
                 last_error = f"{type(error).__name__}: {error}"
-            if attempt + 1 < attempts:
-                time.sleep(self.config.backoff_s * 2**attempt)
+            finally:
+                self._sockets.release()
+            if self._sockets.closed.is_set():
+                break
+            if attempt + 1 < attempts and self._sockets.closed.wait(
+                self.config.backoff_s * 2**attempt
+            ):
+                break  # woken by close()
+        if self._sockets.closed.is_set():
+            raise PerceptionError(
+                f"{role}: POST {self.url} cut short by close() after "
+                f"{time.perf_counter() - start:.1f} s ({last_error or 'no reply yet'})"
+            )
         raise PerceptionError(f"POST {self.url} failed after {attempts} attempt(s): {last_error}")
+
+    def _attempt(self, request: urllib.request.Request) -> bytes:
+        """One POST: the whole response body, at most `_MAX_REPLY_BYTES`, read within
+        `timeout_s` of its headers."""
+        if self._sockets.closed.is_set():
+            raise ConnectionAbortedError("closed before the request")
+        with self._opener.open(request, timeout=self.config.timeout_s) as response:
+            deadline = time.perf_counter() + self.config.timeout_s
+            body = bytearray()
+            while chunk := response.read1(_CHUNK_BYTES):
+                body += chunk
+                if len(body) > _MAX_REPLY_BYTES:
+                    raise http.client.HTTPException(f"reply longer than {_MAX_REPLY_BYTES} bytes")
+                if time.perf_counter() > deadline:
+                    raise TimeoutError(
+                        f"reply still arriving {self.config.timeout_s} s after its headers"
+                    )
+        if self._sockets.closed.is_set():  # a shut-down socket can look like a short reply
+            raise ConnectionAbortedError("closed while reading the reply")
+        return bytes(body)
+
+
+class _Sockets:
+    """The sockets of the calls in flight, so that `close` can end them from another thread.
+
+    Each connection's socket is registered as a duplicate descriptor before it connects: a
+    shutdown through the duplicate ends a connect, a TLS handshake (which takes the original
+    descriptor over) or a wait for data in the calling thread. `release` drops the calling
+    thread's sockets after each attempt."""
+
+    def __init__(self) -> None:
+        self.closed = threading.Event()
+        self._lock = threading.Lock()
+        self._open: set[socket.socket] = set()
+        self._mine = threading.local()
+
+    def create_connection(
+        self, address: tuple[str, int], timeout: float, source_address: Any = None
+    ) -> socket.socket:
+        """`socket.create_connection`'s job, with each socket registered before it connects
+        (`http.client.HTTPConnection` calls this through its `_create_connection` hook)."""
+        host, port = address
+        error: OSError = OSError(f"getaddrinfo gave no address for {host}")
+        for family, kind, proto, _, target in socket.getaddrinfo(host, port, 0, socket.SOCK_STREAM):
+            sock = socket.socket(family, kind, proto)
+            try:
+                self._register(sock)
+                sock.settimeout(timeout)
+                if source_address:
+                    sock.bind(source_address)
+                sock.connect(target)
+                return sock
+            except OSError as failed:
+                sock.close()
+                error = failed
+        raise error
+
+    def _register(self, sock: socket.socket) -> None:
+        duplicate = sock.dup()
+        with self._lock:
+            if self.closed.is_set():  # close() swept before this socket existed
+                duplicate.close()
+                raise ConnectionAbortedError("closed")
+            self._open.add(duplicate)
+        self._mine.__dict__.setdefault("sockets", []).append(duplicate)
+
+    def release(self) -> None:
+        """Close the duplicates of the calling thread's sockets (its attempt is over)."""
+        mine = self._mine.__dict__.pop("sockets", [])
+        with self._lock:
+            for duplicate in mine:
+                self._open.discard(duplicate)
+                duplicate.close()
+
+    def close(self) -> None:
+        """Mark closed and shut down every registered socket (its owner's wait ends)."""
+        self.closed.set()
+        with self._lock:
+            for duplicate in self._open:
+                try:
+                    duplicate.shutdown(socket.SHUT_RDWR)
+                except OSError:  # not connected yet, or already gone: nothing to end
+                    pass
+
+
+def _tracked(connection: type[http.client.HTTPConnection], sockets: _Sockets):
+    """A factory of `connection`s whose sockets `sockets` opens (urllib's `do_open` calls it
+    as the connection class)."""
+
+    def make(host: str, **kwargs: Any) -> http.client.HTTPConnection:
+        made = connection(host, **kwargs)
+        # http.client opens every socket through this hook (an attribute of each connection)
+        made._create_connection = sockets.create_connection  # pyright: ignore[reportAttributeAccessIssue]
+        return made
+
+    return make
+
+
+class _HTTPHandler(urllib.request.HTTPHandler):
+    """urllib's http handler with `_Sockets`' connections."""
+
+    def __init__(self, sockets: _Sockets) -> None:
+        super().__init__()
+        self._make = _tracked(http.client.HTTPConnection, sockets)
+
+    def http_open(self, req: urllib.request.Request) -> http.client.HTTPResponse:
+        return self.do_open(self._make, req)
+
+
+class _HTTPSHandler(urllib.request.HTTPSHandler):
+    """urllib's https handler with `_Sockets`' connections."""
+
+    def __init__(self, sockets: _Sockets) -> None:
+        super().__init__()
+        self._make = _tracked(http.client.HTTPSConnection, sockets)
+
+    def https_open(self, req: urllib.request.Request) -> http.client.HTTPResponse:
+        return self.do_open(self._make, req)
+
+
+def _error_body(error: urllib.error.HTTPError) -> str:
+    """The body of an HTTP error reply ("" when reading it fails: the reply is gone)."""
+    try:
+        return error.read(_CHUNK_BYTES).decode("utf-8", "replace")
+    except (OSError, http.client.HTTPException):
+        return ""
+    finally:
+        error.close()
 
 
 def _encode_png(rgb: np.ndarray) -> bytes:
@@ -272,7 +445,7 @@ def _parse_json(text: str) -> dict[str, Any]:
     fenced = _FENCE.search(text)
     try:
         payload = json.loads(fenced.group(1) if fenced else text)
-    except ValueError as error:
+    except (ValueError, RecursionError) as error:  # RecursionError: nested past the parser
         raise PerceptionError(f"reply is not JSON: {_quote(text)}") from error
     if not isinstance(payload, dict):
         raise PerceptionError(f"reply is not a JSON object: {_quote(text)}")
@@ -288,15 +461,29 @@ def _field(payload: dict[str, Any], key: str, text: str) -> list[Any]:
 
 
 def _finite(value: object, name: str, text: str) -> float:
-    """`value` as a finite float; JSON booleans and strings are not numbers."""
-    if not _is_number(value):
-        raise PerceptionError(f"non-numeric or non-finite {name} {value!r} in {_quote(text)}")
-    return float(value)
+    """`value` as a finite float; JSON booleans and strings are not numbers, nor are integers
+    beyond float range."""
+    number = _as_float(value)
+    if number is None:
+        shown = _shorten(repr(value), _VALUE_CHARS)
+        raise PerceptionError(f"non-numeric or non-finite {name} {shown} in {_quote(text)}")
+    return number
+
+
+def _as_float(value: object) -> float | None:
+    """A finite int or float (not a bool) as a float, else None."""
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return None
+    try:
+        number = float(value)
+    except OverflowError:  # an int of hundreds of digits
+        return None
+    return number if math.isfinite(number) else None
 
 
 def _is_number(value: object) -> TypeGuard[int | float]:
-    """A finite int or float, not a bool."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    """A finite int or float within float range, not a bool."""
+    return _as_float(value) is not None
 
 
 def _is_int(value: object) -> bool:
@@ -304,6 +491,11 @@ def _is_int(value: object) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
+def _shorten(text: str, limit: int) -> str:
+    """`text`, cut to `limit` characters and marked so when longer."""
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
 def _quote(text: str) -> str:
     """A reply for an error message, truncated to `_QUOTE_CHARS` characters."""
-    return repr(text if len(text) <= _QUOTE_CHARS else text[:_QUOTE_CHARS] + "...")
+    return repr(_shorten(text, _QUOTE_CHARS))
