@@ -17,6 +17,11 @@ Workers (threads; the heavy parts are JAX calls and model calls, which release t
 
 A model call that raises is logged (`Episode.errors`) and retried after `retry_s`; one that
 hangs stalls only its own worker: the UAV keeps flying on stale maps with a fresh obstacle map.
+When the episode ends, `stop` closes the perception backend (its `close()`, when it has one),
+which cuts its calls in flight short; each call so cut, and each still running after
+`stop_timeout_s`, is an error of the episode too, so a model that hung all episode long shows.
+With a backend whose `close()` ends its calls (`OraclePerception`, `OpenAIPerception`) no worker
+outlives `run()` (`RuntimeConfig` gives the bound).
 In "sync" mode one loop runs mapping, grounding and the decision in that order on every frame:
 with `perception.OraclePerception` at zero latency it is the agent `eval.py` flies
 (`experiments.evaluation.run_episodes`, detector grounding), step for step.
@@ -35,7 +40,7 @@ import functools
 import threading
 import time
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import NamedTuple, TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -54,6 +59,8 @@ __all__ = ["MODES", "Episode", "Runtime", "RuntimeConfig"]
 
 MODES = ("async", "sync")
 
+_T = TypeVar("_T")
+
 
 @dataclasses.dataclass(frozen=True)
 class RuntimeConfig:
@@ -63,7 +70,16 @@ class RuntimeConfig:
     decide themselves (box and text thresholds, smallest box side; the oracle's boxes are
     already accepted). retry_s: pause after a failed model call (0.5 s). idle_s: poll interval
     of a worker waiting for a new frame (2 ms). stop_timeout_s: how long `stop` waits for the
-    workers (5 s). seed: PRNG seed of sampled actions."""
+    workers after closing the backend (5 s). seed: PRNG seed of sampled actions.
+
+    The stop bound: a worker ends once its model call returns. Left alone, a call to a server
+    that hangs returns after (retries + 1) * timeout_s + backoff_s * (2**retries - 1) seconds
+    (`OpenAIConfig`'s defaults: 3 * 30 + 0.5 + 1 = 91.5 s), far past any stop wait; so `stop`
+    first closes the backend, which ends the call within moments (a shut-down socket, a woken
+    backoff or latency sleep). What is left to wait for is the rest of the worker's cycle, a
+    segment call and one map update (tens of milliseconds on the 2-core CPU at the evaluation
+    frames): 5 s covers it a hundred times over. Only a host-name lookup in progress outlasts a
+    close (an IP address in base_url has none); a worker still running then is logged."""
 
     mode: str = "async"
     max_steps: int = 200
@@ -168,6 +184,7 @@ class Runtime:
         self._threads: list[threading.Thread] = []
         self._timings: dict[str, list[float]] = {"mapping": [], "action": [], "grounding": []}
         self._errors: list[tuple[str, float, str]] = []
+        self._calls: dict[str, tuple[str, float]] = {}  # worker -> (role, start) in flight
         self._start = 0.0
         first, _ = world.observe()
         self.origin = jnp.asarray(first.position, jnp.float32)
@@ -179,10 +196,24 @@ class Runtime:
     def _local_pose(self, frame: Frame):
         return make_pose(jnp.asarray(frame.position, jnp.float32) - self.origin, frame.yaw)
 
+    def _model(self, worker: str, role: str, call: Callable[[], _T]) -> _T:
+        """call(), recorded as `worker`'s model call `role` while it runs (`stop` counts one
+        that outlives the episode)."""
+        self._calls[worker] = (role, time.perf_counter())
+        try:
+            return call()
+        finally:
+            self._calls.pop(worker, None)
+
     def _map_frame(self, state: maps.MapState, frame: Frame) -> maps.MapState:
         """describe -> segment -> maps.update (all three maps; the caller keeps what it owns)."""
-        captions = self.perception.describe(frame, self.goal)
-        masks = np.asarray(self.perception.segment(frame, captions), bool)
+        captions = self._model(
+            "mapping", "describe", lambda: self.perception.describe(frame, self.goal)
+        )
+        masks = np.asarray(
+            self._model("mapping", "segment", lambda: self.perception.segment(frame, captions)),
+            bool,
+        )
         scores = np.array([c.score for c in captions], np.float32)
         return self._fold(state, frame, masks, scores)
 
@@ -210,7 +241,7 @@ class Runtime:
 
     def _ground_frame(self, frame: Frame) -> np.ndarray | None:
         """detect -> the target point of the best accepted box, or None."""
-        boxes = self.perception.detect(frame, self.goal)
+        boxes = self._model("grounding", "detect", lambda: self.perception.detect(frame, self.goal))
         accepted = [box for box in boxes if self._accepts(box, frame)]
         if not accepted:
             return None
@@ -297,7 +328,9 @@ class Runtime:
 
     def stop(self) -> None:
         """Stop the workers and wait for them (at most `stop_timeout_s`); a backend with a
-        `close()` is closed first so that a call in flight returns."""
+        `close()` is closed first so that a call in flight returns (as an error, which the
+        worker logs). A worker still running then is logged, with its call in flight counted
+        as an error of the episode."""
         self._stop.set()
         close = getattr(self.perception, "close", None)
         if callable(close):
@@ -308,6 +341,10 @@ class Runtime:
         alive = [t.name for t in self._threads if t.is_alive()]
         if alive:
             self._log(f"stop: still running after {self.config.stop_timeout_s} s: {alive}")
+        for worker, (role, started) in list(self._calls.items()):
+            if f"apex-{worker}" in alive:
+                seconds = time.perf_counter() - started
+                self._error(worker, TimeoutError(f"{role} still running after {seconds:.1f} s"))
 
     def _flight(self) -> dict:
         return {
