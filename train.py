@@ -5,7 +5,10 @@
 
 Writes config.json, checkpoint.npz, policy.npz, metrics.jsonl/.csv, tb/ and learning_curve.png
 under --out; --resume continues a run exactly (or, with a larger --total-steps, extends it). A
---dataset other than the shipped data/apex is built there on first use.
+--dataset other than the shipped data/apex is built there on first use. One run at a time
+uses an --out (a second is refused); a fault (a corrupt file, a full disk, a learner gone NaN)
+ends the run with one error line and exit status 1, its last checkpoint kept
+(docs/reliability.md).
 JAX's persistent compilation cache is on (`--compile-cache`, `--no-compile-cache`). Every flag
 but the last ones is a field of `experiments.training.TrainConfig`'s tree, its help
 and default read from there (`experiments.cli`).
@@ -17,9 +20,10 @@ import jax
 
 from apex_jax.agent.policy import load_policy
 from apex_jax.core.config import doc_summary
+from apex_jax.core.files import InUseError
 from apex_jax.experiments.cli import parse_train_args, user_error
 from apex_jax.experiments.scoring import compare_with_random, format_scores
-from apex_jax.experiments.training import train
+from apex_jax.experiments.training import TrainingError, train
 from apex_jax.sim.splits import open_env
 
 
@@ -35,7 +39,9 @@ def main(argv=None) -> None:
             overwrite=args.overwrite,
             devices=args.devices or None,
         )
-    except (FileExistsError, FileNotFoundError, ValueError) as error:
+    except (OSError, ValueError, TrainingError, InUseError) as error:
+        # a refused directory, a missing or corrupt file, a full disk, a diverged learner: one
+        # line (exit status 1), what is on disk is kept
         raise SystemExit(f"train.py: error: {user_error(error)}") from None
     last = rows[-1]
     print(

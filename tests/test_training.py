@@ -131,7 +131,7 @@ def test_a_failed_background_write_raises_from_train(dataset_dir, tmp_path, monk
         raise OSError("disk full")
 
     monkeypatch.setattr(training.checkpoint, "save", broken)
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(training.TrainingError, match="update 1 failed .*disk full"):
         run(dataset_dir, tmp_path / "run", until_update=1)
 
 

@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+from apex_jax.core.files import write_atomic
+
 __all__ = ["MetricsLog", "ProgressBar"]
 
 
@@ -21,7 +23,9 @@ class MetricsLog:
     With files=False (the processes of a multi-process run other than the first) the rows are
     kept in memory only: the resumed run's rows are read, nothing is written. A resumed run
     keeps the rows up to its checkpoint's update (`upto`): the rows of updates after the last
-    checkpoint (a run killed between two) are dropped, since the resumed run redoes them."""
+    checkpoint (a run killed between two) are dropped, since the resumed run redoes them, as is
+    a last line that a kill cut short; both files are then replaced whole (a kill meanwhile
+    leaves the old ones)."""
 
     def __init__(self, out_dir: Path, resume: bool, files: bool = True, upto: int | None = None):
         self.jsonl = out_dir / "metrics.jsonl"
@@ -31,20 +35,12 @@ class MetricsLog:
         if files and not resume:
             self.jsonl.unlink(missing_ok=True)
             self.csv.unlink(missing_ok=True)
-        rows = (
-            [json.loads(line) for line in self.jsonl.read_text().splitlines()]
-            if self.jsonl.is_file()
-            else []
-        )
+        rows, torn = _read_rows(self.jsonl) if self.jsonl.is_file() else ([], False)
         self.rows = [row for row in rows if upto is None or row["update"] <= upto]
         if not files:
             return
-        if len(self.rows) < len(rows):
-            self.jsonl.unlink()
-            self.csv.unlink(missing_ok=True)
-            kept, self.rows = self.rows, []
-            for row in kept:
-                self.write(row)
+        if torn or len(self.rows) < len(rows):
+            self._rewrite()
         try:
             self.tb = _EventFile(out_dir / "tb")
         except ImportError:
@@ -68,6 +64,43 @@ class MetricsLog:
     def close(self) -> None:
         if self.tb is not None:
             self.tb.close()
+
+    def _rewrite(self) -> None:
+        """metrics.jsonl and metrics.csv holding `self.rows` alone, each replaced whole."""
+        rows = self.rows
+        if not rows:
+            self.jsonl.unlink(missing_ok=True)
+            self.csv.unlink(missing_ok=True)
+            return
+
+        def table(handle) -> None:
+            writer = csv.DictWriter(handle, fieldnames=list(rows[0]), extrasaction="ignore")
+            writer.writeheader()
+            writer.writerows(rows)
+
+        write_atomic(self.jsonl, lambda handle: handle.writelines(_lines(rows)), "w")
+        write_atomic(self.csv, table, "w")
+
+
+def _lines(rows: list[dict]):
+    """The JSONL lines of `rows`."""
+    return (json.dumps(row) + "\n" for row in rows)
+
+
+def _read_rows(path: Path) -> tuple[list[dict], bool]:
+    """(rows, torn) of a metrics.jsonl: torn when its last line has no newline, the mark of an
+    append a kill cut short (that line is left out). Another line that is not JSON is a
+    ValueError naming the file and line."""
+    text = path.read_text()
+    lines = text.split("\n")
+    torn = lines[-1] != ""  # a whole file ends with a newline: the last piece is empty
+    rows = []
+    for number, line in enumerate(lines[:-1], 1):
+        try:
+            rows.append(json.loads(line))
+        except ValueError as error:
+            raise ValueError(f"{path}: line {number} is not a metrics row ({error})") from error
+    return rows, torn
 
 
 class _EventFile:

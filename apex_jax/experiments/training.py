@@ -11,6 +11,13 @@ with `tensorboardX`) and saves atomic checkpoints. Layout of `out_dir`:
     metrics.jsonl/.csv  one row per update
     tb/                 TensorBoard events
     learning_curve.png  episode return and success rate over env steps, stage boundary marked
+    train.lock          held (flock) by the run using the directory: a second one is refused
+
+Faults (docs/reliability.md): every file is written whole or not at all (a temporary file
+renamed over the old one; one a killed run left is deleted when the next takes the lock), so a
+run killed at any point resumes from its last checkpoint; a learner whose loss or parameters
+turn non-finite, and a checkpoint that cannot be written (disk full), stop the run with a
+`TrainingError` and keep the last good checkpoint.
 
 The curriculum follows the authors (their code): stage 1 trains exploration + safety
 (no attraction, no success reward) for `stage1_steps`, stage 2 the full reward with alpha; the
@@ -19,6 +26,7 @@ observation normaliser carries over and the reward normaliser is reset (`curricu
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import json
@@ -34,6 +42,7 @@ from jax.experimental import multihost_utils
 from jax.sharding import Mesh
 
 from apex_jax.agent.policy import MAPS, PolicyConfig, apply_policy, init_policy, save_policy
+from apex_jax.core import files
 from apex_jax.core.config import diff, from_dict
 from apex_jax.core.rewards import RewardParams
 from apex_jax.experiments import curriculum
@@ -53,6 +62,7 @@ __all__ = [
     "resumed_config",
     "train",
     "TrainConfig",
+    "TrainingError",
 ]
 
 DEFAULT_DATASET = TIERS[DEFAULT_TIER].directory
@@ -176,6 +186,13 @@ class TrainConfig:
 
 _DERIVED = ("stage1_updates", "total_updates")
 
+
+class TrainingError(RuntimeError):
+    """A run stopped by a fault it cannot train through: its learner diverged, or a checkpoint
+    could not be written. The message names the update and the checkpoint kept on disk;
+    `train.py` prints it as its one error line."""
+
+
 RUN_FILES = (
     "config.json",
     "checkpoint.npz",
@@ -186,6 +203,9 @@ RUN_FILES = (
     "learning_curve.png",
 )
 """What `train` writes in a run directory (module docstring)."""
+
+LOCK_FILE = "train.lock"
+"""The run directory's lock file (`core.files.exclusive_lock`): one run at a time."""
 
 
 def policy_config(env: AerialObjectNav, **network) -> PolicyConfig:
@@ -282,6 +302,25 @@ def resumed_config(
     return dataclasses.replace(config, stage1_steps=min(stage1_steps, config.total_steps))
 
 
+_WRITTEN = ("config.json", "checkpoint.npz", "policy.npz", "metrics.jsonl", "metrics.csv")
+"""The run files written through a temporary file (`core.files.write_atomic` and
+`ppo.checkpoint.save`), whose leftovers a new run deletes."""
+
+
+def _check_config_file(path: Path) -> None:
+    """A resumed run rewrites config.json: refuse one that is not a run's config (a ValueError
+    naming it) rather than overwrite what may be the only record of a damaged run."""
+    if not path.is_file():
+        return
+    try:
+        TrainConfig.from_json(json.loads(path.read_text()), str(path))
+    except (ValueError, TypeError, RecursionError) as error:  # also a JSONDecodeError
+        raise ValueError(
+            f"{path}: not a readable run config ({' '.join(str(error).split())[:200]}); the "
+            "checkpoint holds the run's config: move the file away to resume from it"
+        ) from error
+
+
 _ENV_FIELDS = ("env_state", "episode_return", "episode_length")
 """The `TrainState` fields a learner-only checkpoint leaves out: the envs and their episodes."""
 
@@ -302,10 +341,13 @@ def _save_run(
     meta: dict,
     writer: bool,
     saver: checkpoint.BackgroundWriter,
+    kept: int | None,
 ) -> None:
-    """checkpoint.npz (`_checkpointed`, whole arrays) and policy.npz, written by `saver` in the
+    """policy.npz and checkpoint.npz (`_checkpointed`, whole arrays), written by `saver` in the
     background from a host copy of the state; in a multi-process run every process gathers its
-    shards and the writer alone writes."""
+    shards and the writer alone writes. The policy goes first, so that a failed write leaves
+    checkpoint.npz at `kept` (the update of the checkpoint before), as the `TrainingError` it
+    raises then says."""
     state = _checkpointed(state, config)
     if jax.process_count() > 1:
         state = multihost_utils.process_allgather(state, tiled=True)
@@ -314,18 +356,44 @@ def _save_run(
     host = jax.device_get(state)
 
     def write() -> None:
-        checkpoint.save(out_dir / "checkpoint.npz", host, {**meta, "config": config.to_json()})
-        save_policy(
-            out_dir / "policy.npz",
-            host.params,
-            host.obs_stats,
-            policy,
-            config.ppo.normalize_obs,
-            update=int(host.update),
-            config=config.to_json(),
-        )
+        try:
+            save_policy(
+                out_dir / "policy.npz",
+                host.params,
+                host.obs_stats,
+                policy,
+                config.ppo.normalize_obs,
+                update=int(host.update),
+                config=config.to_json(),
+            )
+            checkpoint.save(out_dir / "checkpoint.npz", host, {**meta, "config": config.to_json()})
+        except OSError as error:  # disk full, permissions: nothing to retry here
+            held = "no checkpoint" if kept is None else f"the checkpoint of update {kept}"
+            raise TrainingError(
+                f"{out_dir}: writing the checkpoint of update {meta['update']} failed "
+                f"({error}); checkpoint.npz holds {held}: free the space and pass --resume"
+            ) from error
 
     saver.submit(write)
+
+
+def _non_finite(row: dict, state) -> list[str]:
+    """The names of the update's metrics, and of the learner's parts (parameters, Adam
+    moments), that hold NaN or inf."""
+    bad = [name for name, value in row.items() if not math.isfinite(value)]
+    finite = _all_finite({"parameters": state.params, "Adam moments": state.opt})
+    return bad + [name for name, ok in finite.items() if not bool(ok)]
+
+
+@jax.jit
+def _all_finite(trees: dict) -> dict:
+    """Per tree of `trees`: whether every element of every leaf is finite (bool[])."""
+    return {
+        name: jax.numpy.all(
+            jax.numpy.stack([jax.numpy.isfinite(x).all() for x in jax.tree.leaves(tree)])
+        )
+        for name, tree in trees.items()
+    }
 
 
 def train(
@@ -355,12 +423,61 @@ def train(
     must divide by it). Checkpoints hold whole arrays, so a run resumes on any device count. In a
     multi-process run (`jax.distributed.initialize` first) every process calls this and process
     0 writes the files.
+
+    The writing process holds the directory's `LOCK_FILE` for the whole run: a second run on it
+    meanwhile is refused (`core.files.InUseError`), while one that a kill ended holds nothing.
+    A learner whose metrics or parameters turn NaN or inf, and a checkpoint write that fails,
+    raise `TrainingError` with the last good checkpoint kept; a corrupt checkpoint.npz or
+    config.json to resume from is a ValueError naming it, raised before anything is written.
     """
     out_dir = Path(out_dir)
-    ckpt_path = out_dir / "checkpoint.npz"
     writer = jax.process_index() == 0
-    if resume and not ckpt_path.is_file():
-        raise FileNotFoundError(f"{ckpt_path}: nothing to resume")
+    if resume and not (out_dir / "checkpoint.npz").is_file():
+        raise FileNotFoundError(f"{out_dir / 'checkpoint.npz'}: nothing to resume")
+    lock = (
+        files.exclusive_lock(out_dir / LOCK_FILE, f"run directory {out_dir}")
+        if writer
+        else contextlib.nullcontext()
+    )
+    with lock:
+        return _train(
+            config,
+            out_dir,
+            dataset_dir,
+            resume,
+            progress,
+            log,
+            until_update,
+            overwrite,
+            devices,
+            stop_at,
+            writer,
+        )
+
+
+def _train(
+    config: TrainConfig,
+    out_dir: Path,
+    dataset_dir,
+    resume: bool,
+    progress: bool,
+    log: Callable,
+    until_update: int | None,
+    overwrite: bool,
+    devices: int | None,
+    stop_at: float | None,
+    writer: bool,
+) -> tuple[TrainState, list[dict]]:
+    """`train`'s run, in a directory this process has locked (when it writes)."""
+    ckpt_path = out_dir / "checkpoint.npz"
+    if writer:  # no other writer runs here: what a killed one left half-written goes
+        stale = [
+            leftover
+            for name in _WRITTEN
+            for leftover in files.remove_stale_temporaries(out_dir / name)
+        ]
+        if stale:
+            log(f"removed what a killed run left half-written: {', '.join(p.name for p in stale)}")
     existing = [name for name in RUN_FILES if (out_dir / name).exists()]
     if existing and not resume:
         if not overwrite:
@@ -380,6 +497,7 @@ def train(
         config = resumed_config(
             checkpoint.read_meta(ckpt_path).get("config") or {}, config, ckpt_path
         )
+        _check_config_file(out_dir / "config.json")
     mesh = None
     if devices != 1 or jax.process_count() > 1:
         mesh = sharding.device_mesh(devices)
@@ -401,12 +519,14 @@ def train(
         stage = int(meta["stage"])
         log(f"resuming at update {int(state.update)} (stage {stage})")
     if writer:
-        (out_dir / "config.json").write_text(json.dumps(config.to_json(), indent=2) + "\n")
+        text = json.dumps(config.to_json(), indent=2) + "\n"
+        files.write_atomic(out_dir / "config.json", lambda handle: handle.write(text), "w")
 
     metrics_log = MetricsLog(out_dir, resume, files=writer, upto=int(state.update))
     bar = ProgressBar(config.total_updates * config.steps_per_update, progress and writer)
     wall = metrics_log.rows[-1]["wall_s"] if metrics_log.rows else 0.0
     saver = checkpoint.BackgroundWriter()  # the next updates run while a checkpoint is written
+    held = int(state.update) if resume else None  # the update checkpoint.npz holds
     try:
         last = (
             config.total_updates
@@ -429,6 +549,13 @@ def train(
             seconds = time.perf_counter() - start
             wall += seconds
             row = _row(metrics, update + 1, stage, config, wall, seconds)
+            bad = _non_finite(row, state)
+            if bad:  # before anything of this update is written
+                kept = "no checkpoint" if held is None else f"the checkpoint of update {held}"
+                raise TrainingError(
+                    f"the learner diverged at update {update + 1}: {', '.join(bad)} not finite "
+                    f"(ppo.lr {config.ppo.lr} too high?); {ckpt_path} holds {kept}"
+                )
             metrics_log.write(row)
             bar.show(row["env_steps"], row)
             if stop_at is not None and time.monotonic() >= stop_at:
@@ -442,7 +569,9 @@ def train(
                     {"stage": stage, "update": update + 1, "env_steps": row["env_steps"]},
                     writer,
                     saver,
+                    held,
                 )
+                held = update + 1
         saver.wait()  # the last checkpoint is on disk before train returns
     finally:
         saver.close()
