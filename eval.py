@@ -30,6 +30,7 @@ import numpy as np
 
 from apex_jax.agent.policy import load_policy, saved_config
 from apex_jax.core.config import Parser, add_flags, doc_summary
+from apex_jax.core.files import write_atomic
 from apex_jax.core.geometry import EVAL_CAMERA
 from apex_jax.core.raycast import BACKENDS
 from apex_jax.experiments import evaluation, metrics
@@ -228,9 +229,13 @@ def plot_episodes(env, dataset, method, tasks, record, trajectories, out_dir, co
 
 
 def write_results(out: Path, args, config, rows, results, timing, tasks, seen) -> str:
-    """episodes.jsonl, summary.json and table.md of the methods done so far; returns the table."""
-    with (out / "episodes.jsonl").open("w") as handle:
-        handle.writelines(json.dumps(row) + "\n" for row in rows)
+    """episodes.jsonl, summary.json and table.md of the methods done so far, each replaced
+    whole (a run killed meanwhile leaves the previous ones for --resume); returns the table."""
+    write_atomic(
+        out / "episodes.jsonl",
+        lambda handle: handle.writelines(json.dumps(row) + "\n" for row in rows),
+        "w",
+    )
     summary = {
         "command": " ".join(["python", *sys.argv]),
         "device": jax.devices()[0].device_kind,
@@ -248,10 +253,32 @@ def write_results(out: Path, args, config, rows, results, timing, tasks, seen) -
         "wall_s": timing,
         "results": results,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    text = json.dumps(summary, indent=2) + "\n"
+    write_atomic(out / "summary.json", lambda handle: handle.write(text), "w")
     table = f"{metrics.markdown_table(results)}\n\n{metrics.markdown_safety_table(results)}\n"
-    (out / "table.md").write_text(table)
+    write_atomic(out / "table.md", lambda handle: handle.write(table), "w")
     return table
+
+
+def read_earlier(out: Path) -> tuple[list[dict], dict]:
+    """(episode rows, wall seconds per method) of the evaluation in `out` that --resume
+    continues; a file that does not parse is a ValueError naming it."""
+    rows = []
+    path = out / "episodes.jsonl"
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        try:
+            row = json.loads(line)
+            if not isinstance(row, dict) or not {"method", "seed", "task"} <= row.keys():
+                raise ValueError("no method, seed and task")
+        except ValueError as error:  # also a JSONDecodeError
+            raise ValueError(f"{path}: line {number} is not an episode row ({error})") from None
+        rows.append(row)
+    summary = out / "summary.json"
+    try:
+        timing = json.loads(summary.read_text()).get("wall_s", {}) if summary.is_file() else {}
+    except (ValueError, AttributeError) as error:
+        raise ValueError(f"{summary}: not an evaluation summary ({error})") from None
+    return rows, timing
 
 
 def main(argv=None) -> None:
@@ -259,8 +286,8 @@ def main(argv=None) -> None:
     use_compile_cache(args)
     try:
         run(args)
-    except (FileNotFoundError, ValueError) as error:  # a bad file: one line, no traceback
-        raise SystemExit(f"eval.py: error: {error}") from None
+    except (OSError, ValueError) as error:  # a bad file, a full disk: one line, exit status 1
+        raise SystemExit(f"eval.py: error: {' '.join(str(error).split())}") from None
 
 
 def run(args: argparse.Namespace) -> None:
@@ -290,12 +317,7 @@ def run(args: argparse.Namespace) -> None:
     results, rows, timing = {}, [], {}
     earlier = []
     if args.resume and (out / "episodes.jsonl").is_file():
-        earlier = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
-        timing = (
-            json.loads((out / "summary.json").read_text()).get("wall_s", {})
-            if (out / "summary.json").is_file()
-            else {}
-        )
+        earlier, timing = read_earlier(out)
         methods = list(dict.fromkeys([row["method"] for row in earlier] + methods))
     episodes = {
         name: len(tasks) * (len(policies) if name in evaluation.POLICY_METHODS else baseline_seeds)

@@ -420,7 +420,8 @@ def _read_json(file: Path) -> dict:
         raise FileNotFoundError(f"dataset file {file} is missing")
     try:
         data = json.loads(file.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
+        # RecursionError: nested deeper than the parser goes (a corrupt file, not a dataset's)
         raise ValueError(f"{file}: not valid JSON ({e})") from e
     if not isinstance(data, dict):
         raise ValueError(f"{file}: expected a JSON object at the top level")
@@ -467,7 +468,7 @@ def _parse_task(file: Path, i: int, rec, n_scenes: int, route_budget: int) -> Ta
         colour, distractors = int(rec["colour"]), int(rec["distractors"])
         yaw, geo, euc = float(rec["yaw"]), float(rec["geodesic"]), float(rec["euclidean"])
         route = tuple(int(a) for a in rec["route"])
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, OverflowError) as e:  # OverflowError: an int past float range
         raise bad(f"malformed field ({e})") from e
     if start.shape != (3,) or goal.shape != (3,):
         raise bad(f"start and goal must have 3 numbers, got shapes {start.shape}, {goal.shape}")
