@@ -10,7 +10,9 @@ attraction (simulated CAP + SEG with their error models) and target grounding
 checkpoint i); the other methods run --seeds times (at least once per checkpoint). Means come
 with 95 % bootstrap intervals over seeds and tasks. Writes under --out: episodes.jsonl (one row
 per method, seed and task), summary.json (seen / unseen / overall per method), table.md (the
-markdown tables printed last) and trajectory PNGs of the first --plots tasks per method. A
+markdown tables printed last), trajectory PNGs of the first --plots tasks per method and, with
+--video N, METHOD_episodes.mp4 of its first N episodes (the first seed's, flown again with the
+same keys: camera, scene with path and goal, the three maps; `apex_jax.experiments.video`). A
 missing dataset is built first. --resume keeps the methods (and seeds) already in
 --out/episodes.jsonl and runs the rest, so a long evaluation can go in pieces.
 """
@@ -137,6 +139,14 @@ def parse_args(argv=None) -> argparse.Namespace:
         "--plots", type=positive_int("--plots", 0), default=3, help="trajectory PNGs per method"
     )
     parser.add_argument(
+        "--video",
+        type=positive_int("--video", 0),
+        default=0,
+        help="an MP4 per method of its first N episodes, METHOD_episodes.mp4 (a GIF where "
+        "imageio's ffmpeg plugin is missing); the first batch of tasks is flown again "
+        "(default: 0, none)",
+    )
+    parser.add_argument(
         "--seed", type=positive_int("--seed", 0), default=0, help="first evaluation seed"
     )
     parser.add_argument(
@@ -227,6 +237,28 @@ def plot_episodes(env, dataset, method, tasks, record, trajectories, out_dir, co
         plt.close(figure)
 
 
+def video_episodes(env, act, tasks, key, config, args, method: str, record) -> None:
+    """OUT/METHOD_episodes.mp4 (or .gif) of the first --video episodes, flown again with the
+    evaluation's keys and batch (`video.reflight`), checked against the scored `record`."""
+    from apex_jax.experiments import video
+    from apex_jax.sim.picture import StatePainter
+
+    flights, rollout = video.reflight(env, act, tasks, key, config, args.video, args.batch, method)
+    count = len(rollout.steps)
+    same = np.array_equal(rollout.steps, record.steps[:count]) and np.array_equal(
+        rollout.detected, record.detected[:count]
+    )
+    path = video.write_video(
+        args.out / f"{method}_episodes.mp4", flights, StatePainter(env, video.PANEL)
+    )
+    decisions = sum(len(flight.shots) - 1 for flight in flights)
+    print(
+        f"{method}: video of {len(flights)} episodes ({decisions} decisions) -> {path}"
+        + ("" if same else " (WARNING: the re-flown episodes differ from the scored ones)"),
+        flush=True,
+    )
+
+
 def write_results(out: Path, args, config, rows, results, timing, tasks, seen) -> str:
     """episodes.jsonl, summary.json and table.md of the methods done so far; returns the table."""
     with (out / "episodes.jsonl").open("w") as handle:
@@ -274,6 +306,7 @@ def run(args: argparse.Namespace) -> None:
             "summary.json",
             "table.md",
             *(p.name for p in out.glob("*_task*.png")),
+            *(p.name for p in out.glob("*_episodes.*")),
         ):
             (out / name).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
@@ -311,6 +344,7 @@ def run(args: argparse.Namespace) -> None:
     for number, name in enumerate(methods):
         uses_policy = name in evaluation.POLICY_METHODS
         records = []
+        filmed = None  # (env, act, config, record) of the first seed, if flown here: the video's
         started = time.perf_counter()
         flown = env  # a policy's run: the env in the policy's observation mode
         if not uses_policy:  # one actor for every seed: the runner compiles once
@@ -349,9 +383,14 @@ def run(args: argparse.Namespace) -> None:
             rows += evaluation.episode_rows(name, seed, tasks, record, rollout, seen)
             if run == 0:
                 plot_episodes(env, dataset, name, tasks, record, trajectories, out, args.plots)
+                filmed = (flown, act, dataclasses.replace(config, grounding=grounding), record)
         if not args.no_progress:
             sys.stderr.write("\n")
         timing[name] = timing.get(name, 0.0) + time.perf_counter() - started
+        if args.video and filmed is not None:  # after the timing: the method's wall is its own
+            flown, act, grounded, record = filmed
+            key = jax.random.PRNGKey(args.seed)
+            video_episodes(flown, act, tasks, key, grounded, args, name, record)
         results[name] = metrics.summarize_seeds(records, seen)
         # Written after every method: an interrupted run resumes from here (--resume).
         table = write_results(out, args, config, rows, results, timing, tasks, seen)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import imageio.v2 as imageio
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,7 +17,7 @@ import eval as eval_cli
 from apex_jax.agent.grounding import DetectorParams
 from apex_jax.agent.policy import PolicyConfig, save_policy
 from apex_jax.core.geometry import Camera
-from apex_jax.experiments import evaluation, metrics
+from apex_jax.experiments import evaluation, metrics, video
 from apex_jax.experiments.training import policy_config
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.scenes import COLOURS
@@ -242,7 +243,7 @@ TINY_EVAL = ["--camera", "16", "--detector-camera", "0", "--backend", "jax", "--
 
 
 @pytest.mark.slow
-def test_eval_cli_over_seeds_with_intervals(tiny_dir, tmp_path):
+def test_eval_cli_over_seeds_with_intervals(tiny_dir, tmp_path, capsys):
     data_dir = tiny_dir
     data = load_dataset(data_dir)
     env = AerialObjectNav(data, "eval", EnvConfig(camera=CAMERA), allow_empty_attraction=True)
@@ -276,9 +277,17 @@ def test_eval_cli_over_seeds_with_intervals(tiny_dir, tmp_path):
             *TINY_EVAL,
             "--plots",
             "1",
+            "--video",
+            "1",
         ]
     )
     rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    # the video re-flies the first seed's first episode: the scored one, first frame and held
+    # last frame (one second) included
+    printed = capsys.readouterr().out
+    assert "apex: video of 1 episodes" in printed and "WARNING" not in printed
+    frames = imageio.mimread(out / "apex_episodes.mp4", format="FFMPEG")
+    assert len(frames) == rows[0]["steps"] + 1 + video.FPS
     assert len(rows) == 4 and {(row["method"], row["seed"]) for row in rows} == {
         ("apex", 0),
         ("apex", 1),

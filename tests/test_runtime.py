@@ -8,6 +8,7 @@ import json
 import threading
 import time
 
+import imageio.v2 as imageio
 import jax
 import numpy as np
 import pytest
@@ -29,7 +30,7 @@ from apex_jax.agent.policy import init_policy, load_policy, save_policy
 from apex_jax.agent.runtime import Runtime, RuntimeConfig
 from apex_jax.agent.world import FlightModel, SimWorld, World
 from apex_jax.core.geometry import Camera, make_pose
-from apex_jax.experiments import evaluation
+from apex_jax.experiments import evaluation, video
 from apex_jax.experiments.training import policy_config
 from apex_jax.ppo import normalize
 from apex_jax.sim import relevance
@@ -382,11 +383,17 @@ def test_run_cli_flies_a_task_and_logs_it_as_eval_does(tiny_dir, env, tmp_path, 
     untrained_policy(env, tmp_path, 1)
     (tmp_path / "policy1.npz").rename(tmp_path / "policy.npz")
     argv = ["--checkpoint", str(tmp_path), "--dataset", str(tiny_dir), *SMALL]
-    row = run_cli.main([*argv, "--task", "1", "--out", str(tmp_path / "log"), "--sync"])
+    film = tmp_path / "flight.mp4"
+    row = run_cli.main(
+        [*argv, "--task", "1", "--out", str(tmp_path / "log"), "--sync", "--video", str(film)]
+    )
     keys = set(json.loads((tmp_path / "log" / "episodes.jsonl").read_text()))
     assert keys == set(row) and row["method"] == "runtime-sync" and row["task"] == 1
     assert {"success", "ne_m", "spl", "safe_distance_m", "latency_s", "final_point"} <= keys
     assert "step latency" in capsys.readouterr().out
+    # the video: the first frame, one per decision, the last held a second (FPS frames)
+    frames = imageio.mimread(film, format="FFMPEG")
+    assert len(frames) == row["steps"] + 1 + video.FPS
     with pytest.raises(SystemExit, match="--task: the eval split has 2 tasks"):
         run_cli.main([*argv, "--task", "7"])
     with pytest.raises(SystemExit):

@@ -147,7 +147,10 @@ class Runtime:
     (obs -> (logits, value), batched); goal: what to find; env_config: the grid, camera,
     crop spec, map parameters, K masks (num_masks) and step_scale the policy was trained and
     is evaluated with (`experiments.evaluation.eval_env_config`'s); log: called with one
-    line per event (None: quiet).
+    line per event (None: quiet); on_decision: called by the action decision module with the
+    mapping frame and the maps (`maps.MapState`, map frame) its policy reads at each decision,
+    and once when the episode has ended with the newest mapping frame and maps (what a video of
+    the flight shows, `experiments.video`; None: nothing).
     """
 
     def __init__(
@@ -159,10 +162,12 @@ class Runtime:
         env_config: EnvConfig,
         config: RuntimeConfig = RuntimeConfig(),
         log: Callable[[str], None] | None = None,
+        on_decision: Callable[[Frame, maps.MapState], None] | None = None,
     ):
         self.world, self.perception, self.goal = world, perception, goal
         self.policy, self.env_config, self.config = policy, env_config, config
         self._log = log or (lambda line: None)
+        self._on_decision = on_decision or (lambda frame, state: None)
         self._stop = threading.Event()
         self._target: np.ndarray | None = None  # the grounded point, scene frame
         self._threads: list[threading.Thread] = []
@@ -274,6 +279,7 @@ class Runtime:
                 flight = self._action_loop()
         finally:
             self.stop()
+        self._on_decision(self.world.observe()[0], self._held_maps())
         return Episode(
             **flight,
             timings={k: list(v) for k, v in self._timings.items()},
@@ -294,6 +300,11 @@ class Runtime:
         self._fold(state, mapping, no_captions, np.zeros(0, np.float32))
         self._obstacles(state.obst, mapping)
         self._act(state, mapping, 0)
+
+    def _held_maps(self) -> maps.MapState:
+        """The maps the agent holds now: the newest published attraction and exploration maps
+        with the action decision module's obstacle map (map frame, centred on the first pose)."""
+        return self._semantic.latest().value._replace(obst=self._obst)
 
     def stop(self) -> None:
         """Stop the workers and wait for them (at most `stop_timeout_s`); a backend with a
@@ -354,9 +365,11 @@ class Runtime:
             try:
                 state = self._map_frame(state, mapping)
                 self._timings["mapping"].append(time.perf_counter() - started)
+                self._semantic.publish(state, stamp=mapping.index)
             except Exception as error:  # stale semantic maps, fresh obstacles: fly on
                 self._error("mapping", error)
                 state = state._replace(obst=self._obstacles(state.obst, mapping))
+            self._obst = state.obst
             started = time.perf_counter()
             point = None
             try:
@@ -371,6 +384,7 @@ class Runtime:
             started = time.perf_counter()
             action = self._act(state, mapping, flight["steps"])
             self._timings["action"].append(time.perf_counter() - started)
+            self._on_decision(mapping, state)
             if self._move(flight, action):
                 return flight
 
@@ -428,6 +442,7 @@ class Runtime:
             state = semantic._replace(obst=self._obst)
             action = self._act(state, frame, flight["steps"])
             self._timings["action"].append(time.perf_counter() - started)
+            self._on_decision(frame, state)
             if self._move(flight, action):
                 return flight
         return flight

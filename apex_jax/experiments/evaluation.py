@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import NamedTuple
 
 import jax
@@ -74,7 +74,9 @@ __all__ = [
     "record_from_rows",
     "Rollout",
     "run_episodes",
+    "step_episodes",
     "stop_action",
+    "task_batches",
     "to_record",
 ]
 
@@ -305,27 +307,48 @@ def _select(mask: jax.Array, new, old):
     return jax.tree.map(pick, new, old)
 
 
-def run_episodes(
-    env: AerialObjectNav,
-    act: Act,
-    tasks: jax.Array,
-    key: jax.Array,
-    config: EvalConfig = EvalConfig(),
-) -> tuple[Rollout, jax.Array]:
-    """Fly task `tasks[b]` (i32[B], indices into env's split) once per batch entry with `act`.
+class _Carry(NamedTuple):
+    """The runner's loop state: the batched env state, the rollout so far, which episodes are
+    still running, the decision index and the trajectories f32[B, max_steps, 3]."""
 
-    env must be built with `eval_env_config(config)`. Pure and jittable (env and a `Partial` act
-    as arguments, config static: `evaluate` does so). Returns the `Rollout` and the trajectories
-    f32[B, max_steps, 3] (the UAV's position after each decision; it stays put once the episode
-    is over).
-    """
+    state: State
+    record: Rollout
+    active: jax.Array
+    index: jax.Array
+    trajectory: jax.Array
+
+
+def _declare(env: AerialObjectNav, config: EvalConfig, state, record, active, accept, estimate):
+    """Episodes in `accept` end with `estimate`: fly there, score it; returns (record, active)."""
+    accept = accept & active
+    position = state.pipeline_state.position
+    task = state.pipeline_state.task
+    end, flown = jax.vmap(lambda t, p, g: env.fly_straight(t, p, g, config.flight_samples))(
+        task, position, estimate
+    )
+    reached = jax.vmap(env.goal_distance)(end, task)
+    record = record._replace(
+        detected=record.detected | accept,
+        point=jnp.where(accept[:, None], estimate, record.point),
+        position=jnp.where(accept[:, None], end, record.position),
+        closest=jnp.where(accept, jnp.minimum(record.closest, reached), record.closest),
+        path=record.path + jnp.where(accept, flown, 0.0),
+        safe=record.safe + jnp.where(accept, flown, 0.0),
+    )
+    return record, active & ~accept
+
+
+def _begin(
+    env: AerialObjectNav, tasks: jax.Array, key: jax.Array, config: EvalConfig
+) -> tuple[_Carry, jax.Array]:
+    """The episodes of `tasks` reset and grounded on their first frame: (carry, the key of the
+    decisions)."""
     if not (
         env.config.expose_frame
         and not env.config.success_ends_episode
         and env.config.max_steps > config.max_steps
     ):
         raise ValueError("run_episodes needs an env built with eval_env_config(config)")
-    stop_id = stop_action(env)
     key_reset, key_first, key_run = jax.random.split(key, 3)
     state = jax.vmap(env.reset_to)(tasks, jax.random.split(key_reset, tasks.shape[0]))
     batch = tasks.shape[0]
@@ -343,80 +366,101 @@ def run_episodes(
         steps=jnp.zeros(batch, jnp.int32),
         episode_return=zeros,
     )
-
-    def declare(state, record, active, accept, estimate):
-        """Episodes in `accept` end with `estimate`: fly there, score it."""
-        accept = accept & active
-        position = state.pipeline_state.position
-        task = state.pipeline_state.task
-        end, flown = jax.vmap(lambda t, p, g: env.fly_straight(t, p, g, config.flight_samples))(
-            task, position, estimate
-        )
-        reached = jax.vmap(env.goal_distance)(end, task)
-        record = record._replace(
-            detected=record.detected | accept,
-            point=jnp.where(accept[:, None], estimate, record.point),
-            position=jnp.where(accept[:, None], end, record.position),
-            closest=jnp.where(accept, jnp.minimum(record.closest, reached), record.closest),
-            path=record.path + jnp.where(accept, flown, 0.0),
-            safe=record.safe + jnp.where(accept, flown, 0.0),
-        )
-        return record, active & ~accept
-
     # The grounding module reads the reset frame before the first decision.
     accept, estimate = _ground(env, state, jnp.asarray(False), key_first, config)
-    record, active = declare(state, record, jnp.ones(batch, bool), accept, estimate)
+    record, active = _declare(env, config, state, record, jnp.ones(batch, bool), accept, estimate)
+    trajectory = jnp.broadcast_to(record.position[:, None], (batch, config.max_steps, 3))
+    return _Carry(state, record, active, jnp.int32(0), trajectory), key_run
 
-    def body(carry):
-        state, record, active, index, trajectory = carry
-        key_act, key_ground = jax.random.split(jax.random.fold_in(key_run, index))
-        action = act(key_act, state)
-        if stop_id is not None:  # the action set's own stop ends the episode as STOP does
-            action = jnp.where(action == stop_id, STOP, action)
-        stop, still = action == STOP, (action == STOP) | (action == HOLD)
-        stepped = jax.vmap(env.step)(state, jnp.maximum(action, 0))
-        state = _select(
-            still,
-            state.replace(
-                pipeline_state=state.pipeline_state._replace(steps=state.pipeline_state.steps + 1)
-            ),
-            stepped,
-        )
-        moving = active & ~still
-        done = moving & (state.done > 0)
-        collision = moving & (state.info["collision"] > 0)
-        position = jnp.where(moving[:, None], state.info["position"], record.position)
-        path = jnp.where(moving, state.metrics["path_length"], record.path)
-        record = record._replace(
-            position=position,
-            closest=jnp.where(moving, state.metrics["closest_to_target"], record.closest),
-            safe=jnp.where(active, jnp.where(collision, record.path, path), record.safe),
-            path=path,
-            collided=record.collided | collision,
-            out_of_bounds=record.out_of_bounds | (moving & (state.info["out_of_bounds"] > 0)),
-            steps=record.steps + active,
-            episode_return=record.episode_return + jnp.where(moving, state.reward, 0.0),
-        )
-        record, active = declare(state, record, active, stop, state.pipeline_state.position)
-        active = active & ~done
-        accept, estimate = _ground(env, state, index == config.max_steps - 1, key_ground, config)
-        record, active = declare(state, record, active, accept, estimate)
-        trajectory = jnp.where(
-            (jnp.arange(config.max_steps) >= index)[None, :, None],
-            record.position[:, None],
-            trajectory,
-        )
-        return state, record, active, index + 1, trajectory
 
-    def running(carry):
-        return jnp.any(carry[2]) & (carry[3] < config.max_steps)
+def _advance(
+    env: AerialObjectNav, act: Act, key_run: jax.Array, config: EvalConfig, carry: _Carry
+) -> _Carry:
+    """One decision of every running episode: act, move, score, ground."""
+    state, record, active, index, trajectory = carry
+    stop_id = stop_action(env)
+    key_act, key_ground = jax.random.split(jax.random.fold_in(key_run, index))
+    action = act(key_act, state)
+    if stop_id is not None:  # the action set's own stop ends the episode as STOP does
+        action = jnp.where(action == stop_id, STOP, action)
+    stop, still = action == STOP, (action == STOP) | (action == HOLD)
+    stepped = jax.vmap(env.step)(state, jnp.maximum(action, 0))
+    nav: NavState = state.pipeline_state  # pyright: ignore[reportAssignmentType]  # see NavState
+    held = dataclasses.replace(state, pipeline_state=nav._replace(steps=nav.steps + 1))
+    state = _select(still, held, stepped)
+    moving = active & ~still
+    done = moving & (state.done > 0)
+    collision = moving & (state.info["collision"] > 0)
+    position = jnp.where(moving[:, None], state.info["position"], record.position)
+    path = jnp.where(moving, state.metrics["path_length"], record.path)
+    record = record._replace(
+        position=position,
+        closest=jnp.where(moving, state.metrics["closest_to_target"], record.closest),
+        safe=jnp.where(active, jnp.where(collision, record.path, path), record.safe),
+        path=path,
+        collided=record.collided | collision,
+        out_of_bounds=record.out_of_bounds | (moving & (state.info["out_of_bounds"] > 0)),
+        steps=record.steps + active,
+        episode_return=record.episode_return + jnp.where(moving, state.reward, 0.0),
+    )
+    position = state.pipeline_state.position
+    record, active = _declare(env, config, state, record, active, stop, position)
+    active = active & ~done
+    accept, estimate = _ground(env, state, index == config.max_steps - 1, key_ground, config)
+    record, active = _declare(env, config, state, record, active, accept, estimate)
+    trajectory = jnp.where(
+        (jnp.arange(config.max_steps) >= index)[None, :, None],
+        record.position[:, None],
+        trajectory,
+    )
+    return _Carry(state, record, active, index + 1, trajectory)
+
+
+def run_episodes(
+    env: AerialObjectNav,
+    act: Act,
+    tasks: jax.Array,
+    key: jax.Array,
+    config: EvalConfig = EvalConfig(),
+) -> tuple[Rollout, jax.Array]:
+    """Fly task `tasks[b]` (i32[B], indices into env's split) once per batch entry with `act`.
+
+    env must be built with `eval_env_config(config)`. Pure and jittable (env and a `Partial` act
+    as arguments, config static: `evaluate` does so). Returns the `Rollout` and the trajectories
+    f32[B, max_steps, 3] (the UAV's position after each decision; it stays put once the episode
+    is over).
+    """
+    carry, key_run = _begin(env, tasks, key, config)
+
+    def running(carry: _Carry):
+        return jnp.any(carry.active) & (carry.index < config.max_steps)
 
     # A while loop, not a scan: the batch stops as soon as every episode has ended.
-    trajectory = jnp.broadcast_to(record.position[:, None], (batch, config.max_steps, 3))
-    _, record, _, _, trajectory = jax.lax.while_loop(
-        running, body, (state, record, active, jnp.int32(0), trajectory)
+    carry = jax.lax.while_loop(
+        running, lambda carry: _advance(env, act, key_run, config, carry), carry
     )
-    return record, trajectory
+    return carry.record, carry.trajectory
+
+
+_begin_jit = jax.jit(_begin, static_argnames=("config",))
+_advance_jit = jax.jit(_advance, static_argnames=("config",))
+
+
+def step_episodes(
+    env: AerialObjectNav, act: Act, tasks: jax.Array, key: jax.Array, config: EvalConfig
+) -> Iterator[tuple[State, Rollout, jax.Array]]:
+    """The episodes of `run_episodes(env, act, tasks, key, config)` decision by decision: the
+    same keys and steps, so the same outcomes, one jitted decision per iteration (a `Partial`
+    act). Yields (env state, rollout so far, active bool[B]: episodes still running) after the
+    reset frame's grounding, then after each decision until every episode has ended or
+    max_steps decisions are taken. An episode ended by a move (collision, leaving the map) has
+    an env state that has already reset to another task: read its end in the rollout."""
+    act = act if isinstance(act, Partial) else Partial(act)
+    carry, key_run = _begin_jit(env, jnp.asarray(tasks, jnp.int32), key, config)
+    yield carry.state, carry.record, carry.active
+    while bool(jnp.any(carry.active)) and int(carry.index) < config.max_steps:
+        carry = _advance_jit(env, act, key_run, carry=carry, config=config)
+        yield carry.state, carry.record, carry.active
 
 
 def decision_latency(act: Act, state: State, key: jax.Array, repeats: int = 20) -> float:
@@ -541,6 +585,19 @@ def method_actor(
 _run_jit = jax.jit(run_episodes, static_argnames=("config",))
 
 
+def task_batches(
+    tasks, key: jax.Array, batch_size: int | None = None
+) -> Iterator[tuple[np.ndarray, np.ndarray, jax.Array]]:
+    """The batches `evaluate` flies `tasks` (host ints) in: yields (chunk i32[n], the chunk
+    padded to batch_size by repeating it, the chunk's key) in order, batch_size at most
+    len(tasks) (None: one batch)."""
+    tasks = np.asarray(tasks, np.int32)
+    batch_size = min(batch_size or len(tasks), len(tasks))
+    for start in range(0, len(tasks), batch_size):
+        chunk = tasks[start : start + batch_size]
+        yield chunk, np.resize(chunk, batch_size), jax.random.fold_in(key, start)
+
+
 def evaluate(
     env: AerialObjectNav,
     act: Act,
@@ -550,26 +607,21 @@ def evaluate(
     batch_size: int | None = None,
     on_chunk: Callable[[int], None] | None = None,
 ):
-    """Run `run_episodes` over `tasks` (host ints) in chunks of `batch_size` (the last one padded,
-    so each method compiles once; a `Partial` act with array leaves, e.g. `policy_actor`, is an
-    argument of the compiled runner, so another policy of the same network reuses it); returns
-    (EpisodeRecord, Rollout and trajectories as NumPy).
+    """Run `run_episodes` over `tasks` (host ints) in chunks of `batch_size` (`task_batches`:
+    the last one padded, so each method compiles once; a `Partial` act with array leaves, e.g.
+    `policy_actor`, is an argument of the compiled runner, so another policy of the same network
+    reuses it); returns (EpisodeRecord, Rollout and trajectories as NumPy).
     on_chunk(done) is called after each chunk with the number of tasks finished."""
     tasks = np.asarray(tasks, np.int32)
-    batch_size = min(batch_size or len(tasks), len(tasks))
     act = act if isinstance(act, Partial) else Partial(act)
     parts, paths = [], []
-    for start in range(0, len(tasks), batch_size):
-        chunk = tasks[start : start + batch_size]
-        padded = np.resize(chunk, batch_size)
-        rollout, trajectory = _run_jit(
-            env, act, jnp.asarray(padded), jax.random.fold_in(key, start), config
-        )
+    for chunk, padded, chunk_key in task_batches(tasks, key, batch_size):
+        rollout, trajectory = _run_jit(env, act, jnp.asarray(padded), chunk_key, config)
         count = len(chunk)
         parts.append(jax.tree.map(lambda x, n=count: np.asarray(x)[:n], rollout))
         paths.append(np.asarray(trajectory)[:count])
         if on_chunk is not None:
-            on_chunk(start + len(chunk))
+            on_chunk(sum(len(path) for path in paths))
     rollout = jax.tree.map(lambda *x: np.concatenate(x), *parts)
     first = jax.vmap(env.reset_to)(jnp.asarray(tasks[:1]), jax.random.split(key, 1))
     latency = decision_latency(act, first, key)

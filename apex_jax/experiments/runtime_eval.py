@@ -11,9 +11,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from apex_jax.agent.grounding import suite_detector
-from apex_jax.agent.perception import Goal, Latency, OraclePerception
+from apex_jax.agent.perception import Frame, Goal, Latency, OraclePerception
 from apex_jax.agent.runtime import Episode, Runtime, RuntimeConfig
 from apex_jax.agent.world import FlightModel, SimWorld
+from apex_jax.core.maps import MapState
 from apex_jax.experiments import evaluation
 from apex_jax.sim.env import AerialObjectNav
 from apex_jax.sim.splits import Split
@@ -31,11 +32,12 @@ def fly_task(
     latency: Latency = Latency(),
     clock: float = 1.0,
     log: Callable[[str], None] | None = None,
+    on_decision: Callable[[Frame, MapState], None] | None = None,
 ) -> tuple[dict, Episode]:
     """Fly task `task` of `data`'s split (env: its evaluation env, `eval_env_config(config)`)
     with `runtime.mode` and the oracle backend at `latency` (modelled seconds), every
     modelled second taking `clock` wall seconds (flights and model calls alike). Perception
-    noise and sampled actions draw from runtime.seed.
+    noise and sampled actions draw from runtime.seed. log, on_decision: the `Runtime`'s.
 
     Returns (the episode's row in eval.py's episodes.jsonl format, method "runtime-<mode>",
     with latency_s the modelled step latency (the wall one for clock 0); the runtime's
@@ -57,7 +59,7 @@ def fly_task(
     )
     key = jax.random.PRNGKey(runtime.seed)
     world = SimWorld(env, task, key, FlightModel(clock=clock), config.flight_samples)
-    episode = Runtime(world, perception, policy, goal, env.config, runtime, log).run()
+    episode = Runtime(world, perception, policy, goal, env.config, runtime, log, on_decision).run()
     point = episode.point if episode.point is not None else episode.position
     rollout = evaluation.Rollout(
         *(

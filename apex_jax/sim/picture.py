@@ -14,6 +14,11 @@ gymnasium adapters' `render_mode="rgb_array"`; four panels of `height` pixels, l
 * the obstacle map as the height of the highest occupied voxel of each column (white: none
   known, light to dark grey: low to high); the three maps carry the UAV's marker too.
 
+`StatePainter.paint` draws the same panels from a pose and the maps' `MapViews` (their
+top-down projections, `map_views`), optionally with the path flown so far (a crimson line) and a
+declared target estimate (a cyan disc) on the scene panel: the frames of the evaluation videos
+(`experiments.video`).
+
 `Window` shows pictures in a matplotlib window (`render_mode="human"`), where
 `display_available` says one can open.
 """
@@ -22,19 +27,24 @@ from __future__ import annotations
 
 import os
 import sys
+from typing import NamedTuple
 
 import numpy as np
 
+from apex_jax.core.maps import MapState
 from apex_jax.sim import scenes
 from apex_jax.sim.env import AerialObjectNav, NavState
 
 __all__ = [
     "PANEL_HEIGHT",
+    "MapViews",
     "StatePainter",
     "Window",
     "class_colors",
     "display_available",
     "frame_rgb",
+    "map_views",
+    "resize",
     "top_down",
 ]
 
@@ -73,7 +83,8 @@ _VIRIDIS = np.array([(68, 1, 84), (59, 82, 139), (33, 145, 140), (94, 201, 98), 
 _GREYS = np.array([(210, 210, 210), (30, 30, 30)])
 
 _GAP = 4  # white pixels between panels
-_BLACK, _GOLD, _RED = (0, 0, 0), (255, 200, 0), (220, 20, 60)
+_BLACK, _GOLD, _RED, _CYAN = (0, 0, 0), (255, 200, 0), (220, 20, 60), (0, 220, 230)
+_PATH = (180, 20, 50)  # crimson: the path flown
 
 
 def class_colors() -> np.ndarray:
@@ -140,8 +151,8 @@ def display_available() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def _resize(image: np.ndarray, height: int, width: int) -> np.ndarray:
-    """Nearest-neighbour resize of image [H, W, ...] to [height, width, ...]."""
+def resize(image: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Nearest-neighbour resize of image [H, W, ...] to [height, width, ...] (pixels)."""
     rows = np.arange(height) * image.shape[0] // height
     cols = np.arange(width) * image.shape[1] // width
     return image[rows[:, None], cols[None, :]]
@@ -176,6 +187,29 @@ def _disc(canvas, centre, radius: float, colour, inner: float = 0.0) -> None:
     rows, cols, where = window
     distance = np.hypot(rows - centre[0], cols - centre[1])
     canvas[where][(distance <= radius) & (distance >= inner)] = colour
+
+
+def _polyline(canvas, points: np.ndarray, colour, width: float) -> None:
+    """Paint the pixels within width / 2 of the polyline through points f64[N, 2] (row, col)."""
+    if len(points) < 2:
+        return
+    segments = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    # samples half a pixel apart along each segment, each painted as a small disc
+    steps = np.maximum(np.ceil(2 * segments).astype(int), 1)
+    samples = np.concatenate(
+        [
+            a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a)
+            for a, b, n in zip(points[:-1], points[1:], steps, strict=True)
+        ]
+    )
+    reach = width / 2
+    offsets = np.arange(-int(np.ceil(reach)), int(np.ceil(reach)) + 1)
+    rows, cols = np.meshgrid(offsets, offsets, indexing="ij")
+    keep = np.hypot(rows, cols) <= reach
+    pixels = np.floor(samples)[:, None, :] + np.stack([rows[keep], cols[keep]], axis=-1)[None]
+    pixels = pixels.reshape(-1, 2).astype(int)
+    inside = (pixels >= 0).all(axis=1) & (pixels < np.array(canvas.shape[:2])).all(axis=1)
+    canvas[pixels[inside, 0], pixels[inside, 1]] = colour
 
 
 def _triangle(canvas, centre, direction, size: float, colour) -> None:
@@ -218,6 +252,32 @@ def _dashed_box(canvas, low, high, colour, dash: int = 6, width: int = 2) -> Non
                 canvas[on_rows[(on_rows >= 0) & (on_rows < height)], col] = colour
 
 
+class MapViews(NamedTuple):
+    """The three maps of one env seen from above (map-grid axes [X, Y], x east, y north).
+
+    attr: f32, the attraction map's max over height. expl: f32, the exploration map's max over
+    height. obst_top: f32 in [0, 1], the highest occupied level of each column over the grid's
+    height (0 where none is). occupied: bool, a column holds an occupied voxel."""
+
+    attr: np.ndarray
+    expl: np.ndarray
+    obst_top: np.ndarray
+    occupied: np.ndarray
+
+
+def map_views(map_state: MapState) -> MapViews:
+    """`MapViews` (host NumPy) of one env's `MapState` (host or device arrays, no batch axis)."""
+    obst = np.asarray(map_state.obst) > 0
+    depth = obst.shape[2]
+    levels = np.arange(depth) / max(depth - 1, 1)
+    return MapViews(
+        attr=np.asarray(map_state.attr, np.float32).max(axis=2),
+        expl=np.asarray(map_state.expl, np.float32).max(axis=2),
+        obst_top=np.where(obst, levels, 0.0).max(axis=2),
+        occupied=np.any(obst, axis=2),
+    )
+
+
 class StatePainter:
     """uint8 RGB pictures of the states of one `AerialObjectNav` (the panels of the module
     docstring). env: the environment; height: pixels of each panel (PANEL_HEIGHT).
@@ -238,7 +298,7 @@ class StatePainter:
             labels = np.asarray(self.env.arrays.labels[scene])
             rgb = (top_down(labels) * 255).round().astype(np.uint8)
             width = round(self.height * labels.shape[0] / labels.shape[1])
-            self._scene_views[scene] = _resize(rgb, self.height, width)
+            self._scene_views[scene] = resize(rgb, self.height, width)
         return self._scene_views[scene]
 
     def _marker(self, panel, xy, low, extent, yaw) -> None:
@@ -256,35 +316,50 @@ class StatePainter:
         frac = (np.asarray(xy, np.float64)[:2] - low) / extent
         return np.array([(1.0 - frac[1]) * panel.shape[0], frac[0] * panel.shape[1]])
 
-    def _map_panels(self, nav: NavState) -> list[np.ndarray]:
+    def _map_panels(self, views: MapViews, origin, position, yaw: float) -> list[np.ndarray]:
         grid = self.env.config.grid
         width = round(self.height * grid.shape[0] / grid.shape[1])
-        north_up = lambda rgb: _resize(rgb.swapaxes(0, 1)[::-1], self.height, width)  # noqa: E731
-        attr = np.asarray(nav.maps.attr, np.float32).max(axis=2)
-        expl = np.asarray(nav.maps.expl, np.float32).max(axis=2)
-        obst = np.asarray(nav.maps.obst) > 0
-        levels = np.arange(grid.shape[2]) / max(grid.shape[2] - 1, 1)
-        top = np.where(obst, levels, 0.0).max(axis=2)  # the highest occupied level, in [0, 1]
-        occupied = np.any(obst, axis=2, keepdims=True)
+        north_up = lambda rgb: resize(rgb.swapaxes(0, 1)[::-1], self.height, width)  # noqa: E731
+        expl = views.expl
         panels = [
-            north_up(_ramp(attr, _MAGMA)),
+            north_up(_ramp(views.attr, _MAGMA)),
             north_up(_ramp(expl / max(float(expl.max()), 1e-6), _VIRIDIS)),
-            north_up(np.where(occupied, _ramp(top, _GREYS), np.uint8(255))),
+            north_up(
+                np.where(views.occupied[..., None], _ramp(views.obst_top, _GREYS), np.uint8(255))
+            ),
         ]
-        xy = np.asarray(nav.position)[:2] - np.asarray(nav.origin)[:2]
+        xy = np.asarray(position)[:2] - np.asarray(origin)[:2]
         for panel in panels:
-            self._marker(panel, xy, np.asarray(grid.origin[:2]), grid.extent[:2], nav.yaw)
+            self._marker(panel, xy, np.asarray(grid.origin[:2]), grid.extent[:2], yaw)
         return panels
 
     def draw(self, nav: NavState) -> np.ndarray:
         """u8[height, W, 3]: the picture of one environment's state `nav` (host or device
         arrays, no batch axis)."""
-        task = int(nav.task)
+        return self.paint(
+            int(nav.task), nav.origin, nav.position, float(nav.yaw), map_views(nav.maps)
+        )
+
+    def paint(
+        self,
+        task: int,
+        origin,
+        position,
+        yaw: float,
+        views: MapViews,
+        path: np.ndarray | None = None,
+        estimate: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """u8[height, W, 3]: the picture of the UAV at `position` f32[3] (scene frame, m) with
+        heading `yaw` (rad) in an episode of task `task` whose map is centred on `origin`
+        f32[3] (its start), the maps seen as `views`; path f32[T, 3] (scene frame, m): the
+        positions flown so far, drawn as a line on the scene panel; estimate f32[3]: a
+        declared target, drawn there as a cyan disc."""
         scene = self._scene_view(int(self._scene_of_task[task])).copy()
         spec_extent = np.asarray(self.env.scene_grid.extent[:2])
         low = np.zeros(2)
         grid = self.env.config.grid
-        region = np.asarray(nav.origin)[:2] + np.asarray(grid.origin[:2])  # its south-west corner
+        region = np.asarray(origin)[:2] + np.asarray(grid.origin[:2])  # its south-west corner
         (r1, c0), (r0, c1) = (
             self._to_pixel(scene, corner, low, spec_extent)
             for corner in (region, region + grid.extent[:2])
@@ -296,9 +371,16 @@ class StatePainter:
         dot = 0.02 * self.height
         _disc(scene, goal, dot, _BLACK)
         _disc(scene, goal, 0.7 * dot, _GOLD)
-        self._marker(scene, nav.position, low, spec_extent, nav.yaw)
+        if path is not None:
+            points = np.array([self._to_pixel(scene, xy, low, spec_extent) for xy in path])
+            _polyline(scene, points, _PATH, max(0.012 * self.height, 1.0))
+        if estimate is not None:
+            at = self._to_pixel(scene, estimate, low, spec_extent)
+            _disc(scene, at, 1.4 * dot, _BLACK)
+            _disc(scene, at, dot, _CYAN)
+        self._marker(scene, position, low, spec_extent, yaw)
         gap = np.full((self.height, _GAP, 3), 255, np.uint8)
-        panels = [scene, *self._map_panels(nav)]
+        panels = [scene, *self._map_panels(views, origin, position, yaw)]
         return np.concatenate([p for panel in panels for p in (gap, panel)][1:], axis=1)
 
 

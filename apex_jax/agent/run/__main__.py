@@ -9,7 +9,9 @@ agent is `agent.runtime.Runtime` (three workers, or all in sequence with --sync)
 scales every modelled second, flights and model calls alike (1: real time; 0.1: ten times
 faster). Prints the outcome, the step latency (time between consecutive actions, the paper's
 Table 3) and each module's rate; with --out, appends the episode to OUT/episodes.jsonl in
-eval.py's format and writes OUT/timings.json.
+eval.py's format and writes OUT/timings.json; with --video PATH, an MP4 of the flight (each
+decision's mapping frame, the scene with the path and the goal, the maps the policy read;
+`apex_jax.experiments.video`).
 """
 
 from __future__ import annotations
@@ -20,11 +22,12 @@ from pathlib import Path
 from apex_jax.agent.policy import load_policy, saved_config
 from apex_jax.agent.runtime import RuntimeConfig
 from apex_jax.core.config import Parser, doc_summary
-from apex_jax.experiments import evaluation
+from apex_jax.experiments import evaluation, video
 from apex_jax.experiments.cli import add_runtime_flags, eval_config, latency_of, positive_int
 from apex_jax.experiments.runtime_eval import fly_task
 from apex_jax.experiments.training import DEFAULT_DATASET
 from apex_jax.sim.env import EnvConfig
+from apex_jax.sim.picture import StatePainter
 from apex_jax.sim.splits import env_of, load_split
 
 
@@ -44,6 +47,13 @@ def parse_args(argv=None):
         "--seed", type=positive_int("--seed", 0), default=0, help="perception noise and actions"
     )
     parser.add_argument("--out", type=Path, default=None, help="append the episode log here")
+    parser.add_argument(
+        "--video",
+        type=Path,
+        default=None,
+        help="write an MP4 of the flight here (a GIF, suffix .gif, where imageio's ffmpeg "
+        "plugin is missing)",
+    )
     args = parser.parse_args(argv)
     policy = args.checkpoint if args.checkpoint.suffix == ".npz" else args.checkpoint / "policy.npz"
     if not policy.is_file():
@@ -68,8 +78,18 @@ def main(argv=None) -> dict:
     runtime = RuntimeConfig(mode=mode, max_steps=args.max_steps, greedy=args.greedy, seed=args.seed)
     latency = latency_of(args)
     print(f"task {args.task} ({args.split}), {mode}, clock {args.clock}", flush=True)
+    recorder = video.ShotRecorder()
     row, episode = fly_task(
-        env, data, args.task, policy, config, runtime, latency, args.clock, print
+        env,
+        data,
+        args.task,
+        policy,
+        config,
+        runtime,
+        latency,
+        args.clock,
+        print,
+        None if args.video is None else recorder.add,
     )
     print(
         f"success {row['success']}  detected {row['detected']}  collided {row['collided']}  "
@@ -95,6 +115,17 @@ def main(argv=None) -> dict:
             "errors": episode.errors,
         }
         (args.out / "timings.json").write_text(json.dumps(timings) + "\n")
+    if args.video is not None:
+        flight = video.Flight(
+            f"{row['method']}, task {args.task}: {env.descriptions[args.task]}",
+            args.task,
+            recorder.shots,
+            episode.position,
+            episode.point,
+            video.outcome_text(row),
+        )
+        path = video.write_video(args.video, [flight], StatePainter(env, video.PANEL))
+        print(f"video of the {episode.steps} decisions -> {path}")
     return row
 
 
