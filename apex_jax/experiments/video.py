@@ -8,7 +8,7 @@ Each video frame is one decision's picture, composed in NumPy (text by Pillow) f
 
 the panels `panel` pixels high: the camera frame (RGB of the rendered labels and object
 colours, `sim.picture.frame_rgb`), then `sim.picture.StatePainter.paint`'s four panels with the
-path flown so far on the scene panel (crimson), the goal (gold) and, on the last frame, the
+path flown so far on the scene panel (magenta), the goal (gold) and, on the last frame, the
 flight to a declared estimate and the estimate (cyan). An episode of n decisions gives n + 1
 shots: its first frame, then the frame after each decision; the last shot is held for `hold`
 more frames, so that the outcome can be read.
@@ -61,13 +61,13 @@ __all__ = [
     "write_video",
 ]
 
-FPS = 4
+FPS = 5
 """Video frames (decisions) per second."""
 PANEL = 160
 """Pixels of each panel's side (height)."""
 
 _TITLES = ("camera", "scene from above", "attraction map", "exploration map", "obstacle map")
-_LEGEND = "gold: goal   crimson: path   cyan: estimate"
+_LEGEND = "gold: goal   magenta: path   cyan: estimate"
 _GAP = 4  # white pixels between the camera and the painter's panels
 _BLOCK = 16  # the encoder's macro block: frame sides are padded to a multiple of it
 _INK = (20, 20, 20)
@@ -299,9 +299,7 @@ def write_video(
     frames = video_frames(painter, flights, hold)
     if has_ffmpeg():
         path = path.with_suffix(".mp4")
-        writer = imageio.get_writer(
-            path, format="FFMPEG", mode="I", fps=fps, codec="libx264", quality=6
-        )
+        writer = imageio.get_writer(path, format="FFMPEG", mode="I", fps=fps, codec="libx264")
         try:
             for frame, repeat in frames:
                 for _ in range(repeat):

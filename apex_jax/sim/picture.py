@@ -15,7 +15,7 @@ gymnasium adapters' `render_mode="rgb_array"`; four panels of `height` pixels, l
   known, light to dark grey: low to high); the three maps carry the UAV's marker too.
 
 `StatePainter.paint` draws the same panels from a pose and the maps' `MapViews` (their
-top-down projections, `map_views`), optionally with the path flown so far (a crimson line) and a
+top-down projections, `map_views`), optionally with the path flown so far (a magenta line) and a
 declared target estimate (a cyan disc) on the scene panel: the frames of the evaluation videos
 (`experiments.video`).
 
@@ -84,7 +84,7 @@ _GREYS = np.array([(210, 210, 210), (30, 30, 30)])
 
 _GAP = 4  # white pixels between panels
 _BLACK, _GOLD, _RED, _CYAN = (0, 0, 0), (255, 200, 0), (220, 20, 60), (0, 220, 230)
-_PATH = (180, 20, 50)  # crimson: the path flown
+_PATH = (255, 0, 255)  # magenta: the path flown (it stands out on every ground class)
 
 
 def class_colors() -> np.ndarray:
@@ -373,7 +373,7 @@ class StatePainter:
         _disc(scene, goal, 0.7 * dot, _GOLD)
         if path is not None:
             points = np.array([self._to_pixel(scene, xy, low, spec_extent) for xy in path])
-            _polyline(scene, points, _PATH, max(0.012 * self.height, 1.0))
+            _polyline(scene, points, _PATH, max(0.018 * self.height, 1.5))
         if estimate is not None:
             at = self._to_pixel(scene, estimate, low, spec_extent)
             _disc(scene, at, 1.4 * dot, _BLACK)
