@@ -151,9 +151,9 @@ def reflight(
 ) -> tuple[list[Flight], evaluation.Rollout]:
     """The first `count` episodes of `evaluation.evaluate(env, act, tasks, key, config,
     batch_size)` flown again decision by decision and recorded (its whole first batch is flown
-    again: the evaluation drew the keys, and compiled the arithmetic, for that batch). Returns (their `Flight`s, titled by
-    `method`; the rollout of that first batch's tasks as host NumPy, to compare with the
-    evaluation's)."""
+    again: the evaluation drew the keys, and compiled the arithmetic, for that batch). Returns
+    (their `Flight`s, titled by `method`; the rollout of that first batch's tasks as host NumPy,
+    to compare with the evaluation's)."""
     chunk, padded, chunk_key = next(evaluation.task_batches(tasks, key, batch_size))
     count = min(int(count), len(chunk))
     colours = np.asarray(env.arrays.colours)
