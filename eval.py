@@ -11,10 +11,11 @@ checkpoint i); the other methods run --seeds times (at least once per checkpoint
 with 95 % bootstrap intervals over seeds and tasks. Writes under --out: episodes.jsonl (one row
 per method, seed and task), summary.json (seen / unseen / overall per method), table.md (the
 markdown tables printed last), trajectory PNGs of the first --plots tasks per method and, with
---video N, METHOD_episodes.mp4 of its first N episodes (the first seed's, flown again with the
-same keys: camera, scene with path and goal, the three maps; `apex_jax.experiments.video`). A
-missing dataset is built first. --resume keeps the methods (and seeds) already in
---out/episodes.jsonl and runs the rest, so a long evaluation can go in pieces.
+--video N, METHOD_episodes.mp4 of the first N episodes of each method this run flies (the first
+seed's, flown again with the same keys: camera, scene with path and goal, the three maps;
+`apex_jax.experiments.video`). A missing dataset is built first. --resume keeps the methods
+(and seeds) already in --out/episodes.jsonl and runs the rest, so a long evaluation can go in
+pieces.
 """
 
 from __future__ import annotations

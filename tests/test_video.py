@@ -16,7 +16,6 @@ from apex_jax.sim.picture import StatePainter
 from apex_jax.sim.tasks import load_dataset
 
 CAMERA = Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0)
-DETECTOR = Camera(width=32, height=32, fov_deg=90.0, max_depth=100.0)
 STEPS = 6
 PANEL = 48
 
@@ -24,11 +23,12 @@ PANEL = 48
 @pytest.fixture(scope="module")
 def flown(tiny_dir):
     """Both eval tasks of the tiny suite flown by the paper's random agent (random actions and
-    a stop: the keys decide everything), scored, then flown again for a video."""
+    a stop: the keys decide everything), scored, then flown again for a video. Small programs
+    to compile: one 16 x 16 frame, two masks, no detector."""
     config = evaluation.EvalConfig(
-        max_steps=STEPS, camera=CAMERA, detector_camera=DETECTOR, grounding="none"
+        max_steps=STEPS, camera=CAMERA, detector_camera=None, grounding="none"
     )
-    env_config = evaluation.eval_env_config(config, EnvConfig())
+    env_config = evaluation.eval_env_config(config, EnvConfig(num_masks=2))
     env = AerialObjectNav(load_dataset(tiny_dir), "eval", env_config, allow_empty_attraction=True)
     act, _ = evaluation.method_actor("random", env)
     key = jax.random.PRNGKey(5)
