@@ -28,6 +28,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from apex_jax.agent.methods import METHODS, actor, cpu_estimate_s, lookup
 from apex_jax.agent.policy import load_policy, saved_config
 from apex_jax.core.config import Parser, add_flags, doc_summary
 from apex_jax.core.geometry import EVAL_CAMERA
@@ -49,9 +50,7 @@ QUICK = {"camera": 64, "detector_camera": 256, "task_stride": 10}
 seed."""
 
 
-DEFAULT_METHODS = tuple(
-    name for name in evaluation.METHODS if evaluation.POLICY_OBSERVATION.get(name) != "images"
-)
+DEFAULT_METHODS = tuple(name for name, method in METHODS.items() if method.policy != "images")
 """--methods' default: every method whose policy (if any) reads the maps, so that one set of
 checkpoints serves them all."""
 
@@ -70,7 +69,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument(
         "--methods",
         default=",".join(DEFAULT_METHODS),
-        help=f"comma-separated, from {', '.join(evaluation.METHODS)} (default: all but no-map, "
+        help=f"comma-separated, from {', '.join(METHODS)} (default: all but no-map, "
         "whose policy is an images run's: train.py --observation images)",
     )
     parser.add_argument(
@@ -157,15 +156,15 @@ def parse_args(argv=None) -> argparse.Namespace:
     if args.quick:
         args.camera, args.detector_camera = QUICK["camera"], QUICK["detector_camera"]
     methods = [name.strip() for name in args.methods.split(",") if name.strip()]
-    unknown = [name for name in methods if name not in evaluation.METHODS]
+    unknown = [name for name in methods if name not in METHODS]
     if unknown or not methods:
         parser.error(
             f"argument --methods: unknown {unknown or 'empty list'}; choose from "
-            f"{', '.join(evaluation.METHODS)}"
+            f"{', '.join(METHODS)}"
         )
     args.methods = methods
-    if any(name in evaluation.POLICY_METHODS for name in methods) and not args.checkpoint:
-        needs = ", ".join(name for name in methods if name in evaluation.POLICY_METHODS)
+    needs = ", ".join(name for name in methods if METHODS[name].policy is not None)
+    if needs and not args.checkpoint:
         parser.error(f"argument --checkpoint: methods {needs} need a trained run (RUN_DIR ...)")
     for path in args.checkpoint:
         policy = path if path.suffix == ".npz" else path / "policy.npz"
@@ -297,11 +296,12 @@ def run(args: argparse.Namespace) -> None:
             else {}
         )
         methods = list(dict.fromkeys([row["method"] for row in earlier] + methods))
+    flies_policy = {name: lookup(name).policy is not None for name in methods}
     episodes = {
-        name: len(tasks) * (len(policies) if name in evaluation.POLICY_METHODS else baseline_seeds)
+        name: len(tasks) * (len(policies) if flies_policy[name] else baseline_seeds)
         for name in methods
     }
-    estimate = (evaluation.cpu_estimate_s(episodes, args.max_steps) + 16 * len(methods)) / 60
+    estimate = (cpu_estimate_s(episodes, args.max_steps) + 16 * len(methods)) / 60
     print(
         f"{sum(episodes.values())} episodes ({', '.join(f'{m} {n}' for m, n in episodes.items())})"
         f": about {estimate:.0f} min on a 2-core CPU at 64 x 64 / 256 x 256 frames, compiling "
@@ -309,12 +309,12 @@ def run(args: argparse.Namespace) -> None:
         flush=True,
     )
     for number, name in enumerate(methods):
-        uses_policy = name in evaluation.POLICY_METHODS
+        uses_policy = flies_policy[name]
         records = []
         started = time.perf_counter()
         flown = env  # a policy's run: the env in the policy's observation mode
         if not uses_policy:  # one actor for every seed: the runner compiles once
-            act, grounding = evaluation.method_actor(name, env)
+            act, grounding = actor(name, env)
         for run in range(len(policies) if uses_policy else baseline_seeds):
             seed = args.seed + run
             kept = [row for row in earlier if row["method"] == name and row["seed"] == seed]
@@ -325,7 +325,7 @@ def run(args: argparse.Namespace) -> None:
             if uses_policy:
                 policy, network = policies[run]
                 flown = evaluation.policy_env(env, network)
-                act, grounding = evaluation.method_actor(name, flown, policy, args.greedy)
+                act, grounding = actor(name, flown, policy, args.greedy)
 
             def progress(done, name=name, number=number, run=run, started=started):
                 if not args.no_progress:

@@ -17,6 +17,7 @@ import json
 import jax
 import numpy as np
 
+from apex_jax.agent import methods
 from apex_jax.agent.policy import load_policy
 from apex_jax.core.config import doc_summary, replace_path
 from apex_jax.experiments import evaluation, metrics, training
@@ -55,7 +56,7 @@ def main() -> None:
             progress=not train_args.no_progress,
         )
         policy, _ = load_policy(run_dir)
-        act, grounding = evaluation.method_actor("apex", env, policy)
+        act, grounding = methods.actor("apex", env, policy)
         record, _, _ = evaluation.evaluate(
             env,
             act,

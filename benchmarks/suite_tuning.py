@@ -19,6 +19,7 @@ import time
 import jax
 import numpy as np
 
+from apex_jax.agent import methods
 from apex_jax.agent.grounding import DetectorParams, suite_detector
 from apex_jax.core.geometry import Camera
 from apex_jax.experiments import evaluation
@@ -57,7 +58,7 @@ def main() -> None:
         "route": np.asarray(tasks.route_length)[chosen].tolist(),
     }
     for method in args.methods:
-        act, grounding = evaluation.method_actor(method, env)
+        act, grounding = methods.actor(method, env)
         run = dataclasses.replace(config, grounding=grounding)
         start, runs = time.perf_counter(), []
         for seed in range(args.seeds):

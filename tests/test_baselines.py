@@ -34,7 +34,14 @@ def batched(act):
     return jax.jit(jax.vmap(act, in_axes=(None, 0, 0)))
 
 
-ACT = {name: batched(act) for name, act in baselines.BASELINES.items()}
+RULES = {
+    "random": baselines.random_action,
+    "safe-random": baselines.safe_random_action,
+    "straight": baselines.straight_action,
+    "fbe": baselines.frontier_action,
+    "heuristic": baselines.heuristic_action,
+}
+ACT = {name: batched(act) for name, act in RULES.items()}
 SAFE = jax.jit(jax.vmap(lambda env, s: baselines.safe_moves(env, s.pipeline_state), (None, 0)))
 PREDICT = {
     occlusion: jax.jit(
@@ -428,15 +435,3 @@ def test_straight_flight_always_goes_forward(env, random_batches):
     for _, states in random_batches[:1]:
         got = np.asarray(ACT["straight"](env, keys, states))
         assert got.dtype == np.int32 and (got == FORWARD).all()
-
-
-def test_make_binds_params_and_rejects_bad_names():
-    assert baselines.make("heuristic") is baselines.heuristic_action
-    bound = baselines.make("fbe", baselines.FrontierParams(exclude_radius=0.0))
-    assert bound.keywords["params"].exclude_radius == 0.0
-    with pytest.raises(ValueError, match="unknown baseline"):
-        baselines.make("astar")
-    with pytest.raises(ValueError, match="FrontierParams"):
-        baselines.make("fbe", baselines.HeuristicParams())
-    with pytest.raises(ValueError, match="no parameters"):
-        baselines.make("random", baselines.HeuristicParams())

@@ -13,6 +13,7 @@ import pytest
 from tiny import SPEC, TENT, ground_scene, hand_dataset, task_batch
 
 import eval as eval_cli
+from apex_jax.agent import actors, methods
 from apex_jax.agent.grounding import DetectorParams
 from apex_jax.agent.policy import PolicyConfig, save_policy
 from apex_jax.core.geometry import Camera
@@ -117,7 +118,7 @@ def test_a_distractor_in_view_is_not_the_goal():
     assert not rollout.detected[0]
 
     def stop_after_one(key, state):
-        return jnp.where(state.pipeline_state.steps >= 1, evaluation.STOP, FORWARD)
+        return jnp.where(state.pipeline_state.steps >= 1, actors.STOP, FORWARD)
 
     _, rollout, _, record = fly(data, "none", stop_after_one)
     assert rollout.detected[0] and rollout.steps[0] == 2 and not record.success[0]
@@ -155,23 +156,23 @@ def test_hover_random_and_oracle_methods():
         allow_empty_attraction=True,
     )
     # hover: the UAV never moves, the decisions are counted
-    act, grounding = evaluation.method_actor("hover", env)
+    act, grounding = methods.actor("hover", env)
     _, rollout, _, record = fly(data, grounding, act, max_steps=4)
     assert rollout.steps[0] == 4 and rollout.path[0] == 0.0 and not rollout.detected[0]
     np.testing.assert_allclose(rollout.position[0], START)
     # random: uniform over the 6 actions and a stop; it ends with an estimate where it stops
-    act, grounding = evaluation.method_actor("random", env)
+    act, grounding = methods.actor("random", env)
     assert grounding == "none"
     state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
     many = state.replace(done=jnp.zeros(1400))  # the actor reads only the batch shape
     actions = np.asarray(act(jax.random.PRNGKey(1), many))
-    assert evaluation.STOP == -1
+    assert actors.STOP == -1
     counts = np.bincount(actions + 1, minlength=7)  # STOP, then the 6 actions
     assert len(counts) == 7 and counts.min() > 150 and counts.max() < 250  # 200 each
     _, rollout, _, record = fly(data, grounding, act, max_steps=50)
     assert rollout.detected[0] and not record.success[0]
     # oracle: the route (left twice, forward twice), then hover; the detector grounds it
-    act, grounding = evaluation.method_actor("oracle", env)
+    act, grounding = methods.actor("oracle", env)
     _, rollout, _, record = fly(data, grounding, act, max_steps=8)
     assert rollout.steps[0] == 2 and rollout.detected[0] and record.success[0]  # seen at 40 m
 
@@ -208,18 +209,18 @@ def test_uav_on_protocol_stops_with_its_own_action_and_succeeds_within_20_m():
         )
         outcome[name] = (env, record, rollout)
     env, record, rollout = outcome["uav-on"]
-    assert env.action_size == 8 and evaluation.stop_action(env) == 7
+    assert env.action_size == 8 and actors.stop_action(env) == 7
     assert rollout.detected[0] and rollout.steps[0] == 2 and record.success[0]
     np.testing.assert_allclose(rollout.point[0], (25.0, 48.0, 8.0), atol=1e-4)  # 5 m forward
-    assert evaluation.stop_action(outcome["apex"][0]) is None
+    assert actors.stop_action(outcome["apex"][0]) is None
     assert not outcome["apex"][1].success[0]  # no stop action there: nothing is declared
-    act, _ = evaluation.method_actor("random", env)
+    act, _ = methods.actor("random", env)
     state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
     actions = np.asarray(act(jax.random.PRNGKey(1), state.replace(done=jnp.zeros(1600))))
     counts = np.bincount(actions + 1, minlength=9)  # STOP, then the 8 actions (stop never)
     assert counts[8] == 0 and counts[:8].min() > 140  # 200 each
     with pytest.raises(ValueError, match="APEX actions"):
-        evaluation.method_actor("oracle", env)
+        methods.actor("oracle", env)
     with pytest.raises(ValueError, match="6 actions"):  # a policy of APEX's set
         evaluation.policy_env(env, PolicyConfig())
 
@@ -232,9 +233,9 @@ def test_runner_needs_an_evaluation_env():
     with pytest.raises(ValueError, match="grounding"):
         evaluation.EvalConfig(grounding="oracle")
     with pytest.raises(ValueError, match="unknown method"):
-        evaluation.method_actor("l3mvn", env)
+        methods.actor("l3mvn", env)
     with pytest.raises(ValueError, match="trained policy"):
-        evaluation.method_actor("apex", env)
+        methods.actor("apex", env)
 
 
 TINY_EVAL = ["--camera", "16", "--detector-camera", "0", "--backend", "jax", "--no-progress"]

@@ -12,6 +12,7 @@ import jax
 import numpy as np
 import pytest
 
+from apex_jax.agent import actors
 from apex_jax.agent.exchange import Latest
 from apex_jax.agent.grounding import DetectorParams, detect
 from apex_jax.agent.perception import (
@@ -249,7 +250,7 @@ def test_sync_runtime_flies_the_tasks_as_eval_does(env, seed, observation, tmp_p
     env = env.with_config(observation=observation, image_side=8)
     policy = untrained_policy(env, tmp_path, seed)
     tasks = list(range(env.num_tasks))
-    act = evaluation.policy_actor(policy, greedy=True)
+    act = actors.policy_actor(policy, greedy=True)
     record, rollout, _ = evaluation.evaluate(env, act, tasks, jax.random.PRNGKey(1), EVAL)
     for task in tasks:
         world = SimWorld(env, task, jax.random.PRNGKey(2), FlightModel(clock=0.0))

@@ -16,6 +16,7 @@ import pytest
 
 import eval as eval_cli
 import train as train_cli
+from apex_jax.agent import methods
 from apex_jax.agent.policy import init_policy, load_policy, save_policy, saved_config
 from apex_jax.core.config import replace_path
 from apex_jax.core.geometry import Camera, GridSpec
@@ -340,4 +341,4 @@ def test_eval_flies_an_image_policy_as_no_map(dataset_dir, tmp_path):
     rows = [json.loads(line) for line in (tmp_path / "eval" / "episodes.jsonl").open()]
     assert {row["method"] for row in rows} == {"no-map"} and all(row["steps"] >= 1 for row in rows)
     with pytest.raises(ValueError, match="'apex' flies a policy of the 'maps' observation"):
-        evaluation.method_actor("apex", evaluation.policy_env(env, saved_config(meta)), act)
+        methods.actor("apex", evaluation.policy_env(env, saved_config(meta)), act)

@@ -2,21 +2,25 @@
 
 Every rule is an `Action`: `act(env, key, state) -> i32[]`, a pure jittable function of one
 environment's brax `State` (it reads `state.pipeline_state`, a `NavState`); batch it with
-`jax.vmap(act, in_axes=(None, 0, 0))`. `BASELINES` names them for the evaluation runner and
-`make(name, params)` binds non-default parameters.
+`jax.vmap(act, in_axes=(None, 0, 0))` (`agent.actors.baseline_actor`). The evaluation methods
+that fly them are registered in `agent.methods`; a rule with other parameters is a
+`functools.partial` over `params`.
 
 The planners know only the agent's maps, never the scene: a move is unsafe when its segment
 enters a voxel of the obstacle map or leaves the map grid (`safe_moves`). Positions are handled in
 the map frame (scene position - `nav.origin`), the frame of the maps and of `env.config.grid`.
 
-- random (paper, baselines): uniform over the action set (APEX's set has no stop action).
-- safe-random: a random walk that only avoids what the obstacle map marks: uniform over the
-  actions `safe_moves` allows (a rule that knows nothing of the goal, and never crashes into
-  what it has seen).
-- straight: the first action of the set (forward) forever: flying straight ahead.
-- fbe (Yamauchi 1997): fly toward the nearest frontier between known-free and unknown space.
-- heuristic (paper appendix C, algorithm "Heuristic Action Decision"): the action whose simulated
-  next view promises the highest dense reward (eq. 5-7) under the current maps.
+- `random_action`: uniform over the action set (APEX's set has no stop action; the evaluation
+  method "random", the paper's random agent, adds one: `agent.actors.random_stop_actor`).
+- `safe_random_action` (method "safe-random"): a random walk that only avoids what the obstacle
+  map marks: uniform over the actions `safe_moves` allows (a rule that knows nothing of the
+  goal, and never crashes into what it has seen).
+- `straight_action` ("straight"): the first action of the set (forward) forever.
+- `frontier_action` ("fbe", Yamauchi 1997): fly toward the nearest frontier between known-free
+  and unknown space.
+- `heuristic_action` ("heuristic", paper appendix C, algorithm "Heuristic Action Decision"): the
+  action whose simulated next view promises the highest dense reward (eq. 5-7) under the
+  current maps.
 - `attraction_peak`: the target of the "w/o target grounding" ablation (the attraction map's
   highest activation).
 """
@@ -24,7 +28,6 @@ the map frame (scene position - `nav.origin`), the frame of the maps and of `env
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from collections.abc import Callable
 
@@ -40,7 +43,6 @@ from apex_jax.sim.env import AerialObjectNav, NavState
 from apex_jax.sim.motion import ACTION_SETS
 
 __all__ = [
-    "BASELINES",
     "Action",
     "attraction_peak",
     "frontier_action",
@@ -49,7 +51,6 @@ __all__ = [
     "frontiers",
     "heuristic_action",
     "HeuristicParams",
-    "make",
     "predicted_rewards",
     "predicted_view",
     "random_action",
@@ -98,7 +99,8 @@ def _first_turn(env: AerialObjectNav) -> int:
 
 
 def random_action(env: AerialObjectNav, key: jax.Array, state: State) -> jax.Array:
-    """Random exploration (paper, baselines): an action id i32[] uniform in [0, action_size).
+    """Uniform random actions: an action id i32[] uniform in [0, action_size) (the paper's
+    random agent without its stop action, which `agent.actors.random_stop_actor` adds).
 
     `state` is unused; the rule only draws from `key`.
     """
@@ -311,29 +313,3 @@ def attraction_peak(maps: MapState, grid: GridSpec) -> tuple[jax.Array, jax.Arra
     flat = jnp.argmax(maps.attr.ravel())
     ijk = jnp.stack(jnp.unravel_index(flat, grid.shape))
     return geometry.voxel_center(ijk, grid), maps.attr.ravel()[flat]
-
-
-BASELINES: dict[str, Action] = {
-    "random": random_action,
-    "safe-random": safe_random_action,
-    "straight": straight_action,
-    "fbe": frontier_action,
-    "heuristic": heuristic_action,
-}
-_PARAMS = {"fbe": FrontierParams, "heuristic": HeuristicParams}
-
-
-def make(name: str, params: FrontierParams | HeuristicParams | None = None) -> Action:
-    """The `Action` registered as `name` in BASELINES, with `params` bound (None: defaults).
-
-    Raises ValueError for an unknown name or parameters of the wrong type for that rule.
-    """
-    if name not in BASELINES:
-        raise ValueError(f"unknown baseline {name!r}; choose one of {tuple(BASELINES)}")
-    if params is None:
-        return BASELINES[name]
-    if name not in _PARAMS or not isinstance(params, _PARAMS[name]):
-        wanted = _PARAMS[name].__name__ if name in _PARAMS else "no parameters"
-        raise ValueError(f"baseline {name!r} takes {wanted}, got {type(params).__name__}")
-    rule: Callable[..., jax.Array] = BASELINES[name]  # one that takes params (checked above)
-    return functools.partial(rule, params=params)

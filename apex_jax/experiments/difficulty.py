@@ -6,10 +6,10 @@ lengths (APEX actions, `sim.tasks`), the goal's pixels at the start rendered at 
 evaluation camera (`TaskConfig.view_camera`; the start frame and the four headings of a full
 turn: both must be 0), distractors per
 task (other instances of the goal's category in the scene), the goal categories, and the SR of
-three policies flown by the evaluation runner with the evaluation cameras: the paper's random
-agent (random actions until it stops, no grounding), a policy that never moves (the detector
-reads the start frame), and the oracle that flies the certified route and grounds with the same
-detector (the suite is solvable when it succeeds).
+the methods that know nothing of the goal (`agent.methods`, `Method.knows_nothing`: the paper's
+random agent, a policy that never moves, straight flight, the obstacle-avoiding random walk)
+and of the oracle that flies the certified route and grounds with the same detector (the suite
+is solvable when it succeeds), flown by the evaluation runner with the evaluation cameras.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from apex_jax.agent import methods
 from apex_jax.agent.grounding import DetectorParams, detect, suite_detector
 from apex_jax.core.geometry import Camera, make_pose
 from apex_jax.core.raycast import DEFAULT_BACKEND
@@ -33,17 +34,22 @@ from apex_jax.sim.scenes import CLASSES, grid
 from apex_jax.sim.tasks import Dataset, is_clear
 
 __all__ = [
-    "BASELINES",
     "confirming_range",
     "distractors_in_map",
+    "flown_methods",
     "main",
     "render_text",
     "report",
     "start_pixels",
 ]
 
-BASELINES = ("random", "hover", "straight", "safe-random", "oracle")
-"""The methods the report flies: the rules that know nothing, and the oracle."""
+
+def flown_methods() -> tuple[str, ...]:
+    """The methods the report flies: the registered rules that know nothing of the goal
+    (`Method.knows_nothing`, in registration order), and the oracle."""
+    blind = (name for name, method in methods.METHODS.items() if method.knows_nothing)
+    return (*blind, "oracle")
+
 
 CONFIRM_RINGS = (5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 50.0, 60.0, 70.0)
 """Horizontal distances (m) from the goal at which `confirming_range` looks for it."""
@@ -221,8 +227,8 @@ def report(
         )
         indices = np.arange(env.num_tasks)
         stats["SR"] = {}
-        for name in BASELINES:
-            act, grounding = evaluation.method_actor(name, env)
+        for name in flown_methods():
+            act, grounding = methods.actor(name, env)
             run = dataclasses.replace(config, grounding=grounding)
             records = [
                 evaluation.evaluate(env, act, indices, jax.random.PRNGKey(seed), run, batch)[0]

@@ -13,15 +13,14 @@ module also sees the first frame, before any decision. Grounding modes:
                        `peak_trigger`, or at the last decision if it never does.
     "none"             nothing is grounded; only a method's STOP declares an estimate.
 
-A method is `act(key, state) -> i32[B]` on the batched env state: an action id of the env, or
-`STOP` (end the episode here, the paper's random agent's stop action), or `HOLD` (hover: the UAV
-stays where it is and looks the same way; the env is not stepped). `policy_actor`,
-`baseline_actor`, `random_stop_actor`, `hover_actor` and `oracle_actor` make methods. Flights
-to an estimate are straight lines checked against the scene: the UAV stops at the last clear
-sample before a blocked one (the estimate lies on an object's surface, so the flight usually
-ends just short of it). Success, NE, OSR and SPL refer to the task's goal instance only: an
-estimate at a distractor of its category is a failure. Step latency is measured apart from the
-batched run: the wall-clock time of one decision for one env.
+A method flies an actor (`agent.actors.Act`, `act(key, state) -> i32[B]` on the batched env
+state: an action id of the env, `STOP` or `HOLD`); `agent.methods` registers the methods, each
+with its actor and grounding mode. Flights to an estimate are straight lines checked against
+the scene: the UAV stops at the last clear sample before a blocked one (the estimate lies on an
+object's surface, so the flight usually ends just short of it). Success, NE, OSR and SPL refer
+to the task's goal instance only: an estimate at a distractor of its category is a failure.
+Step latency is measured apart from the batched run: the wall-clock time of one decision for
+one env.
 """
 
 from __future__ import annotations
@@ -36,54 +35,32 @@ import jax.numpy as jnp
 import numpy as np
 from jax.tree_util import Partial
 
+from apex_jax.agent.actors import HOLD, STOP, Act, stop_action
 from apex_jax.agent.baselines import attraction_peak
 from apex_jax.agent.grounding import DEFAULT_DETECTOR, DetectorParams, detect, suite_detector
+from apex_jax.agent.methods import GROUNDING
 from apex_jax.agent.policy import PolicyConfig
 from apex_jax.core.checks import check_choice
 from apex_jax.core.geometry import DETECTOR_CAMERA, EVAL_CAMERA, Camera, make_pose
 from apex_jax.experiments.metrics import EpisodeRecord, episode_values, is_success
-from apex_jax.ppo import losses
 from apex_jax.sim.brax_api import State
 from apex_jax.sim.env import AerialObjectNav, EnvConfig, NavState
 from apex_jax.sim.geodesic import SUCCESS_RADIUS
 from apex_jax.sim.motion import ACTION_SETS
 
 __all__ = [
-    "CPU_SECONDS_PER_EPISODE",
-    "cpu_estimate_s",
-    "GROUNDING",
-    "HOLD",
-    "METHODS",
-    "POLICY_METHODS",
-    "POLICY_OBSERVATION",
     "PROTOCOLS",
-    "STOP",
-    "Act",
-    "baseline_actor",
     "decision_latency",
     "episode_rows",
     "eval_env_config",
     "EvalConfig",
     "evaluate",
-    "hover_actor",
-    "method_actor",
-    "oracle_actor",
-    "policy_actor",
     "policy_env",
-    "random_stop_actor",
     "record_from_rows",
     "Rollout",
     "run_episodes",
-    "stop_action",
     "to_record",
 ]
-
-GROUNDING = ("detector", "attraction-peak", "none")
-STOP = -1
-"""Action id a method returns to end its episode with an estimate at the UAV's position."""
-HOLD = -2
-"""Action id a method returns to hover: the UAV keeps its pose (the env is not stepped)."""
-Act = Callable[[jax.Array, State], jax.Array]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,15 +140,6 @@ class Rollout(NamedTuple):
     episode_return: jax.Array  # f32: the env's reward summed over the decisions
 
 
-def _policy_sample(policy, key, state):
-    return losses.sample(key, policy(state.obs)[0])
-
-
-def _policy_greedy(policy, key, state):
-    del key
-    return jnp.argmax(policy(state.obs)[0], axis=-1)
-
-
 def policy_env(env: AerialObjectNav, policy: PolicyConfig) -> AerialObjectNav:
     """`env` in the observation mode that `policy` reads (`AerialObjectNav.with_config`, no
     arrays copied): "images" of its image side for an image policy, else "maps". A policy of
@@ -184,74 +152,6 @@ def policy_env(env: AerialObjectNav, policy: PolicyConfig) -> AerialObjectNav:
     if policy.image_shape is None:
         return env.with_config(observation="maps")
     return env.with_config(observation="images", image_side=policy.image_shape[1])
-
-
-def policy_actor(policy: Callable, greedy: bool = False) -> Act:
-    """A trained policy (`agent.policy.load_policy`'s act: obs -> (logits, value)) as a method:
-    the argmax action if greedy, else a sample (as in training). A `Partial` over the policy,
-    so policies of one network evaluate with one compiled runner."""
-    return Partial(_policy_greedy if greedy else _policy_sample, policy)
-
-
-def baseline_actor(env: AerialObjectNav, rule: Callable) -> Act:
-    """An `apex_jax.agent.baselines` rule act(env, key, state_of_one_env) as a batched method."""
-
-    def act(key, state):
-        keys = jax.random.split(key, state.done.shape[0])
-        return jax.vmap(rule, in_axes=(None, 0, 0))(env, keys, state)
-
-    return act
-
-
-def stop_action(env: AerialObjectNav) -> int | None:
-    """Id of the env's stop action (UAV-ON's set), None when its action set has none (APEX's);
-    `run_episodes` treats it as STOP."""
-    names = ACTION_SETS[env.config.action_set][0]
-    return names.index("stop") if "stop" in names else None
-
-
-def random_stop_actor(env: AerialObjectNav) -> Act:
-    """The paper's Random Exploration: each decision is uniform over the env's actions and a stop
-    action (APEX's set has none, so one is added; UAV-ON's has its own), until it stops (STOP):
-    1 / (A + 1) a step with APEX's set, 1 / A with UAV-ON's."""
-    stop = stop_action(env)
-    choices = env.action_size + (stop is None)
-    stop_id = env.action_size if stop is None else stop
-
-    def act(key, state):
-        choice = jax.random.randint(key, state.done.shape, 0, choices)
-        return jnp.where(choice == stop_id, STOP, choice).astype(jnp.int32)
-
-    return act
-
-
-def hover_actor() -> Act:
-    """A policy that never moves: HOLD at every decision (the detector keeps reading the start
-    frame, with fresh per-frame noise)."""
-
-    def act(key, state):
-        del key
-        return jnp.full(state.done.shape, HOLD, jnp.int32)
-
-    return act
-
-
-def oracle_actor(env: AerialObjectNav) -> Act:
-    """An agent that knows the goal: it flies the task's certified route (`sim.tasks`, a
-    shortest collision-free action sequence to a pose that sees the goal), then hovers there
-    while the grounding module looks. Upper bound on what search can add."""
-    if env.config.action_set != "apex":
-        raise ValueError("the oracle flies certified routes of APEX actions: action_set 'apex'")
-    tasks = env.arrays.tasks
-
-    def act(key, state):
-        del key
-        nav = state.pipeline_state
-        step = jnp.minimum(nav.steps, tasks.route.shape[1] - 1)
-        action = tasks.route[nav.task, step]
-        return jnp.where(nav.steps < tasks.route_length[nav.task], action, HOLD)
-
-    return act
 
 
 def _ground(
@@ -460,84 +360,6 @@ def to_record(env: AerialObjectNav, tasks, rollout: Rollout, latency_s: float) -
     )
 
 
-CPU_SECONDS_PER_EPISODE = {
-    "apex": 1.1,
-    "heuristic": 12.2,
-    "fbe": 6.5,
-    "random": 0.17,
-    "no-tg": 0.17,
-    "hover": 0.17,
-    "oracle": 0.58,
-    "no-map": 1.1,  # not measured: apex's
-    "safe-random": 1.1,  # not measured: apex's (it reads the obstacle map every decision)
-    "straight": 0.58,  # not measured: oracle's (the detector on every frame, no planning)
-}
-"""Measured seconds per episode (200 decisions) of each method on this project's 2-core CPU
-with a 64 x 64 mapping and a 256 x 256 grounding frame, batches of 120: the instance-suite
-evaluation (360 episodes per method, sharing the cores with a test run; README)."""
-
-
-def cpu_estimate_s(episodes: dict[str, int], max_steps: int) -> float:
-    """Seconds a 2-core CPU takes for `episodes` {method: count} of `max_steps` decisions at
-    64 x 64 / 256 x 256 (`CPU_SECONDS_PER_EPISODE`, scaled by the episode length)."""
-    return sum(CPU_SECONDS_PER_EPISODE[m] * n for m, n in episodes.items()) * max_steps / 200
-
-
-# Methods: (actions, grounding). apex, fbe, heuristic, no-tg and no-map are the paper's Tables 1
-# and 4 ("heuristic" is also "w/o RL-AD", "no-tg" is "w/o TG": the policy, grounded at the
-# attraction peak; "no-map" is "w/o 3D map": a policy trained on the "images" observation,
-# `POLICY_OBSERVATION`, with APEX's grounding); random is the paper's random agent (random actions
-# and a stop action, no grounding); hover never moves and grounds with the detector; oracle knows
-# the goal (module docstring); safe-random (a random walk that avoids the obstacle map) and
-# straight (forward forever) know nothing of the goal and ground with the detector.
-METHODS = {
-    "apex": ("policy", "detector"),
-    "random": ("random-stop", "none"),
-    "fbe": ("fbe", "detector"),
-    "heuristic": ("heuristic", "detector"),
-    "no-tg": ("policy", "attraction-peak"),
-    "hover": ("hover", "detector"),
-    "oracle": ("oracle", "detector"),
-    "no-map": ("policy", "detector"),
-    "safe-random": ("safe-random", "detector"),
-    "straight": ("straight", "detector"),
-}
-POLICY_METHODS = tuple(name for name, (actions, _) in METHODS.items() if actions == "policy")
-POLICY_OBSERVATION = {name: "images" if name == "no-map" else "maps" for name in POLICY_METHODS}
-"""The `EnvConfig.observation` each policy method's policy reads (and its env must give)."""
-
-
-def method_actor(
-    name: str, env: AerialObjectNav, policy: Callable | None = None, greedy: bool = False
-) -> tuple[Act, str]:
-    """(act, grounding mode) of method `name` (see METHODS); policy: `agent.policy.load_policy`'s
-    act, needed by the methods that use the trained policy, whose env must be in the method's
-    observation mode (`POLICY_OBSERVATION`; `policy_env` builds it from the saved policy)."""
-    from apex_jax.agent import baselines
-
-    if name not in METHODS:
-        raise ValueError(f"unknown method {name!r}; choose from {tuple(METHODS)}")
-    actions, grounding = METHODS[name]
-    if actions == "policy":
-        if policy is None:
-            raise ValueError(f"method {name!r} needs a trained policy (--checkpoint)")
-        if env.config.observation != POLICY_OBSERVATION[name]:
-            raise ValueError(
-                f"method {name!r} flies a policy of the {POLICY_OBSERVATION[name]!r} observation "
-                f"(train.py --observation {POLICY_OBSERVATION[name]}), got an env and policy of "
-                f"{env.config.observation!r}"
-            )
-        return policy_actor(policy, greedy), grounding
-    makers = {
-        "random-stop": lambda: random_stop_actor(env),
-        "hover": hover_actor,
-        "oracle": lambda: oracle_actor(env),
-    }
-    if actions in makers:
-        return makers[actions](), grounding
-    return baseline_actor(env, baselines.make(actions)), grounding
-
-
 _run_jit = jax.jit(run_episodes, static_argnames=("config",))
 
 
@@ -551,9 +373,9 @@ def evaluate(
     on_chunk: Callable[[int], None] | None = None,
 ):
     """Run `run_episodes` over `tasks` (host ints) in chunks of `batch_size` (the last one padded,
-    so each method compiles once; a `Partial` act with array leaves, e.g. `policy_actor`, is an
-    argument of the compiled runner, so another policy of the same network reuses it); returns
-    (EpisodeRecord, Rollout and trajectories as NumPy).
+    so each method compiles once; a `Partial` act with array leaves, e.g. `agent.actors`'
+    `policy_actor`, is an argument of the compiled runner, so another policy of the same network
+    reuses it); returns (EpisodeRecord, Rollout and trajectories as NumPy).
     on_chunk(done) is called after each chunk with the number of tasks finished."""
     tasks = np.asarray(tasks, np.int32)
     batch_size = min(batch_size or len(tasks), len(tasks))

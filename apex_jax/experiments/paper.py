@@ -36,6 +36,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from apex_jax.agent import methods
 from apex_jax.agent.perception import Latency
 from apex_jax.agent.policy import load_policy, saved_config
 from apex_jax.agent.runtime import RuntimeConfig
@@ -48,7 +49,7 @@ from apex_jax.experiments.cli import (
     positive_int,
     use_compile_cache,
 )
-from apex_jax.experiments.evaluation import POLICY_OBSERVATION, EvalConfig
+from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.experiments.runtime_eval import fly_task
 from apex_jax.experiments.training import DEFAULT_DATASET, TrainConfig, train
 from apex_jax.ppo.ppo import PPOConfig
@@ -164,7 +165,14 @@ PAPER_FLAGS = tuple(name for name in TRAIN_FLAGS if name not in CELL_FIELDS)
 """train.py's flags that `paper` takes: they set every cell's training alike."""
 
 RUNTIME_METHODS = TABLES[3]
-"""The evaluations flown one task at a time by the agent runtime (`experiments.runtime_eval`)."""
+"""The evaluations flown one task at a time by the agent runtime (`experiments.runtime_eval`):
+APEX's method ("apex": its map policy, grounded by the detector) in the runtime's two modes."""
+
+
+def _policy_observation(method: str) -> str | None:
+    """The observation mode of the trained policy an evaluation cell of `method` flies (None: it
+    flies none; `agent.methods`), the runtime's cells flying APEX's."""
+    return methods.lookup("apex" if method in RUNTIME_METHODS else method).policy
 
 
 class Cell(NamedTuple):
@@ -193,7 +201,7 @@ class Cell(NamedTuple):
         """The train cell whose policy this evaluation flies (None: no policy)."""
         if self.trains or self.alpha is None:
             return None
-        images = POLICY_OBSERVATION.get(self.method) == "images"
+        images = _policy_observation(self.method) == "images"
         return Cell("train-images" if images else "train", self.alpha, self.seed, self.steps)
 
     def label(self) -> str:
@@ -203,7 +211,7 @@ class Cell(NamedTuple):
 
 
 def _eval_cell(method: str, alpha: float, seed: int, steps: int | None = None) -> Cell:
-    flies_policy = method in evaluation.POLICY_METHODS or method in RUNTIME_METHODS
+    flies_policy = _policy_observation(method) is not None
     return Cell(method, alpha if flies_policy else None, seed, steps)
 
 
@@ -275,7 +283,7 @@ def _eval_split(dataset_dir: Path, evaluation_config: EvalConfig, base):
 
 @functools.cache
 def _baseline_actor(method: str, env):
-    return evaluation.method_actor(method, env)
+    return methods.actor(method, env)
 
 
 def _train_cell(cell: Cell, out: Path, config: PaperConfig, dataset_dir: Path, stop_at, log):
@@ -329,7 +337,7 @@ def _run_cell(cell: Cell, out: Path, config: PaperConfig, dataset_dir: Path, sto
         tasks = [row["task"] for row in rows]
     else:
         if policy is not None:
-            act, grounding = evaluation.method_actor(cell.method, env, policy)
+            act, grounding = methods.actor(cell.method, env, policy)
         tasks = np.arange(0, env.num_tasks, config.task_stride)
         seen = np.asarray(env.arrays.tasks.seen)[tasks]
         record, rollout, _ = evaluation.evaluate(
