@@ -9,6 +9,7 @@ import jax
 import numpy as np
 import pytest
 
+from apex_jax.agent import methods
 from apex_jax.core.geometry import Camera
 from apex_jax.experiments import evaluation, video
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
@@ -30,7 +31,7 @@ def flown(tiny_dir):
     )
     env_config = evaluation.eval_env_config(config, EnvConfig(num_masks=2))
     env = AerialObjectNav(load_dataset(tiny_dir), "eval", env_config, allow_empty_attraction=True)
-    act, _ = evaluation.method_actor("random", env)
+    act, _ = methods.actor("random", env)
     key = jax.random.PRNGKey(5)
     _, scored, _ = evaluation.evaluate(env, act, [0, 1], key, config, batch_size=2)
     flights, again = video.reflight(env, act, [0, 1], key, config, 2, 2, "random", PANEL)
