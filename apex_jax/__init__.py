@@ -1,7 +1,8 @@
 """apex_jax: the APEX aerial object-goal-navigation agent as a batched JAX simulation and training
 stack. Wings (`docs/architecture.md`): `core` (geometry, ray casting, maps, rewards), `sim` (scenes,
 tasks, rendering, simulated perception, the brax env and gymnasium adapters), `agent` (policy,
-grounding, baselines), `ppo` (the learner), `experiments` (training, evaluation, metrics);
+grounding, baselines), `ppo` (the learner), `experiments` (training, evaluation, metrics),
+`cli` (the entry points);
 `maps` is `core.maps` under the import path users had before the wings.
 
 Importing the package registers the gymnasium id `ApexAerialNav-v0` (when gymnasium is installed;

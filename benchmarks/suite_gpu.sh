@@ -26,7 +26,7 @@ copy_cells() {  # the finished cells' results, not the policies or checkpoints
 case $step in
   small-data)  # the default tier's dataset (CPU: about 25 minutes; committed as data/apex-v2)
     [ -f data/apex-v2/meta.json ] || XLA_PYTHON_CLIENT_PREALLOCATE=false python -m \
-      apex_jax.sim.tasks build data/apex-v2 --tier apex-v2 --workers 15 | tee "$OUT/v2-build.txt"
+      apex_jax.cli.tasks build data/apex-v2 --tier apex-v2 --workers 15 | tee "$OUT/v2-build.txt"
     cp -r data/apex-v2 "$OUT/"
     ;;
   difficulty)
@@ -34,33 +34,33 @@ case $step in
     dirs=("$@")
     [ ${#dirs[@]} -gt 0 ] || dirs=(data/apex-v2 data/apex)
     for dir in "${dirs[@]}"; do
-      python -m apex_jax.sim.tasks stats "$dir" --camera 256 --detector-camera 512 \
+      python -m apex_jax.cli.tasks stats "$dir" --camera 256 --detector-camera 512 \
         --seeds 3 --splits eval --out "$OUT/difficulty-$(basename "$dir").json" | tail -25
     done
     ;;
   large)
     # Workers render on the GPU: no process may take most of its memory.
-    XLA_PYTHON_CLIENT_PREALLOCATE=false python -m apex_jax.sim.tasks build data/apex-v2-large \
+    XLA_PYTHON_CLIENT_PREALLOCATE=false python -m apex_jax.cli.tasks build data/apex-v2-large \
       --tier apex-v2 "${LARGE[@]}" --workers 14 | tee "$OUT/large-build.txt"
-    python -m apex_jax.sim.tasks info data/apex-v2-large | tee -a "$OUT/large-build.txt"
+    python -m apex_jax.cli.tasks info data/apex-v2-large | tee -a "$OUT/large-build.txt"
     ;;
   paper)
-    python -m apex_jax.experiments.paper run --tables 1 4 --seeds 0 1 2 \
+    python -m apex_jax.cli.paper run --tables 1 4 --seeds 0 1 2 \
       --dataset data/apex-v2-large --out runs/paper-v2-large --max-minutes "$minutes"
     copy_cells paper-v2-large
     ;;
   budget)
-    python -m apex_jax.experiments.paper run --tables 5 --budgets 1000000 10000000 \
+    python -m apex_jax.cli.paper run --tables 5 --budgets 1000000 10000000 \
       --seeds 0 1 2 --dataset data/apex-v2-large --out runs/paper-v2-large --max-minutes "$minutes"
     copy_cells paper-v2-large
     ;;
   small-tables)
-    python -m apex_jax.experiments.paper run --tables 1 4 --seeds 0 1 2 \
+    python -m apex_jax.cli.paper run --tables 1 4 --seeds 0 1 2 \
       --dataset data/apex-v2 --out runs/paper-v2-small --max-minutes "$minutes"
     copy_cells paper-v2-small
     ;;
   small)
-    python -m apex_jax.experiments.paper run --tables 5 --budgets 1000000 10000000 \
+    python -m apex_jax.cli.paper run --tables 5 --budgets 1000000 10000000 \
       --seeds 0 1 2 --dataset data/apex-v2 --out runs/paper-v2-small --max-minutes "$minutes"
     copy_cells paper-v2-small
     ;;

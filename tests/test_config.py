@@ -13,10 +13,10 @@ from pathlib import Path
 
 import pytest
 
-import eval as eval_cli
 from apex_jax.agent.grounding import DetectorParams
 from apex_jax.agent.perception import Latency
 from apex_jax.agent.world import FlightModel
+from apex_jax.cli import eval as eval_cli
 from apex_jax.core import maps, raycast
 from apex_jax.core.config import add_flags, diff, field_docs, from_dict, from_flags, replace_path
 from apex_jax.core.geometry import (
@@ -30,6 +30,7 @@ from apex_jax.core.geometry import (
 from apex_jax.core.rewards import RewardParams
 from apex_jax.experiments import evaluation, metrics
 from apex_jax.experiments.cli import parse_train_args
+from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.experiments.training import QUICK_REWARD, TrainConfig
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import motion, offline, render
@@ -38,6 +39,7 @@ from apex_jax.sim.geodesic import SUCCESS_RADIUS
 from apex_jax.sim.relevance import PerceptionParams
 from apex_jax.sim.scenes.spec import SceneSpec
 from apex_jax.sim.tasks import TaskConfig
+from apex_jax.sim.tasks.tiers import SPLIT_SIZES
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = (
@@ -195,6 +197,52 @@ def test_no_literal_copies_of_the_shared_values():
                 defaults += [k.value for k in node.keywords if k.arg == "default"]
             for value in defaults:
                 assert not isinstance(value, ast.Constant), f"{path}:{value.lineno}"
+
+
+def _literal_copies(path: Path, tree: ast.AST) -> list[str]:
+    """Where a source copies a shared default as a literal: a flag's default equal to a camera
+    side or the episode length, a split size given a literal outside `SplitSizes` and the tiers,
+    the map grid built anew outside core.geometry."""
+    shared = {TRAIN_CAMERA.width, EVAL_CAMERA.width, DETECTOR_CAMERA.width, EvalConfig().max_steps}
+    sizes = set(SPLIT_SIZES)
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and getattr(node.func, "attr", None) == "add_argument":
+            found += [
+                f"{path}:{node.lineno} flag default {k.value.value}"
+                for k in node.keywords
+                if k.arg == "default"
+                and isinstance(k.value, ast.Constant)
+                and type(k.value.value) is int
+                and k.value.value in shared
+            ]
+        if isinstance(node, ast.arguments):
+            named = node.args[len(node.args) - len(node.defaults) :]
+            found += [
+                f"{path}:{d.lineno} {a.arg} = {d.value}"
+                for a, d in zip(named, node.defaults, strict=True)
+                if a.arg in sizes and isinstance(d, ast.Constant) and d.value is not None
+            ]
+        if (
+            isinstance(node, ast.Call)
+            and getattr(node.func, "id", None) == "GridSpec"
+            and not (node.args or node.keywords)
+            and path.name != "geometry.py"
+        ):
+            found.append(f"{path}:{node.lineno} GridSpec()")
+    return found
+
+
+def test_shared_defaults_are_defined_once():
+    """Camera sides and the episode length reach the CLIs' flags from the configs, the split
+    sizes from `SplitSizes`, the map grid from `core.geometry.MAP_GRID`; the scan finds a copy."""
+    assert [hit for path, tree in _sources() for hit in _literal_copies(path, tree)] == []
+    copy = ast.parse(
+        "p.add_argument('--camera', default=256)\n"
+        "def f(num_train_scenes=9): ...\n"
+        "grid = GridSpec()\n"
+    )
+    assert len(_literal_copies(Path("x.py"), copy)) == 3
 
 
 def test_the_default_budget_trains_with_bounded_terms_and_paper_reward_restores_eq_5_to_7():

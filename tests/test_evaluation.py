@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from tiny import SPEC, TENT, ground_scene, hand_dataset, task_batch
 
-import eval as eval_cli
 from apex_jax.agent import actors, methods
 from apex_jax.agent.grounding import DetectorParams
 from apex_jax.agent.policy import PolicyConfig, save_policy
+from apex_jax.cli import eval as eval_cli
 from apex_jax.core.geometry import Camera
 from apex_jax.experiments import evaluation, metrics, video
 from apex_jax.experiments.training import policy_config

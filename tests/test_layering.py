@@ -1,8 +1,8 @@
 """The package's layering contract: wings import only downward, `ppo` stands alone, and the import
 graph (module-level and deferred imports alike) has no cycle.
 
-    core  <-  sim  <-  agent  <-  experiments  <-  CLIs (`__main__` modules, train.py, eval.py,
-                                                   benchmarks/)
+    core  <-  sim  <-  agent  <-  experiments  <-  cli (the entry points; train.py, eval.py and
+                                                   benchmarks/ sit above the package)
     ppo: a generic learner; imports nothing of the package outside `apex_jax.ppo`
 """
 
@@ -12,7 +12,7 @@ import ast
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "apex_jax"
-RANKS = {"core": 0, "sim": 1, "agent": 2, "experiments": 3}
+RANKS = {"core": 0, "sim": 1, "agent": 2, "experiments": 3, "cli": 4}
 ROOT_MODULES = {"apex_jax", "apex_jax.maps"}  # the package and its compatibility alias: core only
 
 
@@ -50,20 +50,12 @@ def wing(module: str) -> str | None:
     return parts[1] if len(parts) > 1 and parts[1] in (*RANKS, "ppo") else None
 
 
-def is_cli(module: str) -> bool:
-    return module.endswith(".__main__")
-
-
 def violations(graph: dict[str, set[str]]) -> list[str]:
     bad = []
     for module, targets in graph.items():
-        if is_cli(module):
-            continue
         for target in targets:
             here, there = wing(module), wing(target)
-            if is_cli(target):
-                bad.append(f"{module} -> {target} (a CLI)")
-            elif here == "ppo" and there != "ppo":
+            if here == "ppo" and there != "ppo":
                 bad.append(f"{module} -> {target} (ppo imports nothing else of the package)")
             elif module in ROOT_MODULES and there != "core":
                 bad.append(f"{module} -> {target} (the package root re-exports core only)")
@@ -107,7 +99,8 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_wings_import_only_downward():
     graph = import_graph()
-    assert {wing(m) for m in graph} >= {"core", "sim", "agent", "experiments", "ppo"}
+    assert {wing(m) for m in graph} >= {"core", "sim", "agent", "experiments", "cli", "ppo"}
+    assert not any(m.endswith(".__main__") for m in graph)  # every entry point is in `cli`
     assert violations(graph) == []
 
 
@@ -122,11 +115,13 @@ def test_the_checker_sees_violations_and_cycles():
         "apex_jax.core.maps": {"apex_jax.sim.env"},
         "apex_jax.sim.env": {"apex_jax.core.maps"},
         "apex_jax.ppo.ppo": {"apex_jax.sim.env"},
-        "apex_jax.sim.tasks.__main__": {"apex_jax.experiments.difficulty"},
+        "apex_jax.cli.tasks": {"apex_jax.experiments.difficulty"},
+        "apex_jax.sim.tasks.dataset": {"apex_jax.cli.tasks"},
     }
     assert violations(graph) == [
         "apex_jax.core.maps -> apex_jax.sim.env (upward: core -> sim)",
         "apex_jax.ppo.ppo -> apex_jax.sim.env (ppo imports nothing else of the package)",
+        "apex_jax.sim.tasks.dataset -> apex_jax.cli.tasks (upward: sim -> cli)",
     ]
     assert cycles(graph) == [["apex_jax.core.maps", "apex_jax.sim.env"]]
 
@@ -139,10 +134,10 @@ def test_old_import_path_of_the_mapping_kernels():
 
 
 def test_public_modules_declare_all():
-    """Every module (packages, `__main__` and the alias aside) lists its public API in __all__:
+    """Every module (packages and the alias aside) lists its public API in __all__:
     each entry is defined there, and each public top-level function or class is listed."""
     for path in sorted(PACKAGE.rglob("*.py")):
-        if path.name in ("__init__.py", "__main__.py") or path == PACKAGE / "maps.py":
+        if path.name == "__init__.py" or path == PACKAGE / "maps.py":
             continue
         tree = ast.parse(path.read_text())
         declared, defined = None, set()

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from test_evaluation import TINY_EVAL
 
-import eval as eval_cli
 from apex_jax.agent import methods
 from apex_jax.agent.methods import Method
+from apex_jax.cli import eval as eval_cli
 from apex_jax.experiments import difficulty
 from apex_jax.sim.tasks import load_dataset
 

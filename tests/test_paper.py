@@ -11,6 +11,7 @@ import shutil
 import pytest
 
 from apex_jax.agent.perception import Latency
+from apex_jax.cli import paper as paper_cli
 from apex_jax.core.geometry import Camera
 from apex_jax.experiments import paper
 from apex_jax.experiments.evaluation import EvalConfig
@@ -172,5 +173,5 @@ def test_a_budget_cell_trains_longer_with_the_same_stage_split(tmp_path):
 )
 def test_cli_refuses_bad_flags(argv, message, capsys):
     with pytest.raises(SystemExit):
-        paper.main(argv)
+        paper_cli.main(argv)
     assert message in capsys.readouterr().err

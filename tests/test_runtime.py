@@ -379,7 +379,7 @@ SMALL = ["--camera", "32", "--detector-camera", "48", "--clock", "0", "--max-ste
 
 
 def test_run_cli_flies_a_task_and_logs_it_as_eval_does(tiny_dir, env, tmp_path, capsys):
-    from apex_jax.agent.run import __main__ as run_cli
+    from apex_jax.cli import run as run_cli
 
     untrained_policy(env, tmp_path, 1)
     (tmp_path / "policy1.npz").rename(tmp_path / "policy.npz")

@@ -16,7 +16,7 @@ import jax
 import numpy as np
 import pytest
 
-import train as train_cli
+from apex_jax.cli import train as train_cli
 from apex_jax.experiments.cli import parse_train_args
 from apex_jax.experiments.training import TrainConfig, train
 from apex_jax.ppo import sharding

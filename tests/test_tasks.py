@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 from tiny import SPEC, TASKS, small_dataset
 
+from apex_jax.cli import tasks as tasks_cli
 from apex_jax.core.config import from_dict
 from apex_jax.core.geometry import GridSpec
 from apex_jax.sim import render, scenes, tasks, visibility
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.scenes import CLASSES, COLOURS, TARGETS, build_scene, class_id
-from apex_jax.sim.tasks import __main__ as tasks_cli
 from apex_jax.sim.tasks import load_dataset, save_dataset
 
 # APEX's splits are 9 x 4 train and 12 x 10 eval tasks (`make_dataset`'s defaults, checked in
@@ -417,7 +417,7 @@ def test_cli(tmp_path, capsys):
 
 
 def test_stats_cli_reports_the_difficulty(tmp_path, capsys):
-    """`python -m apex_jax.sim.tasks stats DIR`: distances, visibility at the start (none),
+    """`python -m apex_jax.cli.tasks stats DIR`: distances, visibility at the start (none),
     distractors, the confirming range and the SR of the rules that know nothing and the
     oracle, as text and JSON."""
     data = small_dataset(seed=2, train_scenes=1, train_tasks=1, unseen_scenes=1, eval_tasks=1)

@@ -14,10 +14,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import eval as eval_cli
-import train as train_cli
 from apex_jax.agent import methods
 from apex_jax.agent.policy import init_policy, load_policy, save_policy, saved_config
+from apex_jax.cli import eval as eval_cli
+from apex_jax.cli import train as train_cli
 from apex_jax.core.config import replace_path
 from apex_jax.core.geometry import Camera, GridSpec
 from apex_jax.experiments import evaluation, training

@@ -17,7 +17,7 @@ import jax
 from apex_jax.agent.perception import Latency
 from apex_jax.agent.policy import COMPUTE_DTYPES
 from apex_jax.core.config import Parser, add_flags, flag_name, parse_flags, replace_path
-from apex_jax.core.geometry import EVAL_CAMERA, Camera
+from apex_jax.core.geometry import DETECTOR_CAMERA, EVAL_CAMERA, TRAIN_CAMERA, Camera
 from apex_jax.core.raycast import BACKENDS
 from apex_jax.core.rewards import RewardParams
 from apex_jax.experiments.evaluation import PROTOCOLS, EvalConfig
@@ -27,6 +27,7 @@ from apex_jax.sim.env import OBSERVATIONS, keep_scene_accel
 
 __all__ = [
     "COMPILE_CACHE",
+    "CPU_FRAMES",
     "TRAIN_FLAGS",
     "add_compile_cache_flag",
     "add_runtime_flags",
@@ -163,11 +164,16 @@ def seconds(text: str) -> float:
     return value
 
 
+CPU_FRAMES = (TRAIN_CAMERA.width, EVAL_CAMERA.width)
+"""(mapping, grounding) frame sides of a run sized for the CPU: the training camera's and the
+evaluation camera's, where APEX evaluates at the evaluation and the detector cameras'."""
+
+
 def add_runtime_flags(
     parser: argparse.ArgumentParser, max_steps: int, clock: float, latency: Latency = Latency()
 ) -> None:
     """The flags of a runtime flight (`agent.run`, `benchmarks/async_bench.py`): --max-steps,
-    --camera (64) and --detector-camera (256) as `eval_config` reads them, the oracle's
+    --camera and --detector-camera (`CPU_FRAMES`) as `eval_config` reads them, the oracle's
     --describe-s / --segment-s / --detect-s (modelled seconds, `latency`'s), --clock (wall
     seconds per modelled second) and --greedy. `latency_of(args)` reads the latencies back."""
     parser.add_argument(
@@ -176,14 +182,19 @@ def add_runtime_flags(
         default=max_steps,
         help=f"decisions per episode (default {max_steps})",
     )
+    mapping, grounding = CPU_FRAMES
     parser.add_argument(
-        "--camera", type=frame_side, default=64, help="mapping frame side (APEX: 256; default 64)"
+        "--camera",
+        type=frame_side,
+        default=mapping,
+        help=f"mapping frame side (APEX: {EVAL_CAMERA.width}; default {mapping})",
     )
     parser.add_argument(
         "--detector-camera",
         type=frame_side,
-        default=256,
-        help="grounding frame side (APEX: 512; 0: the mapping frame; default 256)",
+        default=grounding,
+        help=f"grounding frame side (APEX: {DETECTOR_CAMERA.width}; 0: the mapping frame; "
+        f"default {grounding})",
     )
     for role in ("describe", "segment", "detect"):
         default = getattr(latency, f"{role}_s")

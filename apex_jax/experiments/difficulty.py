@@ -1,5 +1,5 @@
 """The difficulty report of a dataset: how far, how hidden, how ambiguous, and what policies that
-know nothing score (`python -m apex_jax.sim.tasks stats DIR`).
+know nothing score (`python -m apex_jax.cli.tasks stats DIR`).
 
 Per split: the start-to-goal Euclidean and geodesic distance distributions, the certified route
 lengths (APEX actions, `sim.tasks`), the goal's pixels at the start rendered at the dataset's

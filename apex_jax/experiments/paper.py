@@ -10,9 +10,9 @@ directory into markdown tables (mean and 95 % interval, per-seed values beside, 
 numbers under ours) and figures (bars with intervals, learning curves per train cell, SR against
 budget), and refuses a missing or corrupt cell instead of averaging what is there.
 
-    python -m apex_jax.experiments.paper run --tables 1 2 3 4 5 --seeds 0 1 2 --out DIR \
+    python -m apex_jax.cli.paper run --tables 1 2 3 4 5 --seeds 0 1 2 --out DIR \
         --max-minutes 8
-    python -m apex_jax.experiments.paper report --tables 1 2 3 4 5 --seeds 0 1 2 --out DIR
+    python -m apex_jax.cli.paper report --tables 1 2 3 4 5 --seeds 0 1 2 --out DIR
 
 Tables (paper sec. 4): 1 methods, 2 alpha, 3 step latency and safe distance (the agent
 runtime, async against sync, on every `runtime_stride`-th task), 4 ablations, 5 SR against
@@ -24,7 +24,6 @@ and the figures.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
 import json
@@ -40,14 +39,11 @@ from apex_jax.agent import methods
 from apex_jax.agent.perception import Latency
 from apex_jax.agent.policy import load_policy, saved_config
 from apex_jax.agent.runtime import RuntimeConfig
-from apex_jax.core.config import Parser, add_flags, doc_summary, parse_flags, replace_path
+from apex_jax.core.config import replace_path
 from apex_jax.core.files import write_atomic
 from apex_jax.experiments import evaluation, metrics
 from apex_jax.experiments.cli import (
     TRAIN_FLAGS,
-    add_compile_cache_flag,
-    positive_int,
-    use_compile_cache,
 )
 from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.experiments.runtime_eval import fly_task
@@ -58,11 +54,11 @@ from apex_jax.sim.tasks import load_dataset
 
 __all__ = [
     "Cell",
+    "PAPER_FLAGS",
     "PAPER_TRAIN",
     "PaperConfig",
     "TABLES",
     "cells",
-    "main",
     "report",
     "run",
     "table_cells",
@@ -597,54 +593,3 @@ def report(
     text = "\n".join(parts)
     (out / name).write_text(text)
     return text
-
-
-def _parser() -> argparse.ArgumentParser:
-    parser = Parser(description=doc_summary(__doc__))
-    parser.add_argument("step", choices=("run", "report"))
-    parser.add_argument("--tables", type=int, nargs="+", default=list(TABLES), choices=TABLES)
-    parser.add_argument("--seeds", type=positive_int("seeds", 0), nargs="+", default=[0, 1, 2])
-    parser.add_argument("--out", type=Path, default=Path("runs/paper"))
-    parser.add_argument("--dataset", type=Path, default=DEFAULT_DATASET)
-    parser.add_argument("--max-minutes", type=float, default=None, help="stop after this")
-    parser.add_argument(
-        "--task-stride", type=positive_int("task-stride"), default=PaperConfig().task_stride
-    )
-    parser.add_argument(
-        "--budgets",
-        type=positive_int("budgets"),
-        nargs="+",
-        default=list(PaperConfig().budgets),
-        help="the budget curve's training env steps (table 5)",
-    )
-    parser.add_argument(
-        "--report", default="report.md", help="report: the markdown file written under --out"
-    )
-    add_compile_cache_flag(parser)
-    add_flags(parser, PAPER_TRAIN, PAPER_FLAGS)
-    return parser
-
-
-def main(argv=None) -> None:
-    parser = _parser()
-    train_config, args = parse_flags(parser, PAPER_TRAIN, PAPER_FLAGS, argv)
-    if args.max_minutes is not None and not args.max_minutes >= 0:
-        parser.error(f"argument --max-minutes: must be >= 0, got {args.max_minutes}")
-    if not args.report or Path(args.report).name != args.report:
-        parser.error(f"argument --report: a file name under --out, got {args.report!r}")
-    config = PaperConfig(
-        train=train_config, task_stride=args.task_stride, budgets=tuple(args.budgets)
-    )
-    if args.step == "run":
-        use_compile_cache(args)
-        done = run(args.out, args.tables, args.seeds, config, args.dataset, args.max_minutes)
-        print(f"{len(done)} cells finished -> {args.out}")
-        return
-    try:
-        print(report(args.out, args.tables, args.seeds, config, args.dataset, args.report))
-    except ValueError as error:
-        raise SystemExit(f"paper: error: {error}") from None
-
-
-if __name__ == "__main__":
-    main()

@@ -1,5 +1,5 @@
 """One task of the suite flown by the agent runtime (`agent.runtime`) in the simulator, scored
-as `eval.py` scores its episodes: the shared part of `python -m apex_jax.agent.run` and
+as `eval.py` scores its episodes: the shared part of `python -m apex_jax.cli.run` and
 `benchmarks/async_bench.py`."""
 
 from __future__ import annotations

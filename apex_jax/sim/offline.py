@@ -10,15 +10,13 @@ The coverage path, in the episode's map frame: a lawnmower lattice of waypoints 
 apart over the map's horizontal extent, at each of `altitudes` (metres above the start), with a
 full turn (four headings) at every waypoint, the camera pitched down by `pitch_deg`.
 
-    python -m apex_jax.sim.offline DATASET_DIR     # writes DATASET_DIR/offline_{train,eval}.npz
+    python -m apex_jax.cli.offline DATASET_DIR     # writes DATASET_DIR/offline_{train,eval}.npz
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
-import time
 from pathlib import Path
 
 import jax
@@ -27,9 +25,8 @@ import numpy as np
 
 from apex_jax.core import maps
 from apex_jax.core.geometry import MAP_GRID, TRAIN_CAMERA, Camera, GridSpec, Pose
-from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 from apex_jax.sim import relevance, render, scenes
-from apex_jax.sim.tasks import Dataset, load_dataset
+from apex_jax.sim.tasks import Dataset
 
 __all__ = [
     "FORMAT_VERSION",
@@ -37,7 +34,6 @@ __all__ = [
     "coverage_poses",
     "CoverageConfig",
     "load_offline_maps",
-    "main",
     "offline_path",
     "save_offline_maps",
 ]
@@ -165,7 +161,7 @@ def load_offline_maps(dataset_dir, split: str, num_tasks: int, grid: GridSpec):
     if not path.is_file():
         raise FileNotFoundError(
             f"{path}: no offline attraction maps; build them with "
-            f"`python -m apex_jax.sim.offline {dataset_dir}`"
+            f"`python -m apex_jax.cli.offline {dataset_dir}`"
         )
     try:
         with np.load(path) as data:
@@ -180,31 +176,3 @@ def load_offline_maps(dataset_dir, split: str, num_tasks: int, grid: GridSpec):
             f"{bool(np.all(np.isfinite(attr)))}), expected {(num_tasks, *grid.shape)}"
         )
     return attr
-
-
-def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description="Build offline attraction maps for a dataset")
-    parser.add_argument("dataset", type=Path)
-    parser.add_argument("--splits", nargs="+", default=["train", "eval"])
-    parser.add_argument("--backend", default=DEFAULT_BACKEND, choices=BACKENDS)
-    args = parser.parse_args(argv)
-    dataset = load_dataset(args.dataset)
-    config = CoverageConfig()
-    for split in args.splits:
-        start = time.perf_counter()
-        attr = build_offline_maps(
-            dataset,
-            split,
-            config,
-            render.RenderParams(backend=args.backend),
-            maps.MapParams(backend=args.backend),
-        )
-        path = save_offline_maps(args.dataset, split, attr, config)
-        print(
-            f"{split}: {attr.shape[0]} maps, {np.mean(attr > 0):.1%} voxels scored, "
-            f"{time.perf_counter() - start:.1f} s -> {path}"
-        )
-
-
-if __name__ == "__main__":
-    main()

@@ -55,7 +55,7 @@ Modules: `episodes` (TaskConfig, Task, TaskBatch), `goals` (describable goals, t
 and text), `sampling` (hidden starts, certified routes), `dataset` (splits, the directory),
 `tiers` (the named suites) and `__main__`.
 
-CLI: `python -m apex_jax.sim.tasks build DIR [--tier T] [--seed S] [--workers N] ...`, `... info
+CLI: `python -m apex_jax.cli.tasks build DIR [--tier T] [--seed S] [--workers N] ...`, `... info
 DIR` and `... stats DIR`
 (the difficulty report, `apex_jax.experiments.difficulty`).
 """

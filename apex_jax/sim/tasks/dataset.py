@@ -462,7 +462,7 @@ def _read_json(file: Path) -> dict:
     if version != FORMAT_VERSION:
         raise ValueError(
             f"{file}: format_version {version!r}, this code reads version {FORMAT_VERSION} "
-            f"(rebuild it: python -m apex_jax.sim.tasks build DIR)"
+            f"(rebuild it: python -m apex_jax.cli.tasks build DIR)"
         )
     return data
 

@@ -1,5 +1,6 @@
-"""CLI of the task suite: `python -m apex_jax.sim.tasks build DIR ...`, `info DIR`, `stats DIR`
-(the difficulty report, `apex_jax.experiments.difficulty`)."""
+"""`python -m apex_jax.cli.tasks build DIR ...`, `info DIR`, `stats DIR`: build a task-suite
+directory (`sim.tasks`), summarise it, or report what rules that know nothing score on it
+(`experiments.difficulty`)."""
 
 from __future__ import annotations
 
@@ -9,8 +10,10 @@ import sys
 import time
 from collections.abc import Sequence
 
-from apex_jax.core.geometry import EVAL_CAMERA
+from apex_jax.core.geometry import DETECTOR_CAMERA, EVAL_CAMERA
 from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
+from apex_jax.experiments import difficulty
+from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.sim import render
 from apex_jax.sim.scenes import (
     CLASSES,
@@ -18,6 +21,8 @@ from apex_jax.sim.scenes import (
 )
 from apex_jax.sim.tasks.dataset import Dataset, load_dataset
 from apex_jax.sim.tasks.tiers import DEFAULT_TIER, SPLIT_SIZES, TIERS, build_tier
+
+__all__ = ["main"]
 
 
 def _summary(ds: Dataset) -> str:
@@ -42,9 +47,9 @@ def _summary(ds: Dataset) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The command line (`python -m apex_jax.sim.tasks -h`); returns the exit status."""
+    """The command line (`python -m apex_jax.cli.tasks -h`); returns the exit status."""
     parser = argparse.ArgumentParser(
-        prog="python -m apex_jax.sim.tasks",
+        prog="python -m apex_jax.cli.tasks",
         description="Build or inspect an apex_jax dataset directory.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
@@ -90,16 +95,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--camera",
         type=int,
         default=EVAL_CAMERA.width,
-        help="side of the square mapping frame of the flights (APEX: 256)",
+        help=f"side of the square mapping frame of the flights (APEX: {EVAL_CAMERA.width})",
     )
     st.add_argument(
         "--detector-camera",
         type=int,
-        default=512,
-        help="side of the grounding frame (APEX: 512; 0: the mapping frame)",
+        default=DETECTOR_CAMERA.width,
+        help=f"side of the grounding frame (APEX: {DETECTOR_CAMERA.width}; 0: the mapping frame)",
     )
     st.add_argument("--seeds", type=int, default=1, help="evaluation seeds of each policy")
-    st.add_argument("--max-steps", type=int, default=200, help="decisions per episode")
+    st.add_argument(
+        "--max-steps", type=int, default=EvalConfig().max_steps, help="decisions per episode"
+    )
     st.add_argument("--splits", nargs="+", default=["train", "eval"], choices=("train", "eval"))
     args = parser.parse_args(argv)
     if args.command == "build":
@@ -125,13 +132,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "info":
         print(_summary(ds))
         return 0
-    # The report flies episodes with the evaluation runner, a layer above the simulator.
-    from apex_jax.experiments import difficulty, evaluation
 
     def camera(side):
         return dataclasses.replace(EVAL_CAMERA, width=side, height=side)
 
-    config = evaluation.EvalConfig(
+    config = EvalConfig(
         max_steps=args.max_steps,
         camera=camera(args.camera),
         detector_camera=camera(args.detector_camera) if args.detector_camera else None,

@@ -1,7 +1,7 @@
 """Fly one task of the suite with the APEX agent runtime and the oracle perception backend.
 
-    python -m apex_jax.agent.run --checkpoint runs/default --task 3            # asynchronous
-    python -m apex_jax.agent.run --checkpoint runs/default --task 3 --sync     # stop-and-think
+    python -m apex_jax.cli.run --checkpoint runs/default --task 3            # asynchronous
+    python -m apex_jax.cli.run --checkpoint runs/default --task 3 --sync     # stop-and-think
 
 The world is the simulator (`agent.world.SimWorld`: the evaluation env's moves, collisions and
 frames), the models are `agent.perception.OraclePerception` with the given latencies, and the
@@ -24,15 +24,18 @@ from apex_jax.agent.runtime import RuntimeConfig
 from apex_jax.core.config import Parser, doc_summary
 from apex_jax.experiments import evaluation, video
 from apex_jax.experiments.cli import add_runtime_flags, eval_config, latency_of, positive_int
+from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.experiments.runtime_eval import fly_task
 from apex_jax.experiments.training import DEFAULT_DATASET
 from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.picture import StatePainter
 from apex_jax.sim.splits import env_of, load_split
 
+__all__ = ["main", "parse_args"]
+
 
 def parse_args(argv=None):
-    parser = Parser(prog="python -m apex_jax.agent.run", description=doc_summary(__doc__))
+    parser = Parser(prog="python -m apex_jax.cli.run", description=doc_summary(__doc__))
     parser.add_argument("--checkpoint", type=Path, required=True, help="a train.py run folder")
     parser.add_argument(
         "--task", type=positive_int("--task", 0), required=True, help="task index in the split"
@@ -42,7 +45,7 @@ def parse_args(argv=None):
         "--dataset", type=Path, default=DEFAULT_DATASET, help=f"default: {DEFAULT_DATASET}"
     )
     parser.add_argument("--sync", action="store_true", help="stop-and-think instead of async")
-    add_runtime_flags(parser, max_steps=200, clock=1.0)
+    add_runtime_flags(parser, max_steps=EvalConfig().max_steps, clock=1.0)
     parser.add_argument(
         "--seed", type=positive_int("--seed", 0), default=0, help="perception noise and actions"
     )

@@ -1,1 +1,0 @@
-"""`python -m apex_jax.agent.run`: fly one task with the agent runtime (`__main__`)."""
