@@ -53,11 +53,11 @@ Dataset directory (`build_dataset` / `save_dataset` / `load_dataset`):
 
 Modules: `episodes` (TaskConfig, Task, TaskBatch), `goals` (describable goals, their context
 and text), `sampling` (hidden starts, certified routes), `dataset` (splits, the directory),
-`tiers` (the named suites) and `__main__`.
+`tiers` (the named suites).
 
-CLI: `python -m apex_jax.cli.tasks build DIR [--tier T] [--seed S] [--workers N] ...`, `... info
-DIR` and `... stats DIR`
-(the difficulty report, `apex_jax.experiments.difficulty`).
+CLI (`apex_jax.cli.tasks`): `python -m apex_jax.cli.tasks build DIR [--tier T] [--seed S]
+[--workers N] ...`, `... info DIR` and `... stats DIR` (the difficulty report,
+`apex_jax.experiments.difficulty`).
 """
 
 from apex_jax.sim.tasks.dataset import (
