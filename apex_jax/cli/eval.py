@@ -41,12 +41,12 @@ from apex_jax.experiments import evaluation, metrics
 from apex_jax.experiments.cli import (
     CPU_FRAMES,
     add_compile_cache_flag,
+    add_dataset_flag,
     eval_config,
     frame_side,
     positive_int,
     use_compile_cache,
 )
-from apex_jax.experiments.training import DEFAULT_DATASET
 from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.splits import env_of, load_split
 
@@ -94,12 +94,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         default=1,
         help="runs of the methods without a policy (at least one per checkpoint; default: 1)",
     )
-    parser.add_argument(
-        "--dataset",
-        type=Path,
-        default=DEFAULT_DATASET,
-        help=f"dataset directory, built there if missing (default: {DEFAULT_DATASET})",
-    )
+    add_dataset_flag(parser)
     parser.add_argument(
         "--out", type=Path, default=None, help="default: the first checkpoint's eval/, or runs/eval"
     )

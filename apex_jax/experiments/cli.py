@@ -30,6 +30,7 @@ __all__ = [
     "CPU_FRAMES",
     "TRAIN_FLAGS",
     "add_compile_cache_flag",
+    "add_dataset_flag",
     "add_runtime_flags",
     "eval_config",
     "frame_side",
@@ -79,6 +80,16 @@ ACCEL_CACHE = Path(os.environ.get("APEX_JAX_ACCEL_CACHE", "~/.cache/apex_jax/acc
 """Where train.py and eval.py keep the scenes' render structures (`render.build_accel`, about
 1 s a scene to build on one core, the scenes in parallel; env APEX_JAX_ACCEL_CACHE overrides
 it; --no-compile-cache turns it off with the compilation cache)."""
+
+
+def add_dataset_flag(parser: argparse.ArgumentParser) -> None:
+    """--dataset DIR (default: the default tier's directory), built there if missing."""
+    parser.add_argument(
+        "--dataset",
+        type=Path,
+        default=DEFAULT_DATASET,
+        help=f"dataset directory, built there if missing (default: {DEFAULT_DATASET})",
+    )
 
 
 def add_compile_cache_flag(parser: argparse.ArgumentParser) -> None:
@@ -243,12 +254,7 @@ def train_parser(
         default=Path("runs/default"),
         help="run directory (default: runs/default)",
     )
-    parser.add_argument(
-        "--dataset",
-        type=Path,
-        default=DEFAULT_DATASET,
-        help=f"dataset directory, built there if missing (default: {DEFAULT_DATASET})",
-    )
+    add_dataset_flag(parser)
     parser.add_argument(
         "--resume",
         action="store_true",
