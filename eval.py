@@ -12,7 +12,9 @@ with 95 % bootstrap intervals over seeds and tasks. Writes under --out: episodes
 per method, seed and task), summary.json (seen / unseen / overall per method), table.md (the
 markdown tables printed last) and trajectory PNGs of the first --plots tasks per method. A
 missing dataset is built first. --resume keeps the methods (and seeds) already in
---out/episodes.jsonl and runs the rest, so a long evaluation can go in pieces.
+--out/episodes.jsonl and runs the rest, so a long evaluation can go in pieces: the files are
+rewritten whole after every seed of every method, so a run killed at any point loses at most
+the seed it was flying.
 """
 
 from __future__ import annotations
@@ -371,11 +373,15 @@ def run(args: argparse.Namespace) -> None:
             rows += evaluation.episode_rows(name, seed, tasks, record, rollout, seen)
             if run == 0:
                 plot_episodes(env, dataset, name, tasks, record, trajectories, out, args.plots)
+            # Written after every seed: a run killed later resumes from here (--resume), so it
+            # loses at most the seed it was flying.
+            results[name] = metrics.summarize_seeds(records, seen)
+            so_far = {**timing, name: timing.get(name, 0.0) + time.perf_counter() - started}
+            write_results(out, args, config, rows, results, so_far, tasks, seen)
         if not args.no_progress:
             sys.stderr.write("\n")
         timing[name] = timing.get(name, 0.0) + time.perf_counter() - started
         results[name] = metrics.summarize_seeds(records, seen)
-        # Written after every method: an interrupted run resumes from here (--resume).
         table = write_results(out, args, config, rows, results, timing, tasks, seen)
     print(
         f"\n{len(tasks)} tasks ({int(seen.sum())} seen), {args.max_steps} steps, "

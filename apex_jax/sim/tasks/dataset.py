@@ -10,7 +10,6 @@ import math
 import multiprocessing
 import os
 import time
-import zipfile
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -519,7 +518,7 @@ def _load_grids(npz_file: Path, expected: tuple) -> tuple[np.ndarray, np.ndarray
         if str(npz_file) in str(e):
             raise
         raise ValueError(f"{npz_file}: corrupted or unreadable npz ({e})") from e
-    except (OSError, EOFError, zipfile.BadZipFile, KeyError) as e:
+    except Exception as e:  # a damaged zip: BadZipFile, zlib.error, NotImplementedError, ...
         raise ValueError(f"{npz_file}: corrupted or unreadable npz ({e!r})") from e
     for name, grid in (("labels", labels), ("instances", instances)):
         if grid.dtype != np.uint8 or grid.shape != expected:
