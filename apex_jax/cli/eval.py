@@ -15,7 +15,8 @@ markdown tables printed last), trajectory PNGs of the first --plots tasks per me
 seed's, flown again with the same keys: camera, scene with path and goal, the three maps;
 `apex_jax.experiments.video`). A missing dataset is built first. --resume keeps the methods
 (and seeds) already in --out/episodes.jsonl and runs the rest, so a long evaluation can go in
-pieces.
+pieces: the files are rewritten whole after every seed of every method, so a run killed at any
+point loses at most the seed it was flying.
 """
 
 from __future__ import annotations
@@ -414,6 +415,11 @@ def run(args: argparse.Namespace) -> None:
             if run == 0:
                 plot_episodes(env, dataset, name, tasks, record, trajectories, out, args.plots)
                 filmed = (flown, act, dataclasses.replace(config, grounding=grounding), record)
+            # Written after every seed: a run killed later resumes from here (--resume), so it
+            # loses at most the seed it was flying.
+            results[name] = metrics.summarize_seeds(records, seen)
+            so_far = {**timing, name: timing.get(name, 0.0) + time.perf_counter() - started}
+            write_results(out, args, config, rows, results, so_far, tasks, seen)
         if not args.no_progress:
             sys.stderr.write("\n")
         timing[name] = timing.get(name, 0.0) + time.perf_counter() - started
@@ -422,7 +428,6 @@ def run(args: argparse.Namespace) -> None:
             key = jax.random.PRNGKey(args.seed)
             video_episodes(flown, act, tasks, key, grounded, args, name, record)
         results[name] = metrics.summarize_seeds(records, seen)
-        # Written after every method: an interrupted run resumes from here (--resume).
         table = write_results(out, args, config, rows, results, timing, tasks, seen)
     print(
         f"\n{len(tasks)} tasks ({int(seen.sum())} seen), {args.max_steps} steps, "
