@@ -335,18 +335,21 @@ def test_a_second_run_on_the_same_out_is_refused(killed_run):
     assert "is in use by another process" in lines[0]
 
 
+@pytest.mark.parametrize("failing", ["checkpoint", "policy"])
 def test_a_full_disk_keeps_the_last_checkpoint_and_stops_in_one_line(
-    reference, trainable_dir, tmp_path, monkeypatch
+    reference, trainable_dir, tmp_path, monkeypatch, failing
 ):
-    """The checkpoint of update 4 fails half-written with ENOSPC: train.py stops with one line
-    naming the checkpoint kept, which is whole and resumes to the uninterrupted run."""
+    """The write of update 4's checkpoint.npz, or of its policy.npz, fails half-written with
+    ENOSPC: train.py stops with one line naming the checkpoint kept, which is update 2's,
+    whole, and resumes to the uninterrupted run."""
     out = tmp_path / "run"
     argv = [*TRAIN, "--dataset", str(trainable_dir), "--out", str(out)]
     savez = np.savez
 
     def full_disk(handle, *args, **arrays):
         meta = json.loads(str(arrays["header"]))["meta"]
-        if meta.get("stage") is not None and meta["update"] == 2 * EVERY:
+        kind = "policy" if "policy" in meta else "checkpoint"
+        if kind == failing and meta["update"] == 2 * EVERY:
             handle.write(b"\0" * 1000)
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return savez(handle, *args, **arrays)
@@ -359,6 +362,17 @@ def test_a_full_disk_keeps_the_last_checkpoint_and_stops_in_one_line(
     monkeypatch.setattr(np, "savez", savez)
     train_cli.main([*argv, "--resume"])
     assert_same_npz(out / "checkpoint.npz", reference / "checkpoint.npz")
+
+
+def test_a_metrics_line_a_kill_cut_short_is_dropped_on_resume(reference, trainable_dir, tmp_path):
+    """An append cut short leaves half a row at the end of metrics.jsonl: --resume drops it
+    and rewrites the file whole."""
+    shutil.copytree(reference, tmp_path / "run")
+    with (tmp_path / "run" / "metrics.jsonl").open("a") as log:
+        log.write('{"update": 9, "stage": 2, "env_st')
+    argv = [*TRAIN, "--dataset", str(trainable_dir), "--out", str(tmp_path / "run")]
+    train_cli.main([*argv, "--resume"])
+    assert rows(tmp_path / "run" / "metrics.jsonl") == rows(reference / "metrics.jsonl")
 
 
 def poison_parameters(state, metrics):
@@ -422,6 +436,22 @@ def nest(path: Path) -> None:
     path.write_text("[" * 100_000)
 
 
+def overflow(path: Path) -> None:
+    """The first yaw a number of 400 digits (beyond float range)."""
+    text = path.read_text()
+    start = text.index('"yaw": ') + len('"yaw": ')
+    end = min(text.index(",", start), text.index("\n", start))
+    path.write_text(text[:start] + "9" * 400 + text[end:])
+
+
+def unknown_compression(path: Path) -> None:
+    """The first zip directory entry's compression method a number no reader knows."""
+    data = bytearray(path.read_bytes())
+    entry = data.index(b"PK\x01\x02")
+    data[entry + 10 : entry + 12] = (99).to_bytes(2, "little")
+    path.write_bytes(bytes(data))
+
+
 CORRUPT = [
     ("run", "checkpoint.npz", truncate),
     ("run", "checkpoint.npz", scramble),
@@ -429,8 +459,11 @@ CORRUPT = [
     ("run", "policy.npz", truncate),
     ("data", "meta.json", truncate),
     ("data", "tasks.json", nest),
+    ("data", "tasks.json", overflow),
     ("data", "scenes.npz", scramble),
+    ("data", "scenes.npz", unknown_compression),
     ("data", "offline_train.npz", truncate),
+    ("eval", "episodes.jsonl", truncate),
 ]
 
 
@@ -440,23 +473,28 @@ CORRUPT = [
 def test_a_corrupt_file_is_one_line_naming_it_and_nothing_is_written(
     reference, trainable_dir, tmp_path, where, name, damage
 ):
-    """train.py --resume (eval.py for a policy) on a damaged file: exit status 1 with one line
-    naming the file, and every file of the run and the dataset as it was."""
-    run, data = tmp_path / "run", tmp_path / "data"
+    """train.py --resume (eval.py for a policy or an evaluation to resume) on a damaged file:
+    exit status 1 with one line naming the file, and every file of the run, the dataset and
+    the evaluation as it was."""
+    run, data, evaluated = tmp_path / "run", tmp_path / "data", tmp_path / "eval"
     shutil.copytree(reference, run)
     shutil.copytree(trainable_dir, data)
-    damage((run if where == "run" else data) / name)
-    before = snapshot(run, data)
+    evaluated.mkdir()
+    row = {"method": "random", "seed": 0, "task": 0, "success": False}
+    (evaluated / "episodes.jsonl").write_text(f"{json.dumps(row)}\n" * 3)
+    damage({"run": run, "data": data, "eval": evaluated}[where] / name)
+    before = snapshot(run, data, evaluated)
+    evaluate = [*EVAL, "--dataset", str(data), "--out", str(evaluated)]
     with pytest.raises(SystemExit) as stopped:
         if name == "policy.npz":
-            eval_cli.main(
-                [*EVAL, "--methods", "apex", "--checkpoint", str(run), "--dataset", str(data)]
-                + ["--out", str(tmp_path / "eval")]
-            )
+            apex = ["--methods", "apex", "--checkpoint", str(run), "--out", str(tmp_path / "apex")]
+            eval_cli.main([*evaluate, *apex])
+        elif where == "eval":
+            eval_cli.main([*evaluate, "--resume"])
         else:
             train_cli.main([*TRAIN, "--dataset", str(data), "--out", str(run), "--resume"])
     one_line_error(stopped.value.code, name)
-    assert snapshot(run, data) == before
+    assert snapshot(run, data, evaluated) == before
 
 
 # ------------------------------------------------------------------------------------------
@@ -672,6 +710,56 @@ def hover(obs: dict) -> tuple[jax.Array, jax.Array]:
     return jnp.zeros((batch, 6)), jnp.zeros(batch)
 
 
+class Stuck:
+    """A backend without close(): describe blocks until `release` is set."""
+
+    def __init__(self) -> None:
+        self.release = threading.Event()
+
+    def describe(self, frame: Frame, goal: Goal) -> list:
+        self.release.wait()
+        return []
+
+    def segment(self, frame: Frame, captions) -> np.ndarray:
+        return np.zeros((len(captions), *frame.depth.shape), bool)
+
+    def detect(self, frame: Frame, goal: Goal) -> list:
+        return []
+
+
+def runtime_of(perception, config: RuntimeConfig = RuntimeConfig(max_steps=6, retry_s=0.05)):
+    """An async runtime of 6 moves of a tenth of a second over `StillWorld`."""
+    return Runtime(
+        StillWorld(flight_s=0.1),
+        perception,
+        jax.tree_util.Partial(hover),
+        Goal("tent"),
+        # the JAX map kernels: Warp's CPU launches keep a thread pool for the process
+        evaluation.eval_env_config(
+            EvalConfig(camera=CAMERA, detector_camera=None), EnvConfig(backend="jax")
+        ),
+        config,
+    )
+
+
+def test_a_call_still_running_after_the_stop_wait_is_an_error():
+    """A backend that close() cannot reach: stop gives up after its wait and counts the call
+    in flight as an error of the episode (its worker ends when the call does)."""
+    stuck = Stuck()
+    runtime = runtime_of(stuck, RuntimeConfig(max_steps=3, retry_s=0.05, stop_timeout_s=0.2))
+    try:
+        episode = runtime.run()
+    finally:
+        stuck.release.set()
+    assert [(worker, message.split(" after ")[0]) for worker, _, message in episode.errors] == [
+        ("mapping", "TimeoutError: describe still running")
+    ]
+    for thread in threading.enumerate():
+        if thread.name.startswith("apex-"):
+            thread.join(5.0)
+    assert not [thread for thread in threading.enumerate() if thread.name.startswith("apex-")]
+
+
 @pytest.mark.parametrize(
     ("script", "fails", "answers"),
     [
@@ -691,18 +779,7 @@ def test_the_runtime_against_a_misbehaving_server_leaves_no_thread(server, scrip
     episode long shows as one error per worker."""
     server.script = script()
     adapter = OpenAIPerception(OpenAIConfig(base_url=url(server), backoff_s=0.05))
-    perception = Combined(describe=adapter, segment=NoMasks(), detect=adapter)
-    runtime = Runtime(
-        StillWorld(flight_s=0.1),
-        perception,
-        jax.tree_util.Partial(hover),
-        Goal("tent"),
-        # the JAX map kernels: Warp's CPU launches keep a thread pool for the process
-        evaluation.eval_env_config(
-            EvalConfig(camera=CAMERA, detector_camera=None), EnvConfig(backend="jax")
-        ),
-        RuntimeConfig(max_steps=6, retry_s=0.05),
-    )
+    runtime = runtime_of(Combined(describe=adapter, segment=NoMasks(), detect=adapter))
     before = sorted(thread.name for thread in threading.enumerate())
     episode = runtime.run()
     assert episode.steps == 6 and not episode.detected

@@ -14,9 +14,11 @@ numbers beyond float range, NaN or inf, no choices) is a `PerceptionError` quoti
 socket of each (connecting, sending, waiting for or reading the reply) is shut down and a
 backoff sleep is woken, so each call raises `PerceptionError` within moments; only a host-name
 lookup in progress runs on to the system resolver's own timeout (an IP address in `base_url`,
-as the default, needs none). Without `close()` one call lasts at most
-(retries + 1) * (2 * timeout_s + a connect of at most timeout_s) + backoff_s * (2**retries - 1)
-(`OpenAIConfig`); with it, the runtime's `stop()` (`agent.runtime`) leaves no worker behind.
+as the default, needs none). Without `close()`, a call to a server that takes the request and
+never answers lasts (retries + 1) * timeout_s + backoff_s * (2**retries - 1) seconds (91.5 s
+at `OpenAIConfig`'s defaults; each attempt waits at most timeout_s to connect, timeout_s for
+each piece of the reply and timeout_s for its body after the headers); with it, the runtime's
+`stop()` (`agent.runtime`) leaves no worker behind.
 """
 
 from __future__ import annotations

@@ -77,9 +77,10 @@ class RuntimeConfig:
     (`OpenAIConfig`'s defaults: 3 * 30 + 0.5 + 1 = 91.5 s), far past any stop wait; so `stop`
     first closes the backend, which ends the call within moments (a shut-down socket, a woken
     backoff or latency sleep). What is left to wait for is the rest of the worker's cycle, a
-    segment call and one map update (tens of milliseconds on the 2-core CPU at the evaluation
-    frames): 5 s covers it a hundred times over. Only a host-name lookup in progress outlasts a
-    close (an IP address in base_url has none); a worker still running then is logged."""
+    segment call and one map update (about 15 ms on the 2-core CPU at the 256 x 256 evaluation
+    frame): 5 s covers it many times over. Only a host-name lookup in progress outlasts a
+    close (an IP address in base_url has none); a worker still running then is logged, its
+    call counted as an error."""
 
     mode: str = "async"
     max_steps: int = 200

@@ -55,7 +55,7 @@ def read_meta(path) -> dict:
         raise FileNotFoundError(f"{path}: no checkpoint")
     try:
         with np.load(path) as data:
-            return _header(data)["meta"]
+            return json.loads(str(data["header"]))["meta"]
     except Exception as error:
         raise ValueError(f"{path}: corrupt or unreadable checkpoint ({error})") from error
 
@@ -67,7 +67,7 @@ def load(path, like: Any) -> tuple[Any, dict]:
         raise FileNotFoundError(f"{path}: no checkpoint")
     try:
         with np.load(path) as data:
-            header = _header(data)
+            header = json.loads(str(data["header"]))
             arrays = [data[f"leaf_{i:05d}"] for i in range(header["num_leaves"])]
     except Exception as error:
         raise ValueError(f"{path}: corrupt or unreadable checkpoint ({error})") from error
@@ -88,17 +88,6 @@ def load(path, like: Any) -> tuple[Any, dict]:
                 f"expects {np.asarray(current).dtype}{list(np.shape(current))}"
             )
     return jax.tree.unflatten(treedef, [jax.numpy.asarray(a) for a in arrays]), header["meta"]
-
-
-def _header(data) -> dict:
-    """The JSON header of an opened checkpoint, checked for the keys `load` reads (a
-    ValueError, or the KeyError of a missing array, for a damaged one)."""
-    header = json.loads(str(data["header"]))
-    if not isinstance(header, dict) or not {"treedef", "num_leaves", "meta"} <= header.keys():
-        raise ValueError("its header is not a checkpoint's")
-    if not isinstance(header["meta"], dict) or not isinstance(header["num_leaves"], int):
-        raise ValueError("its header is not a checkpoint's")
-    return header
 
 
 class BackgroundWriter:
