@@ -341,7 +341,7 @@ def test_a_full_disk_keeps_the_last_checkpoint_and_stops_in_one_line(
 ):
     """The write of update 4's checkpoint.npz, or of its policy.npz, fails half-written with
     ENOSPC: train.py stops with one line naming the checkpoint kept, which is update 2's,
-    whole, and resumes to the uninterrupted run."""
+    whole: a resumed run loads it (and resumes bit-exactly: the kill test)."""
     out = tmp_path / "run"
     argv = [*TRAIN, "--dataset", str(trainable_dir), "--out", str(out)]
     savez = np.savez
@@ -360,8 +360,10 @@ def test_a_full_disk_keeps_the_last_checkpoint_and_stops_in_one_line(
     one_line_error(stopped.value.code, "No space left on device", f"update {EVERY}", "--resume")
     assert saved_update(out) == EVERY and not list(out.glob("*.tmp"))
     monkeypatch.setattr(np, "savez", savez)
-    train_cli.main([*argv, "--resume"])
-    assert_same_npz(out / "checkpoint.npz", reference / "checkpoint.npz")
+    config = training.TrainConfig.from_json(json.loads((reference / "config.json").read_text()))
+    quiet = {"progress": False, "log": lambda *_: None}
+    state, _ = training.train(config, out, trainable_dir, resume=True, until_update=EVERY, **quiet)
+    assert int(state.update) == EVERY
 
 
 def test_a_metrics_line_a_kill_cut_short_is_dropped_on_resume(reference, trainable_dir, tmp_path):
