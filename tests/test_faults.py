@@ -45,7 +45,6 @@ from apex_jax.core import files
 from apex_jax.core.geometry import Camera
 from apex_jax.experiments import evaluation, training
 from apex_jax.experiments.evaluation import EvalConfig
-from apex_jax.experiments.logs import MetricsLog
 from apex_jax.ppo import checkpoint
 from apex_jax.sim.env import EnvConfig
 
@@ -92,7 +91,8 @@ def _cli_child(cli: str, argv: list[str], log: str, trap: dict | None) -> None:
 
 def _arm(trap: dict) -> None:
     """Stop this process at a point, touching trap["marker"] first so the parent knows:
-    "hold": after the metrics row of update trap["update"], until trap["go"] exists;
+    "hold": before the run compiles (its directory checked, nothing of it written yet), until
+    trap["go"] exists;
     "checkpoint": numpy.savez of the training checkpoint of update trap["update"] writes half
     its bytes, then waits (the background writer's thread; training goes on meanwhile);
     "results": json.dumps of eval.py's episode row of trap["seed"] and trap["task"] waits
@@ -106,14 +106,13 @@ def _arm(trap: dict) -> None:
             time.sleep(0.01)
 
     if trap["kind"] == "hold":
-        write = MetricsLog.write
+        compile_stage = training.compile_stage
 
-        def holding_write(log: MetricsLog, row: dict) -> None:
-            write(log, row)
-            if row["update"] == trap["update"]:
-                wait(Path(trap["go"]).exists)
+        def holding_compile(*args, **kwargs):
+            wait(Path(trap["go"]).exists)
+            return compile_stage(*args, **kwargs)
 
-        MetricsLog.write = holding_write
+        training.compile_stage = holding_compile
     elif trap["kind"] == "checkpoint":
         savez = np.savez
 
@@ -260,22 +259,25 @@ def reference(trainable_dir, children, tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def killed_run(reference, trainable_dir, children, tmp_path_factory) -> dict:
     """TRAIN on a fresh --out, SIGKILLed three times at seeded random points and resumed:
-    1. during an update after its first checkpoint (before that, held after update 3 while a
-       second train.py on the same --out is refused); 2. during a background checkpoint write
-       (half of it on disk); 3. during an update again; then resumed in this process to the
-       end. Returns what each step saw."""
+    1. during an update after its first checkpoint (before that, held before it compiles,
+       while a second train.py on the same, still empty --out is refused); 2. during a
+       background checkpoint write (half of it on disk); 3. during an update again; then
+       resumed in this process to the end. Returns what each step saw."""
     rng = random.Random(32)
     out = tmp_path_factory.mktemp("killed") / "run"
     argv = [*TRAIN, "--dataset", str(trainable_dir), "--out", str(out)]
     seen: dict = {"out": out}
 
     held, go = children.folder / "held", children.folder / "go"
-    hold = {"kind": "hold", "update": EVERY + 1, "marker": str(held), "go": str(go)}
-    first = children.start("train", argv, "first", hold)
-    wait_until(lambda: held.is_file() and saved_update(out) == EVERY, first, "checkpoint")
-    second = children.start("train", argv, "second")  # while the first holds the lock
+    first = children.start(
+        "train", argv, "first", {"kind": "hold", "marker": str(held), "go": str(go)}
+    )
+    wait_until(held.is_file, first, "its directory checked")
+    written = sorted(path.name for path in out.iterdir())
+    second = children.start("train", argv, "second")  # on a directory with no run in it yet
     second.join(WAIT_S)
     seen["second"] = (second.exitcode, children.log("second").read_text(), first.is_alive())
+    seen["before the second"] = written
     go.touch()
     after = rng.choice([EVERY + 2, EVERY + 3])  # then into the next update (or its checkpoint)
     wait_until(lambda: last_update(out) >= after, first, f"update {after}")
@@ -326,10 +328,12 @@ def test_train_killed_three_times_resumes_to_the_uninterrupted_run(killed_run, r
 
 
 def test_a_second_run_on_the_same_out_is_refused(killed_run):
-    """While a run trains, another train.py on its --out exits at once with one error line;
-    the first goes on (and ends as the uninterrupted run: the test above)."""
+    """While a run prepares (nothing of it written yet, so no run to see in its directory),
+    another train.py on its --out exits at once with one error line; the first goes on (and
+    ends as the uninterrupted run: the test above)."""
     code, log, first_alive = killed_run["second"]
-    assert code == 1 and first_alive
+    assert killed_run["before the second"] == [training.LOCK_FILE]
+    assert code == 1 and first_alive, log[-2000:]
     lines = log.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("train.py: error: run directory"), log
     assert "is in use by another process" in lines[0]
