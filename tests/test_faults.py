@@ -257,28 +257,33 @@ def reference(trainable_dir, children, tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def killed_run(reference, trainable_dir, children, tmp_path_factory) -> dict:
-    """TRAIN on a fresh --out, SIGKILLed three times at seeded random points and resumed:
-    1. during an update after its first checkpoint (before that, held before it compiles,
-       while a second train.py on the same, still empty --out is refused); 2. during a
-       background checkpoint write (half of it on disk); 3. during an update again; then
-       resumed in this process to the end. Returns what each step saw."""
-    rng = random.Random(32)
+def contested(reference, trainable_dir, children, tmp_path_factory) -> dict:
+    """TRAIN on a fresh --out, held before it compiles (its directory checked, nothing of the
+    run written), while a second train.py on the same --out runs; then released. Returns the
+    first run's process and --out, and what the second did."""
     out = tmp_path_factory.mktemp("killed") / "run"
     argv = [*TRAIN, "--dataset", str(trainable_dir), "--out", str(out)]
-    seen: dict = {"out": out}
-
     held, go = children.folder / "held", children.folder / "go"
-    first = children.start(
-        "train", argv, "first", {"kind": "hold", "marker": str(held), "go": str(go)}
-    )
+    hold = {"kind": "hold", "marker": str(held), "go": str(go)}
+    first = children.start("train", argv, "first", hold)
     wait_until(held.is_file, first, "its directory checked")
     written = sorted(path.name for path in out.iterdir())
-    second = children.start("train", argv, "second")  # on a directory with no run in it yet
+    second = children.start("train", argv, "second")
     second.join(WAIT_S)
-    seen["second"] = (second.exitcode, children.log("second").read_text(), first.is_alive())
-    seen["before the second"] = written
+    seen = {"second": (second.exitcode, children.log("second").read_text(), first.is_alive())}
     go.touch()
+    return {**seen, "before the second": written, "first": first, "out": out, "argv": argv}
+
+
+@pytest.fixture(scope="module")
+def killed_run(contested, children) -> dict:
+    """The `contested` run, SIGKILLed three times at seeded random points and resumed:
+    1. during an update after its first checkpoint; 2. during a background checkpoint write
+    (half of it on disk); 3. during an update again; then resumed in this process to the end.
+    Returns what each step saw."""
+    rng = random.Random(32)
+    first, out, argv = contested["first"], contested["out"], contested["argv"]
+    seen: dict = {"out": out}
     after = rng.choice([EVERY + 2, EVERY + 3])  # then into the next update (or its checkpoint)
     wait_until(lambda: last_update(out) >= after, first, f"update {after}")
     time.sleep(rng.uniform(0.0, 0.05))
@@ -327,13 +332,13 @@ def test_train_killed_three_times_resumes_to_the_uninterrupted_run(killed_run, r
         pass  # three kills, and nothing holds the directory
 
 
-def test_a_second_run_on_the_same_out_is_refused(killed_run):
+def test_a_second_run_on_the_same_out_is_refused(contested):
     """While a run prepares (nothing of it written yet, so no run to see in its directory),
     another train.py on its --out exits at once with one error line; the first goes on (and
     ends as the uninterrupted run: the test above)."""
-    code, log, first_alive = killed_run["second"]
-    assert killed_run["before the second"] == [training.LOCK_FILE]
+    code, log, first_alive = contested["second"]
     assert code == 1 and first_alive, log[-2000:]
+    assert contested["before the second"] == [training.LOCK_FILE]
     lines = log.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("train.py: error: run directory"), log
     assert "is in use by another process" in lines[0]
