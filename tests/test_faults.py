@@ -45,7 +45,6 @@ from apex_jax.core import files
 from apex_jax.core.geometry import Camera
 from apex_jax.experiments import evaluation, training
 from apex_jax.experiments.evaluation import EvalConfig
-from apex_jax.experiments.logs import MetricsLog
 from apex_jax.ppo import checkpoint
 from apex_jax.sim.env import EnvConfig
 
@@ -92,7 +91,8 @@ def _cli_child(cli: str, argv: list[str], log: str, trap: dict | None) -> None:
 
 def _arm(trap: dict) -> None:
     """Stop this process at a point, touching trap["marker"] first so the parent knows:
-    "hold": after the metrics row of update trap["update"], until trap["go"] exists;
+    "hold": before the run compiles (its directory checked, nothing of it written yet), until
+    trap["go"] exists;
     "checkpoint": numpy.savez of the training checkpoint of update trap["update"] writes half
     its bytes, then waits (the background writer's thread; training goes on meanwhile);
     "results": json.dumps of eval.py's episode row of trap["seed"] and trap["task"] waits
@@ -106,14 +106,13 @@ def _arm(trap: dict) -> None:
             time.sleep(0.01)
 
     if trap["kind"] == "hold":
-        write = MetricsLog.write
+        compile_stage = training.compile_stage
 
-        def holding_write(log: MetricsLog, row: dict) -> None:
-            write(log, row)
-            if row["update"] == trap["update"]:
-                wait(Path(trap["go"]).exists)
+        def holding_compile(*args, **kwargs):
+            wait(Path(trap["go"]).exists)
+            return compile_stage(*args, **kwargs)
 
-        MetricsLog.write = holding_write
+        training.compile_stage = holding_compile
     elif trap["kind"] == "checkpoint":
         savez = np.savez
 
@@ -258,25 +257,33 @@ def reference(trainable_dir, children, tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def killed_run(reference, trainable_dir, children, tmp_path_factory) -> dict:
-    """TRAIN on a fresh --out, SIGKILLed three times at seeded random points and resumed:
-    1. during an update after its first checkpoint (before that, held after update 3 while a
-       second train.py on the same --out is refused); 2. during a background checkpoint write
-       (half of it on disk); 3. during an update again; then resumed in this process to the
-       end. Returns what each step saw."""
-    rng = random.Random(32)
+def contested(reference, trainable_dir, children, tmp_path_factory) -> dict:
+    """TRAIN on a fresh --out, held before it compiles (its directory checked, nothing of the
+    run written), while a second train.py on the same --out runs; then released. Returns the
+    first run's process and --out, and what the second did."""
     out = tmp_path_factory.mktemp("killed") / "run"
     argv = [*TRAIN, "--dataset", str(trainable_dir), "--out", str(out)]
-    seen: dict = {"out": out}
-
     held, go = children.folder / "held", children.folder / "go"
-    hold = {"kind": "hold", "update": EVERY + 1, "marker": str(held), "go": str(go)}
+    hold = {"kind": "hold", "marker": str(held), "go": str(go)}
     first = children.start("train", argv, "first", hold)
-    wait_until(lambda: held.is_file() and saved_update(out) == EVERY, first, "checkpoint")
-    second = children.start("train", argv, "second")  # while the first holds the lock
+    wait_until(held.is_file, first, "its directory checked")
+    written = sorted(path.name for path in out.iterdir())
+    second = children.start("train", argv, "second")
     second.join(WAIT_S)
-    seen["second"] = (second.exitcode, children.log("second").read_text(), first.is_alive())
+    seen = {"second": (second.exitcode, children.log("second").read_text(), first.is_alive())}
     go.touch()
+    return {**seen, "before the second": written, "first": first, "out": out, "argv": argv}
+
+
+@pytest.fixture(scope="module")
+def killed_run(contested, children) -> dict:
+    """The `contested` run, SIGKILLed three times at seeded random points and resumed:
+    1. during an update after its first checkpoint; 2. during a background checkpoint write
+    (half of it on disk); 3. during an update again; then resumed in this process to the end.
+    Returns what each step saw."""
+    rng = random.Random(32)
+    first, out, argv = contested["first"], contested["out"], contested["argv"]
+    seen: dict = {"out": out}
     after = rng.choice([EVERY + 2, EVERY + 3])  # then into the next update (or its checkpoint)
     wait_until(lambda: last_update(out) >= after, first, f"update {after}")
     time.sleep(rng.uniform(0.0, 0.05))
@@ -325,28 +332,33 @@ def test_train_killed_three_times_resumes_to_the_uninterrupted_run(killed_run, r
         pass  # three kills, and nothing holds the directory
 
 
-def test_a_second_run_on_the_same_out_is_refused(killed_run):
-    """While a run trains, another train.py on its --out exits at once with one error line;
-    the first goes on (and ends as the uninterrupted run: the test above)."""
-    code, log, first_alive = killed_run["second"]
-    assert code == 1 and first_alive
+def test_a_second_run_on_the_same_out_is_refused(contested):
+    """While a run prepares (nothing of it written yet, so no run to see in its directory),
+    another train.py on its --out exits at once with one error line; the first goes on (and
+    ends as the uninterrupted run: the test above)."""
+    code, log, first_alive = contested["second"]
+    assert code == 1 and first_alive, log[-2000:]
+    assert contested["before the second"] == [training.LOCK_FILE]
     lines = log.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("train.py: error: run directory"), log
     assert "is in use by another process" in lines[0]
 
 
+@pytest.mark.parametrize("failing", ["checkpoint", "policy"])
 def test_a_full_disk_keeps_the_last_checkpoint_and_stops_in_one_line(
-    reference, trainable_dir, tmp_path, monkeypatch
+    reference, trainable_dir, tmp_path, monkeypatch, failing
 ):
-    """The checkpoint of update 4 fails half-written with ENOSPC: train.py stops with one line
-    naming the checkpoint kept, which is whole and resumes to the uninterrupted run."""
+    """The write of update 4's checkpoint.npz, or of its policy.npz, fails half-written with
+    ENOSPC: train.py stops with one line naming the checkpoint kept, which is update 2's,
+    whole: a resumed run loads it (and resumes bit-exactly: the kill test)."""
     out = tmp_path / "run"
     argv = [*TRAIN, "--dataset", str(trainable_dir), "--out", str(out)]
     savez = np.savez
 
     def full_disk(handle, *args, **arrays):
         meta = json.loads(str(arrays["header"]))["meta"]
-        if meta.get("stage") is not None and meta["update"] == 2 * EVERY:
+        kind = "policy" if "policy" in meta else "checkpoint"
+        if kind == failing and meta["update"] == 2 * EVERY:
             handle.write(b"\0" * 1000)
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return savez(handle, *args, **arrays)
@@ -357,8 +369,21 @@ def test_a_full_disk_keeps_the_last_checkpoint_and_stops_in_one_line(
     one_line_error(stopped.value.code, "No space left on device", f"update {EVERY}", "--resume")
     assert saved_update(out) == EVERY and not list(out.glob("*.tmp"))
     monkeypatch.setattr(np, "savez", savez)
+    config = training.TrainConfig.from_json(json.loads((reference / "config.json").read_text()))
+    quiet = {"progress": False, "log": lambda *_: None}
+    state, _ = training.train(config, out, trainable_dir, resume=True, until_update=EVERY, **quiet)
+    assert int(state.update) == EVERY
+
+
+def test_a_metrics_line_a_kill_cut_short_is_dropped_on_resume(reference, trainable_dir, tmp_path):
+    """An append cut short leaves half a row at the end of metrics.jsonl: --resume drops it
+    and rewrites the file whole."""
+    shutil.copytree(reference, tmp_path / "run")
+    with (tmp_path / "run" / "metrics.jsonl").open("a") as log:
+        log.write('{"update": 9, "stage": 2, "env_st')
+    argv = [*TRAIN, "--dataset", str(trainable_dir), "--out", str(tmp_path / "run")]
     train_cli.main([*argv, "--resume"])
-    assert_same_npz(out / "checkpoint.npz", reference / "checkpoint.npz")
+    assert rows(tmp_path / "run" / "metrics.jsonl") == rows(reference / "metrics.jsonl")
 
 
 def poison_parameters(state, metrics):
@@ -422,6 +447,22 @@ def nest(path: Path) -> None:
     path.write_text("[" * 100_000)
 
 
+def overflow(path: Path) -> None:
+    """The first yaw a number of 400 digits (beyond float range)."""
+    text = path.read_text()
+    start = text.index('"yaw": ') + len('"yaw": ')
+    end = min(text.index(",", start), text.index("\n", start))
+    path.write_text(text[:start] + "9" * 400 + text[end:])
+
+
+def unknown_compression(path: Path) -> None:
+    """The first zip directory entry's compression method a number no reader knows."""
+    data = bytearray(path.read_bytes())
+    entry = data.index(b"PK\x01\x02")
+    data[entry + 10 : entry + 12] = (99).to_bytes(2, "little")
+    path.write_bytes(bytes(data))
+
+
 CORRUPT = [
     ("run", "checkpoint.npz", truncate),
     ("run", "checkpoint.npz", scramble),
@@ -429,8 +470,11 @@ CORRUPT = [
     ("run", "policy.npz", truncate),
     ("data", "meta.json", truncate),
     ("data", "tasks.json", nest),
+    ("data", "tasks.json", overflow),
     ("data", "scenes.npz", scramble),
+    ("data", "scenes.npz", unknown_compression),
     ("data", "offline_train.npz", truncate),
+    ("eval", "episodes.jsonl", truncate),
 ]
 
 
@@ -440,23 +484,28 @@ CORRUPT = [
 def test_a_corrupt_file_is_one_line_naming_it_and_nothing_is_written(
     reference, trainable_dir, tmp_path, where, name, damage
 ):
-    """train.py --resume (eval.py for a policy) on a damaged file: exit status 1 with one line
-    naming the file, and every file of the run and the dataset as it was."""
-    run, data = tmp_path / "run", tmp_path / "data"
+    """train.py --resume (eval.py for a policy or an evaluation to resume) on a damaged file:
+    exit status 1 with one line naming the file, and every file of the run, the dataset and
+    the evaluation as it was."""
+    run, data, evaluated = tmp_path / "run", tmp_path / "data", tmp_path / "eval"
     shutil.copytree(reference, run)
     shutil.copytree(trainable_dir, data)
-    damage((run if where == "run" else data) / name)
-    before = snapshot(run, data)
+    evaluated.mkdir()
+    row = {"method": "random", "seed": 0, "task": 0, "success": False}
+    (evaluated / "episodes.jsonl").write_text(f"{json.dumps(row)}\n" * 3)
+    damage({"run": run, "data": data, "eval": evaluated}[where] / name)
+    before = snapshot(run, data, evaluated)
+    evaluate = [*EVAL, "--dataset", str(data), "--out", str(evaluated)]
     with pytest.raises(SystemExit) as stopped:
         if name == "policy.npz":
-            eval_cli.main(
-                [*EVAL, "--methods", "apex", "--checkpoint", str(run), "--dataset", str(data)]
-                + ["--out", str(tmp_path / "eval")]
-            )
+            apex = ["--methods", "apex", "--checkpoint", str(run), "--out", str(tmp_path / "apex")]
+            eval_cli.main([*evaluate, *apex])
+        elif where == "eval":
+            eval_cli.main([*evaluate, "--resume"])
         else:
             train_cli.main([*TRAIN, "--dataset", str(data), "--out", str(run), "--resume"])
     one_line_error(stopped.value.code, name)
-    assert snapshot(run, data) == before
+    assert snapshot(run, data, evaluated) == before
 
 
 # ------------------------------------------------------------------------------------------
@@ -672,6 +721,56 @@ def hover(obs: dict) -> tuple[jax.Array, jax.Array]:
     return jnp.zeros((batch, 6)), jnp.zeros(batch)
 
 
+class Stuck:
+    """A backend without close(): describe blocks until `release` is set."""
+
+    def __init__(self) -> None:
+        self.release = threading.Event()
+
+    def describe(self, frame: Frame, goal: Goal) -> list:
+        self.release.wait()
+        return []
+
+    def segment(self, frame: Frame, captions) -> np.ndarray:
+        return np.zeros((len(captions), *frame.depth.shape), bool)
+
+    def detect(self, frame: Frame, goal: Goal) -> list:
+        return []
+
+
+def runtime_of(perception, config: RuntimeConfig = RuntimeConfig(max_steps=6, retry_s=0.05)):
+    """An async runtime of 6 moves of a tenth of a second over `StillWorld`."""
+    return Runtime(
+        StillWorld(flight_s=0.1),
+        perception,
+        jax.tree_util.Partial(hover),
+        Goal("tent"),
+        # the JAX map kernels: Warp's CPU launches keep a thread pool for the process
+        evaluation.eval_env_config(
+            EvalConfig(camera=CAMERA, detector_camera=None), EnvConfig(backend="jax")
+        ),
+        config,
+    )
+
+
+def test_a_call_still_running_after_the_stop_wait_is_an_error():
+    """A backend that close() cannot reach: stop gives up after its wait and counts the call
+    in flight as an error of the episode (its worker ends when the call does)."""
+    stuck = Stuck()
+    runtime = runtime_of(stuck, RuntimeConfig(max_steps=3, retry_s=0.05, stop_timeout_s=0.2))
+    try:
+        episode = runtime.run()
+    finally:
+        stuck.release.set()
+    assert [(worker, message.split(" after ")[0]) for worker, _, message in episode.errors] == [
+        ("mapping", "TimeoutError: describe still running")
+    ]
+    for thread in threading.enumerate():
+        if thread.name.startswith("apex-"):
+            thread.join(5.0)
+    assert not [thread for thread in threading.enumerate() if thread.name.startswith("apex-")]
+
+
 @pytest.mark.parametrize(
     ("script", "fails", "answers"),
     [
@@ -691,18 +790,7 @@ def test_the_runtime_against_a_misbehaving_server_leaves_no_thread(server, scrip
     episode long shows as one error per worker."""
     server.script = script()
     adapter = OpenAIPerception(OpenAIConfig(base_url=url(server), backoff_s=0.05))
-    perception = Combined(describe=adapter, segment=NoMasks(), detect=adapter)
-    runtime = Runtime(
-        StillWorld(flight_s=0.1),
-        perception,
-        jax.tree_util.Partial(hover),
-        Goal("tent"),
-        # the JAX map kernels: Warp's CPU launches keep a thread pool for the process
-        evaluation.eval_env_config(
-            EvalConfig(camera=CAMERA, detector_camera=None), EnvConfig(backend="jax")
-        ),
-        RuntimeConfig(max_steps=6, retry_s=0.05),
-    )
+    runtime = runtime_of(Combined(describe=adapter, segment=NoMasks(), detect=adapter))
     before = sorted(thread.name for thread in threading.enumerate())
     episode = runtime.run()
     assert episode.steps == 6 and not episode.detected
