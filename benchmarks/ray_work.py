@@ -26,6 +26,7 @@ from apex_jax.core import geometry, maps
 from apex_jax.core.config import doc_summary
 from apex_jax.core.raycast import max_traversal_steps, traverse
 from apex_jax.experiments.benchmarking import provenance, result_path
+from apex_jax.experiments.cli import positive_int
 from apex_jax.sim import render
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.splits import open_env
@@ -73,8 +74,8 @@ def step_bytes(env: AerialObjectNav) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=doc_summary(__doc__))
     parser.add_argument("--dataset", type=Path, default=Path("data/apex"))
-    parser.add_argument("--envs", type=int, default=16)
-    parser.add_argument("--steps", type=int, default=10)
+    parser.add_argument("--envs", type=positive_int("--envs"), default=16)
+    parser.add_argument("--steps", type=positive_int("--steps"), default=10)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
 
