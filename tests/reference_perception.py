@@ -1,4 +1,5 @@
-"""Slow, independent NumPy reference of the noise-free simulated CAP + SEG (`sim.relevance`).
+"""Slow, independent NumPy reference of the noise-free simulated CAP + SEG
+(`sim.perception.captions`).
 
 Pixel-by-pixel Python loops; it does not import `apex_jax`. The relevance matrix, the
 distractor score and the table sizes are data the caller passes in.

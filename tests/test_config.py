@@ -13,7 +13,6 @@ from pathlib import Path
 
 import pytest
 
-from apex_jax.agent.grounding import DetectorParams
 from apex_jax.agent.perception import Latency
 from apex_jax.agent.world import FlightModel
 from apex_jax.cli import eval as eval_cli
@@ -36,7 +35,8 @@ from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import motion, offline, render
 from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.geodesic import SUCCESS_RADIUS
-from apex_jax.sim.relevance import PerceptionParams
+from apex_jax.sim.perception.captions import PerceptionParams
+from apex_jax.sim.perception.detector import DetectorParams
 from apex_jax.sim.scenes.spec import SceneSpec
 from apex_jax.sim.tasks import TaskConfig
 from apex_jax.sim.tasks.tiers import SPLIT_SIZES

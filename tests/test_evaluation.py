@@ -14,13 +14,13 @@ import pytest
 from tiny import SPEC, TENT, ground_scene, hand_dataset, task_batch
 
 from apex_jax.agent import actors, methods
-from apex_jax.agent.grounding import DetectorParams
 from apex_jax.agent.policy import PolicyConfig, save_policy
 from apex_jax.cli import eval as eval_cli
 from apex_jax.core.geometry import Camera
 from apex_jax.experiments import evaluation, metrics, video
 from apex_jax.experiments.training import policy_config
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
+from apex_jax.sim.perception.detector import DetectorParams
 from apex_jax.sim.scenes import COLOURS
 from apex_jax.sim.tasks import TaskConfig, load_dataset
 

@@ -15,7 +15,6 @@ import pytest
 
 from apex_jax.agent import actors
 from apex_jax.agent.exchange import Latest
-from apex_jax.agent.grounding import DetectorParams, detect
 from apex_jax.agent.perception import (
     Caption,
     Combined,
@@ -34,9 +33,9 @@ from apex_jax.core.geometry import Camera, make_pose
 from apex_jax.experiments import evaluation, video
 from apex_jax.experiments.training import policy_config
 from apex_jax.ppo import normalize
-from apex_jax.sim import relevance
 from apex_jax.sim.env import AerialObjectNav, EnvConfig, policy_observation
-from apex_jax.sim.relevance import PerceptionParams
+from apex_jax.sim.perception.captions import PerceptionParams
+from apex_jax.sim.perception.detector import DetectorParams, detect
 from apex_jax.sim.tasks import load_dataset
 
 CAMERA = Camera(width=32, height=32, fov_deg=90.0, max_depth=100.0)
@@ -153,7 +152,7 @@ def test_oracle_masks_scores_and_boxes_equal_the_simulators(env):
         if seed is not None:
             root = jax.random.PRNGKey(seed)
             key, identity = jax.random.fold_in(jax.random.fold_in(root, 1), mapping.index), root
-        want_masks, want_scores = relevance.perceive(
+        want_masks, want_scores = captions.perceive(
             mapping.labels,
             mapping.instances,
             mapping.depth,

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from tiny import SPEC, TASKS
 
-from apex_jax.agent.grounding import DetectorParams
 from apex_jax.sim import render, tasks, visibility
+from apex_jax.sim.perception.detector import DetectorParams
 from apex_jax.sim.scenes import CLASSES, build_scene, class_id, grid
 from apex_jax.sim.tasks import (
     TaskConfig,

@@ -1,5 +1,6 @@
-"""The agent around the simulator: the learned policy, target grounding, the baselines and the
-evaluation methods, and the deployable agent runtime.
+"""The agent around the simulator: the learned policy, the baselines and the evaluation methods,
+and the deployable agent runtime (its target grounding runs the simulated detector,
+`sim.perception.detector`, or a served one).
 
 - `policy`: the paper's actor-critic network (three map CNNs + self state, actor / critic MLPs)
   over `ppo.nn` layers.
@@ -8,10 +9,6 @@ evaluation methods, and the deployable agent runtime.
   baseline rule, random actions with a stop, hover, the certified route.
 - `methods`: the registry of evaluation methods (actor, grounding, policy, cost), the one place
   a method is added.
-- `grounding`: the paper's Target Grounding Module in the simulator: a GroundingDINO-like
-  detector with per-instance boxes and an error model (misses, false positives on distractors
-  and look-alikes) over the rendered label and instance images, and the RP estimate of the
-  accepted box's position.
 - `perception`: the perception protocol (describe = CAP, segment = SEG, detect = GD) and the
   oracle backend; `openai_perception`: an OpenAI-compatible client serving describe and detect.
 - `world`: the world protocol (observe, act, fly_to) over the simulator.

@@ -9,12 +9,13 @@ APEX's mapping and grounding modules call three models (paper sec. 3.3 and 3.5):
 
 `Perception` is that interface; the runtime (`agent.runtime`) calls nothing else, so any model
 behind it flies the same agent. `OraclePerception` answers from the simulator's label and
-instance images with the simulator's own error models (`sim.relevance.perceive` for describe +
-segment, `agent.grounding.detect` for detect) and a configurable latency per call; the
+instance images with the simulator's own error models (`sim.perception.captions.perceive`
+for describe + segment, `sim.perception.detector.detect` for detect) and a configurable latency
+per call; the
 OpenAI-compatible client for served models is `agent.openai_perception`.
 
 Image conventions: `Frame.rgb` u8[H, W, 3]; masks bool[K, H, W]; a `Box` is inclusive pixel
-bounds (row_min, col_min, row_max, col_max) like `grounding.Detection.box`.
+bounds (row_min, col_min, row_max, col_max) like `detector.Detection.box`.
 """
 
 from __future__ import annotations
@@ -29,10 +30,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apex_jax.agent.grounding import DEFAULT_DETECTOR, DetectorParams, detect
 from apex_jax.core.checks import check_fields
 from apex_jax.core.geometry import Camera, body_to_world_rotation, make_pose, pixel_rays
-from apex_jax.sim import relevance
+from apex_jax.sim.perception import captions
+from apex_jax.sim.perception.detector import DEFAULT_DETECTOR, DetectorParams, detect
 from apex_jax.sim.scenes import CLASSES, COLOURS
 
 __all__ = [
@@ -94,7 +95,7 @@ class Caption(NamedTuple):
 class Box(NamedTuple):
     """One GD box: inclusive pixel bounds (row_min, col_min, row_max, col_max), the box
     confidence and text score in [0, 1], and its phrase. point: the object's 3D position
-    (scene frame, m) when the backend knows it (the oracle: `grounding.detect`'s RP point, the
+    (scene frame, m) when the backend knows it (the oracle: `detector.detect`'s RP point, the
     mean of the object's own pixels); None: the runtime back-projects the box (`box_point`)."""
 
     bounds: tuple[int, int, int, int]
@@ -190,9 +191,9 @@ class Latency:
 
 class OraclePerception:
     """`Perception` from the simulator's ground truth: describe + segment are
-    `sim.relevance.perceive` (the simulated CAP + SEG), detect is `agent.grounding.detect` (the
-    simulated GD + RP), each on the frame's label, instance and depth images, after sleeping
-    its `Latency`.
+    `sim.perception.captions.perceive` (the simulated CAP + SEG), detect is
+    `sim.perception.detector.detect` (the simulated GD + RP), each on the frame's label,
+    instance and depth images, after sleeping its `Latency`.
 
     colour_table: u8[C, 256] of the scene (`sim.tasks.Dataset.colour_tables[scene]`).
     num_masks: K captions per frame (`EnvConfig.num_masks`). perception, detector: the error
@@ -206,7 +207,7 @@ class OraclePerception:
         self,
         colour_table: np.ndarray,
         num_masks: int = 8,
-        perception: relevance.PerceptionParams = relevance.PerceptionParams(),
+        perception: captions.PerceptionParams = captions.DEFAULT_PERCEPTION,
         detector: DetectorParams = DEFAULT_DETECTOR,
         latency: Latency = Latency(),
         seed: int | None = None,
@@ -235,11 +236,11 @@ class OraclePerception:
         return frame.labels, frame.instances
 
     def perceive(self, frame: Frame, goal: Goal) -> tuple[np.ndarray, np.ndarray]:
-        """(masks bool[K, H, W], scores f32[K]) of `sim.relevance.perceive` on `frame`, without
-        the latency: what describe + segment return together."""
+        """(masks bool[K, H, W], scores f32[K]) of `sim.perception.captions.perceive` on
+        `frame`, without the latency: what describe + segment return together."""
         labels, instances = self._truth(frame)
         key, identity = self._keys(frame, 1)
-        masks, scores = relevance.perceive(
+        masks, scores = captions.perceive(
             labels,
             instances,
             frame.depth,
@@ -312,7 +313,8 @@ class OraclePerception:
         return masks
 
     def detect(self, frame: Frame, goal: Goal) -> list[Box]:
-        """The accepted box of `agent.grounding.detect` (none or one), its RP point included."""
+        """The accepted box of `sim.perception.detector.detect` (none or one), its RP point
+        included."""
         self._sleep(self.latency.detect_s)
         labels, instances = self._truth(frame)
         key, identity = self._keys(frame, 2)

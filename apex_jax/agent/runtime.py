@@ -47,13 +47,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from apex_jax.agent.exchange import Latest
-from apex_jax.agent.grounding import DEFAULT_DETECTOR, DetectorParams
 from apex_jax.agent.perception import Box, Frame, Goal, Perception, box_point
 from apex_jax.agent.world import World
 from apex_jax.core import maps
 from apex_jax.core.checks import check_choice
 from apex_jax.core.geometry import make_pose
 from apex_jax.sim.env import EnvConfig, policy_observation
+from apex_jax.sim.perception.detector import DEFAULT_DETECTOR, DetectorParams
 
 __all__ = ["MODES", "Episode", "Runtime", "RuntimeConfig"]
 

@@ -24,12 +24,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from apex_jax.agent import methods
-from apex_jax.agent.grounding import DetectorParams, detect, suite_detector
 from apex_jax.core.geometry import Camera, make_pose
 from apex_jax.core.raycast import DEFAULT_BACKEND
 from apex_jax.experiments import evaluation, metrics
 from apex_jax.sim import render, visibility
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
+from apex_jax.sim.perception.detector import DetectorParams, detect, suite_detector
 from apex_jax.sim.scenes import CLASSES, grid
 from apex_jax.sim.tasks import Dataset, is_clear
 
@@ -64,8 +64,8 @@ def confirming_range(
     params: render.RenderParams,
 ) -> np.ndarray:
     """f32[T]: per task, the farthest of `CONFIRM_RINGS` (m, horizontal) at which the noise-free
-    detector (`agent.grounding.detect` without keys, under the dataset's box rule:
-    `agent.grounding.suite_detector`) accepts the goal instance in a `camera`
+    detector (`sim.perception.detector.detect` without keys, under the dataset's box rule:
+    `sim.perception.detector.suite_detector`) accepts the goal instance in a `camera`
     frame taken from a clear pose at the start's height, facing the goal, from one of
     `CONFIRM_AZIMUTHS` directions; 0 where no ring does. What the goal's size and the
     detector's box and range terms allow, occlusion included: the grounding module cannot

@@ -6,8 +6,8 @@ straight to it and the estimate is scored), when the method stops (an estimate a
 position), on a collision or on leaving the map, or after `max_steps` decisions. The grounding
 module also sees the first frame, before any decision. Grounding modes:
 
-    "detector"         the paper's module: `agent.grounding.detect` (the simulated GD with its
-                       error model) on every new frame, the reset frame included.
+    "detector"         the paper's module: `sim.perception.detector.detect` (the simulated GD
+                       with its error model) on every new frame, the reset frame included.
     "attraction-peak"  the "w/o TG" ablation: no detector; the estimate is the centre of the
                        attraction map's highest voxel, taken once its score reaches
                        `peak_trigger`, or at the last decision if it never does.
@@ -37,7 +37,6 @@ from jax.tree_util import Partial
 
 from apex_jax.agent.actors import HOLD, STOP, Act, stop_action
 from apex_jax.agent.baselines import attraction_peak
-from apex_jax.agent.grounding import DEFAULT_DETECTOR, DetectorParams, detect, suite_detector
 from apex_jax.agent.methods import GROUNDING
 from apex_jax.agent.policy import PolicyConfig
 from apex_jax.core.checks import check_choice
@@ -47,6 +46,12 @@ from apex_jax.sim.brax_api import State
 from apex_jax.sim.env import AerialObjectNav, EnvConfig, NavState
 from apex_jax.sim.geodesic import SUCCESS_RADIUS
 from apex_jax.sim.motion import ACTION_SETS
+from apex_jax.sim.perception.detector import (
+    DEFAULT_DETECTOR,
+    DetectorParams,
+    detect,
+    suite_detector,
+)
 
 __all__ = [
     "PROTOCOLS",
@@ -68,14 +73,14 @@ __all__ = [
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
     """max_steps: decisions per episode (200, APEX's evaluation). grounding: see the module
-    docstring. detector: the simulated GD's thresholds and error model (raised to the suite's box
-    rule, `TaskConfig.confirm_box`, by `agent.grounding.suite_detector`). peak_trigger: attraction
-    score at which the "w/o TG" rule commits to the map's peak (0.9, the authors' key-object
-    score). flight_samples: samples of the straight flight to an estimate, checked against the
-    scene. camera: the mapping frame (APEX evaluates on 256 x 256 depth); detector_camera: the
-    frame grounding reads (512 x 512), None for the mapping frame. action_set, success_radius:
-    the env's ("apex" and 10 m, APEX's protocol; `PROTOCOLS["uav-on"]`: UAV-ON's action set
-    with its stop action, 20 m, 150 decisions)."""
+    docstring. detector: the simulated GD's thresholds and error model (raised to the suite's
+    box rule, `TaskConfig.confirm_box`, by `sim.perception.detector.suite_detector`).
+    peak_trigger: attraction score at which the "w/o TG" rule commits to the map's peak (0.9,
+    the authors' key-object score). flight_samples: samples of the straight flight to an
+    estimate, checked against the scene. camera: the mapping frame (APEX evaluates on 256 x 256
+    depth); detector_camera: the frame grounding reads (512 x 512), None for the mapping frame.
+    action_set, success_radius: the env's ("apex" and 10 m, APEX's protocol;
+    `PROTOCOLS["uav-on"]`: UAV-ON's action set with its stop action, 20 m, 150 decisions)."""
 
     max_steps: int = 200
     grounding: str = "detector"

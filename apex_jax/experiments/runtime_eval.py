@@ -10,13 +10,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from apex_jax.agent.grounding import suite_detector
 from apex_jax.agent.perception import Frame, Goal, Latency, OraclePerception
 from apex_jax.agent.runtime import Episode, Runtime, RuntimeConfig
 from apex_jax.agent.world import FlightModel, SimWorld
 from apex_jax.core.maps import MapState
 from apex_jax.experiments import evaluation
 from apex_jax.sim.env import AerialObjectNav
+from apex_jax.sim.perception.detector import suite_detector
 from apex_jax.sim.splits import Split
 
 __all__ = ["fly_task"]

@@ -5,7 +5,9 @@ adapters.
   object colours; scene frame: origin (0, 0, 0) at the low corner, x east, y north, z up, m).
 - `render`: ray marching of the label grids (depth, label and instance images).
 - `observe`: a frame and what it marks in the map grid, from one march of its rays.
-- `relevance`: the simulated CAP (relevance scores) and SEG (masks) with their error models.
+- `perception`: simulated perception, one module and one error model per paper model: CAP +
+  SEG (`captions`: relevance-scored captions and their masks) and GD + RP (`detector`: boxes of
+  the goal and their 3D points), over the rendered label, instance and depth images.
 - `motion`: the action sets and the swept collision check.
 - `tasks`: instance-level episodes (goal, hidden start, certified route), APEX's train / eval
   splits and the on-disk dataset directory; `geodesic`, `oracle` (lattice routes) and

@@ -49,10 +49,11 @@ from apex_jax.core.geometry import (
     world_to_grid,
 )
 from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
-from apex_jax.sim import motion, observe, relevance, render, scenes
+from apex_jax.sim import motion, observe, render, scenes
 from apex_jax.sim.brax_api import Env, State
 from apex_jax.sim.geodesic import SUCCESS_RADIUS
 from apex_jax.sim.motion import ACTION_SETS
+from apex_jax.sim.perception import captions
 from apex_jax.sim.tasks import Dataset, TaskBatch
 
 __all__ = [
@@ -91,7 +92,7 @@ class EnvConfig:
     10 m to the goal instance. drone_radius: metres; the UAV is a cube of this half-size.
     sweep_step: metres between the checks along a move. attraction: "offline" (training:
     observed voxels copy the task's precomputed map) or "online" (the simulated CAP + SEG of
-    `sim.relevance.perceive` with the error model `perception`). num_masks: objects the
+    `sim.perception.captions.perceive` with the error model `perception`). num_masks: objects the
     simulated CAP reports per frame (online attraction). expose_frame: also return the frame
     rendered this step as info["depth"] (f32[H, W], planar metres, max_depth = no return),
     info["labels"] and info["instances"] (u8[H, W]) for evaluation-time target grounding; off in
@@ -131,7 +132,7 @@ class EnvConfig:
     sweep_step: float = motion.SWEEP_STEP
     attraction: str = "offline"
     num_masks: int = 8
-    perception: relevance.PerceptionParams = relevance.PerceptionParams()
+    perception: captions.PerceptionParams = captions.PerceptionParams()
     expose_frame: bool = False
     detector_camera: Camera | None = None
     success_ends_episode: bool = True
@@ -661,7 +662,7 @@ class AerialObjectNav(Env):
         map_pose = make_pose(nav.position - nav.origin, nav.yaw)
         if online:
             task = nav.task
-            masks, scores = relevance.perceive(
+            masks, scores = captions.perceive(
                 frame[1],
                 frame[2],
                 depth,

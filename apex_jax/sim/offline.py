@@ -3,8 +3,9 @@
 Before training, the authors flew a scripted coverage path over each task's search area with the
 full perception pipeline and stored the resulting attraction map; during RL each newly observed
 voxel copies its value from it, so no VLM runs inside the loop. Here the "full pipeline" is the
-simulated perception (`sim.relevance.perceive` on rendered labels) feeding the online attraction
-update (`maps.update` with masks and scores: majority ownership, closest observation first).
+simulated perception (`sim.perception.captions.perceive` on rendered labels) feeding the online
+attraction update (`maps.update` with masks and scores: majority ownership, closest observation
+first).
 
 The coverage path, in the episode's map frame: a lawnmower lattice of waypoints `spacing` metres
 apart over the map's horizontal extent, at each of `altitudes` (metres above the start), with a
@@ -25,7 +26,8 @@ import numpy as np
 
 from apex_jax.core import maps
 from apex_jax.core.geometry import MAP_GRID, TRAIN_CAMERA, Camera, GridSpec, Pose
-from apex_jax.sim import relevance, render, scenes
+from apex_jax.sim import render, scenes
+from apex_jax.sim.perception import captions
 from apex_jax.sim.tasks import Dataset
 
 __all__ = [
@@ -58,7 +60,7 @@ class CoverageConfig:
     num_masks: int = 8
     camera: Camera = TRAIN_CAMERA
     grid: GridSpec = MAP_GRID
-    perception: relevance.PerceptionParams = relevance.PerceptionParams()
+    perception: captions.PerceptionParams = captions.PerceptionParams()
     seed: int = 0
 
 
@@ -109,7 +111,7 @@ def build_offline_maps(
             depth, image, instance = render.render_indexed(
                 labels, accel, scene, world, camera, scene_grid, render_params, instances
             )
-            masks, scores = relevance.perceive(
+            masks, scores = captions.perceive(
                 image,
                 instance,
                 depth,

@@ -187,4 +187,4 @@ TEMPLATES: dict[str, list[tuple]] = {
 }
 """Object templates: parts (class, u0, v0, z0, u1, v1, z1) in metres around the object's
 footprint centre, u along the object's length, v across, z above the ground surface (`Builder.place`
-draws them; `agent.grounding.silhouette_areas` measures their smallest views)."""
+draws them; `sim.perception.detector.silhouette_areas` measures their smallest views)."""

@@ -71,7 +71,7 @@ class TaskConfig:
     pixels are a speck no detector confirms: `min_view_box` asks for a box of 15 x 15 px at
     256 x 256). confirm_box: when above the detector's own `min_box_fraction`, the least side
     (fraction of the frame's width) of a box the evaluation's detector confirms this suite's
-    goals on (`agent.grounding.suite_detector`); 0: the detector's rule alone.
+    goals on (`sim.perception.detector.suite_detector`); 0: the detector's rule alone.
     """
 
     altitude: tuple[float, float] = (6.0, 10.0)

@@ -1,4 +1,4 @@
-"""Simulated perception: the stand-in for the paper's CAP (VLM relevance scores) and SEG (masks).
+"""The stand-in for the paper's CAP (VLM relevance scores) and SEG (masks), one error model.
 
 At evaluation, APEX asks a VLM (Qwen2.5-VL) which objects in view relate to the goal description
 and how much (scores in [0.1, 1.0]), then Grounded-SAM gives one mask per listed caption, and the
@@ -29,14 +29,24 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from apex_jax.core.checks import as_array, check_array, check_fields, check_key
-from apex_jax.sim.scenes import CLASSES, COLOURS, TARGETS, class_id
+from apex_jax.sim.perception.draws import hashed_uniform, score_noise, uniform_blocks
+from apex_jax.sim.perception.objects import (
+    DISTRACTOR,
+    GOAL,
+    NUM_CLASSES,
+    NUM_COLOURS,
+    NUM_INSTANCE_VALUES,
+    OTHER,
+    colour_compatible,
+    instance_colours,
+)
+from apex_jax.sim.scenes import CLASSES, class_id
 
 DEFAULT_RELEVANCE = 0.1
 """Score of a class that the table does not relate to the target (the VLM's lowest score)."""
@@ -149,19 +159,11 @@ RELEVANCE: dict[str, dict[str, float]] = {
 }
 """relevance[target][context class] in [0.1, 1.0]; unlisted classes score DEFAULT_RELEVANCE."""
 
-NUM_CLASSES = len(CLASSES)
-NUM_COLOURS = len(COLOURS)
-NUM_INSTANCE_VALUES = 256
-"""Instance images are u8: values 0..255 (0 = no object)."""
 
 NUM_GROUPS = NUM_CLASSES * NUM_COLOURS
 """Caption groups: group id = class id * NUM_COLOURS + colour id."""
 
 _IDENTITY_TAG, _FRAME_TAG = 0x1D, 0xF4  # fold_in tags of this module's two keys
-
-GOAL, DISTRACTOR, OTHER = 0, 1, 2
-"""Relation of a caption (or detector candidate) to the description: the goal category with a
-compatible colour, the goal category with a contradicting colour, any other category."""
 
 
 def relevance(target: str | int, context: str | int) -> float:
@@ -307,19 +309,6 @@ class PerceptionParams:
 DEFAULT_PERCEPTION = PerceptionParams()
 
 
-def uniform_blocks(key: jax.Array, tag: int, shapes: list[tuple[int, ...]]) -> list[jax.Array]:
-    """Uniforms f32 in [0, 1), one array per shape, from disjoint slices of ONE draw from
-    fold_in(key, tag). The tag decorrelates modules given the same key; one draw (two threefry
-    calls in all) keeps compile time low, which is dominated by the number of random calls."""
-    sizes = [math.prod(shape) for shape in shapes]
-    flat = jax.random.uniform(jax.random.fold_in(key, tag), (sum(sizes),))
-    out, start = [], 0
-    for shape, size in zip(shapes, sizes, strict=True):
-        out.append(flat[start : start + size].reshape(shape))
-        start += size
-    return out
-
-
 def _runtime_one(counts: jax.Array) -> jax.Array:
     """i32[] equal to 1 that XLA cannot constant-fold: 2 - (counts[0] >= 0) for non-negative
     pixel counts (the output of a scatter)."""
@@ -332,60 +321,6 @@ def _materialise(x: jax.Array, one: jax.Array) -> jax.Array:
     inside every element of a K-fold consumer: on this project's CPU the noisy masks of a
     256 x 256 frame took ~40 ms without it, ~3 ms with it (K = 8)."""
     return jax.lax.div(x, one)
-
-
-def _fmix32(x: jax.Array) -> jax.Array:
-    """MurmurHash3's 32-bit finaliser (uint32 arithmetic wraps): a full-avalanche bijection."""
-    x = x ^ (x >> 16)
-    x = x * jnp.uint32(0x85EBCA6B)
-    x = x ^ (x >> 13)
-    x = x * jnp.uint32(0xC2B2AE35)
-    return x ^ (x >> 16)
-
-
-def hashed_uniform(seed: jax.Array, ids: jax.Array) -> jax.Array:
-    """U[0, 1) f32[...] per integer id, a pure function of (seed, id): every pixel of an object
-    gets the same value without a random table over all ids. seed: f32[2] uniforms (a 32-bit
-    seed from two 16-bit halves); ids: non-negative integer [...]."""
-    halves = jnp.floor(seed * 65536.0).astype(jnp.uint32)
-    key = (halves[0] << 16) | halves[1]
-    h = _fmix32(_fmix32(ids.astype(jnp.uint32) + jnp.uint32(0x9E3779B9)) ^ key)
-    return (h >> 8).astype(jnp.float32) * (1.0 / (1 << 24))
-
-
-def box_muller(u1: jax.Array, u2: jax.Array) -> jax.Array:
-    """Standard normals from two independent U[0, 1) arrays (Box-Muller; log1p(-u1) is finite
-    because 1 - u1 > 0)."""
-    return jnp.sqrt(-2.0 * jnp.log1p(-u1)) * jnp.cos(2.0 * math.pi * u2)
-
-
-def instance_colours(
-    labels: jax.Array, instances: jax.Array, colour_table: jax.Array
-) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Per-pixel (class id, instance value, colour id), each i32[H, W], sanitised.
-
-    Labels outside [1, C) become class 0 (air: never an object); instance values outside
-    [1, 256) become 0 (no object); the colour is colour_table[class, instance], forced to 0
-    ("none") for instance 0 and for table entries outside [0, len(COLOURS)).
-    """
-    lab = labels.astype(jnp.int32)
-    known = (lab >= 1) & (lab < NUM_CLASSES)
-    lab = jnp.where(known, lab, 0)
-    inst = instances.astype(jnp.int32)
-    inst = jnp.where(known & (inst >= 1) & (inst < NUM_INSTANCE_VALUES), inst, 0)
-    colour = colour_table.astype(jnp.int32)[lab, inst]
-    colour = jnp.where((inst > 0) & (colour >= 0) & (colour < NUM_COLOURS), colour, 0)
-    return lab, inst, colour
-
-
-def colour_compatible(colour: jax.Array, goal_colour: jax.Array) -> jax.Array:
-    """bool[...]: an object of colour id `colour` fits a description naming `goal_colour`.
-
-    True when the description names no colour (goal_colour <= 0) or the object has none
-    (colour 0: nothing contradicts the description), or the two are equal. A goal_colour
-    >= len(COLOURS) matches only uncoloured objects.
-    """
-    return (goal_colour <= 0) | (colour == 0) | (colour == goal_colour)
 
 
 def _groups_relation(goal_class, goal_colour):
@@ -412,21 +347,20 @@ def _scores(goal_class, goal_colour, persistent, frame, params: PerceptionParams
     relation, centre = _groups_relation(goal_class, goal_colour)
     if persistent is None and frame is None:
         return jnp.where(relation == DISTRACTOR, params.distractor_score, centre)
-    offset = jnp.zeros(NUM_GROUPS)
-    spurious = confused = jnp.zeros(NUM_GROUPS, bool)
-    spurious_value = jnp.zeros(NUM_GROUPS)
-    for u, std, p_spurious, p_confusion in (
+    parts = (
         (persistent, params.identity_std, params.spurious_prob, params.confusion_prob),
         (frame, params.frame_std, params.spurious_frame_prob, params.confusion_frame_prob),
-    ):
+    )
+    offset, confused = score_noise([(u, std, p) for u, std, _, p in parts], flag_row=4)
+    spurious = jnp.zeros(NUM_GROUPS, bool)
+    spurious_value = jnp.zeros(NUM_GROUPS)
+    for u, _, p_spurious, _ in parts:
         if u is None:
             continue
-        offset = offset + std * box_muller(u[0], u[1])
         fires = u[2] < p_spurious
         value = params.spurious_min + (1.0 - params.spurious_min) * u[3]
         spurious_value = jnp.where(fires, jnp.maximum(spurious_value, value), spurious_value)
         spurious = spurious | fires
-        confused = confused | (u[4] < p_confusion)
     goal_like = (relation == GOAL) | ((relation == DISTRACTOR) & confused)
     base = jnp.where(
         goal_like,
@@ -632,24 +566,12 @@ def perceive(
 __all__ = [
     "DEFAULT_PERCEPTION",
     "DEFAULT_RELEVANCE",
-    "DISTRACTOR",
-    "GOAL",
-    "NUM_CLASSES",
-    "NUM_COLOURS",
     "NUM_GROUPS",
-    "NUM_INSTANCE_VALUES",
-    "OTHER",
     "PerceptionParams",
     "RELEVANCE",
-    "TARGETS",
     "boundary_pixels",
-    "box_muller",
-    "colour_compatible",
-    "hashed_uniform",
-    "instance_colours",
     "mask_drop_probability",
     "perceive",
     "relevance",
     "relevance_matrix",
-    "uniform_blocks",
 ]

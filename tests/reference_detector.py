@@ -1,4 +1,5 @@
-"""Slow, independent NumPy reference of the noise-free simulated detector (`agent.grounding`).
+"""Slow, independent NumPy reference of the noise-free simulated detector
+(`sim.perception.detector`).
 
 Written pixel by pixel in float64 with Python dicts and lists, and it does not import
 `apex_jax`: the back-projection comes from `reference.py` (built from geometric camera axes, not

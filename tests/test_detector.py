@@ -1,7 +1,7 @@
-"""Simulated target grounding (`apex_jax.agent.grounding`): the noise-free detector against the
-loop-by-loop reference (`reference_grounding.py`), per-instance boxes, a rendered scene, each
-error model's rates measured over many keys on synthetic frames (the benchmark's calibration
-requirement among them), seed determinism, jit / vmap and bad inputs.
+"""Simulated target grounding (`apex_jax.sim.perception.detector`): the noise-free detector
+against the loop-by-loop reference (`reference_detector.py`), per-instance boxes, a rendered
+scene, each error model's rates measured over many keys on synthetic frames (the benchmark's
+calibration requirement among them), seed determinism, jit / vmap and bad inputs.
 
 Integer outputs (pixels, boxes, ids) must match the reference exactly, confidences to float32
 rounding and RP points to 1e-4 m per metre of depth; candidates whose confidence lies within
@@ -17,17 +17,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import reference_grounding as ref
+import reference_detector as ref
 
-from apex_jax.agent import grounding as gd
-from apex_jax.agent.grounding import (
+from apex_jax.core.geometry import Camera, GridSpec, body_to_world_rotation, make_pose
+from apex_jax.sim.perception import detector as gd
+from apex_jax.sim.perception.detector import (
     Detection,
     DetectorParams,
     candidates,
     detect,
     suite_detector,
 )
-from apex_jax.core.geometry import Camera, GridSpec, body_to_world_rotation, make_pose
 from apex_jax.sim.render import build_accel, render
 from apex_jax.sim.scenes import CLASSES, COLOURS, class_id
 

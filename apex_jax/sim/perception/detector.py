@@ -1,4 +1,4 @@
-"""Target Grounding Module in the simulator (paper sec. 3.4: GD + RP).
+"""The stand-in for the paper's Target Grounding Module (sec. 3.4: GD + RP), one error model.
 
 The paper runs GroundingDINO, GD(O_t, D), on every RGB frame with the goal description D,
 accepts the best box whose confidence exceeds the box threshold (0.3; text threshold 0.7; boxes
@@ -57,21 +57,20 @@ from apex_jax.core.geometry import (
     valid_depth,
 )
 from apex_jax.sim import scenes
-from apex_jax.sim.relevance import (
+from apex_jax.sim.perception.draws import box_muller, score_noise, uniform_blocks
+from apex_jax.sim.perception.objects import (
     DISTRACTOR,
     GOAL,
     NUM_CLASSES,
     NUM_COLOURS,
     NUM_INSTANCE_VALUES,
     OTHER,
-    box_muller,
     colour_compatible,
     instance_colours,
-    uniform_blocks,
 )
 
 LOOKALIKE = OTHER
-"""Relation code of a candidate of a look-alike category (`relevance.OTHER`)."""
+"""Relation code of a candidate of a look-alike category (`objects.OTHER`)."""
 
 _IDENTITY_TAG, _FRAME_TAG = 0x6D1, 0x6DF  # fold_in tags of this module's two keys
 
@@ -389,21 +388,25 @@ def _text_scores(relation, persistent, frame, params: DetectorParams):
     if persistent is None and frame is None:
         return jnp.where(goal_like, params.text_goal, centre).astype(jnp.float32)
     is_distractor = relation == DISTRACTOR
-    offset = jnp.zeros(relation.shape)
-    confused = jnp.zeros(relation.shape, bool)
-    for u, std, p_distractor, p_lookalike in (
-        (
-            persistent,
-            params.text_identity_std,
-            params.distractor_confusion_prob,
-            params.lookalike_confusion_prob,
-        ),
-        (frame, params.text_frame_std, params.distractor_frame_prob, params.lookalike_frame_prob),
-    ):
-        if u is None:
-            continue
-        offset = offset + std * box_muller(u[0], u[1])
-        confused = confused | (u[2] < jnp.where(is_distractor, p_distractor, p_lookalike))
+    offset, confused = score_noise(
+        [
+            (
+                persistent,
+                params.text_identity_std,
+                jnp.where(
+                    is_distractor,
+                    params.distractor_confusion_prob,
+                    params.lookalike_confusion_prob,
+                ),
+            ),
+            (
+                frame,
+                params.text_frame_std,
+                jnp.where(is_distractor, params.distractor_frame_prob, params.lookalike_frame_prob),
+            ),
+        ],
+        flag_row=2,
+    )
     base = jnp.where(goal_like | confused, params.text_goal, centre)
     return jnp.clip(base + offset, 0.0, 1.0).astype(jnp.float32)
 

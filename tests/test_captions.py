@@ -1,5 +1,5 @@
-"""Simulated perception (`apex_jax.sim.relevance`): the relevance table, the noise-free CAP + SEG
-against the loop-by-loop reference (`reference_perception.py`), each error model's effect
+"""Simulated CAP + SEG (`apex_jax.sim.perception.captions`): the relevance table, the noise-free
+model against the loop-by-loop reference (`reference_perception.py`), each error model's effect
 measured over many keys, seed determinism, jit / vmap and bad inputs."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import reference_perception as ref
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from apex_jax.sim import relevance as rel
+from apex_jax.sim.perception import captions as rel
 from apex_jax.sim.scenes import CLASSES, COLOURS, TARGETS, class_id
 
 C = len(CLASSES)
