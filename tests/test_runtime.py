@@ -34,7 +34,7 @@ from apex_jax.experiments import evaluation, video
 from apex_jax.experiments.training import policy_config
 from apex_jax.ppo import normalize
 from apex_jax.sim.env import AerialObjectNav, EnvConfig, policy_observation
-from apex_jax.sim.perception.captions import PerceptionParams
+from apex_jax.sim.perception.captions import PerceptionParams, perceive
 from apex_jax.sim.perception.detector import DetectorParams, detect
 from apex_jax.sim.tasks import load_dataset
 
@@ -152,7 +152,7 @@ def test_oracle_masks_scores_and_boxes_equal_the_simulators(env):
         if seed is not None:
             root = jax.random.PRNGKey(seed)
             key, identity = jax.random.fold_in(jax.random.fold_in(root, 1), mapping.index), root
-        want_masks, want_scores = captions.perceive(
+        want_masks, want_scores = perceive(
             mapping.labels,
             mapping.instances,
             mapping.depth,

@@ -32,7 +32,7 @@ import numpy as np
 
 from apex_jax.core.checks import check_fields
 from apex_jax.core.geometry import Camera, body_to_world_rotation, make_pose, pixel_rays
-from apex_jax.sim.perception import captions
+from apex_jax.sim.perception.captions import DEFAULT_PERCEPTION, PerceptionParams, perceive
 from apex_jax.sim.perception.detector import DEFAULT_DETECTOR, DetectorParams, detect
 from apex_jax.sim.scenes import CLASSES, COLOURS
 
@@ -207,7 +207,7 @@ class OraclePerception:
         self,
         colour_table: np.ndarray,
         num_masks: int = 8,
-        perception: captions.PerceptionParams = captions.DEFAULT_PERCEPTION,
+        perception: PerceptionParams = DEFAULT_PERCEPTION,
         detector: DetectorParams = DEFAULT_DETECTOR,
         latency: Latency = Latency(),
         seed: int | None = None,
@@ -240,7 +240,7 @@ class OraclePerception:
         `frame`, without the latency: what describe + segment return together."""
         labels, instances = self._truth(frame)
         key, identity = self._keys(frame, 1)
-        masks, scores = captions.perceive(
+        masks, scores = perceive(
             labels,
             instances,
             frame.depth,
