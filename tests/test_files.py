@@ -134,22 +134,28 @@ def test_a_killed_writer_leaves_a_temporary_that_remove_stale_temporaries_delete
 
 
 def test_remove_stale_temporaries_deletes_only_the_targets_temporaries(tmp_path):
-    """Only <target name>*.tmp beside the target goes (sorted, returned); the target, other
-    files' temporaries, other suffixes and the same names in a subfolder stay."""
+    """Only <target name><8 of a-z0-9_>.tmp files beside the target go (sorted, returned); the
+    target, other files' temporaries (also of a target whose name starts with this one's), other
+    suffixes or lengths, a directory of that name and the same names in a subfolder stay."""
     path = tmp_path / "policy.npz"
-    stale = ["policy.npzk3j_x9ab.tmp", "policy.npz.tmp", "policy.npz0001.tmp"]
+    stale = ["policy.npzk3j_x9ab.tmp", "policy.npz00000001.tmp"]
     kept = [
         "policy.npz",
         "checkpoint.npzk3j_x9ab.tmp",  # another file's temporary
         "policy.npzk3j_x9ab.tmp.bak",
         "policy.npzk3j_x9ab.TMP",
+        "policy.npz.tmp",
+        "policy.npz0001.tmp",
+        "policy.npz.jsonk3j_x9ab.tmp",  # the temporary of a target named policy.npz.json
         "xpolicy.npz1234.tmp",
         "policy.tmp",
         "sub",
+        "policy.npzdirectry.tmp",
     ]
-    for name in stale + kept[:-1]:
+    for name in stale + kept[:-2]:
         (tmp_path / name).write_text(name)
-    (tmp_path / "sub").mkdir()
+    for folder in kept[-2:]:
+        (tmp_path / folder).mkdir()
     (tmp_path / "sub" / stale[0]).write_text("deeper")
     removed = remove_stale_temporaries(path)
     assert removed == [tmp_path / name for name in sorted(stale)]
@@ -157,6 +163,16 @@ def test_remove_stale_temporaries_deletes_only_the_targets_temporaries(tmp_path)
     assert (tmp_path / "sub" / stale[0]).read_text() == "deeper"
     assert remove_stale_temporaries(path) == []  # nothing left to remove
     assert remove_stale_temporaries(tmp_path / "absent" / "policy.npz") == []  # no folder
+
+
+def test_a_name_with_glob_characters_finds_its_own_temporaries(tmp_path):
+    """The target's name is matched literally: brackets, stars and question marks are no
+    pattern."""
+    path = tmp_path / "run[1]*?.json"
+    (tmp_path / "run[1]*?.jsonabcdefgh.tmp").write_text("left")
+    (tmp_path / "run1.jsonabcdefgh.tmp").write_text("another's")
+    assert remove_stale_temporaries(path) == [tmp_path / "run[1]*?.jsonabcdefgh.tmp"]
+    assert [p.name for p in tmp_path.iterdir()] == ["run1.jsonabcdefgh.tmp"]
 
 
 # ------------------------------------------------------------------------------------------

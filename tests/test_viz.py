@@ -298,3 +298,20 @@ def test_learning_curve_draws_nan_as_a_gap_and_closes_its_figure(tmp_path, monke
     plt.close("all")
     plot_learning_curve(run, tmp_path / "again.png")
     assert plt.get_fignums() == [] and (tmp_path / "again.png").read_bytes()[:8] == PNG
+
+
+@pytest.mark.parametrize("runs", [[], {}, {"seed 0": []}], ids=["no rows", "no runs", "empty"])
+def test_learning_curve_without_rows_is_a_value_error_and_writes_nothing(tmp_path, runs):
+    """No run, or a run without rows, is a ValueError saying so; no file, no open figure."""
+    with pytest.raises(ValueError, match="at least one row"):
+        plot_learning_curve(runs, tmp_path / "none.png")
+    assert not (tmp_path / "none.png").exists() and plt.get_fignums() == []
+
+
+def test_a_row_without_a_metric_raises_and_leaves_no_figure_open(tmp_path):
+    """A row lacking a plotted metric raises its KeyError, and the figure is closed all the
+    same."""
+    run = [{"env_steps": 8, "stage": 1, "episode_return": 1.0}]
+    with pytest.raises(KeyError, match="success_rate"):
+        plot_learning_curve(run, tmp_path / "partial.png")
+    assert plt.get_fignums() == []

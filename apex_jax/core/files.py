@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import re
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -37,12 +38,27 @@ def write_atomic(path: Path, write: Callable[[IO[Any]], object], mode: str = "wb
     return path
 
 
+_TEMPORARY_TAIL = re.compile(r"[a-z0-9_]{8}\.tmp")
+"""What `tempfile.mkstemp(prefix=name, suffix=".tmp")` appends to name: CPython's 8 random
+characters of a-z, 0-9 and _, then the suffix."""
+
+
 def remove_stale_temporaries(path: Path) -> list[Path]:
     """Delete the temporary files that writers killed mid-write left beside `path`
-    (`write_atomic`'s and `ppo.checkpoint.save`'s names); returns them. Call it only while no
-    other writer of `path` can run (under `exclusive_lock`)."""
+    (`write_atomic`'s and `ppo.checkpoint.save`'s: `path`'s name, 8 random characters, ".tmp";
+    plain files only, so another target whose name starts with this one keeps its own); returns
+    them, sorted. Call it only while no other writer of `path` can run (under
+    `exclusive_lock`)."""
     path = Path(path)
-    stale = sorted(path.parent.glob(f"{path.name}*.tmp"))
+    if not path.parent.is_dir():
+        return []
+    stale = sorted(
+        entry
+        for entry in path.parent.iterdir()
+        if entry.name.startswith(path.name)
+        and _TEMPORARY_TAIL.fullmatch(entry.name[len(path.name) :])
+        and entry.is_file()
+    )
     for leftover in stale:
         leftover.unlink(missing_ok=True)
     return stale

@@ -93,25 +93,32 @@ def plot_learning_curve(runs, path, title: str = "", baseline: dict | None = Non
     """Episode return and success rate per update against env steps (`training.train` rows) of
     one run (a list of rows) or several ({label: rows}, e.g. one per seed), with the
     curriculum's stage switch marked; `baseline` (e.g. a random policy's
-    {"episode_return": r, "success_rate": s}) is drawn as dashed lines. Saves a PNG at `path`."""
+    {"episode_return": r, "success_rate": s}) is drawn as dashed lines. Saves a PNG at `path`.
+    No run, or a run without rows, is a ValueError."""
     runs = {"policy": runs} if isinstance(runs, list) else runs
+    if not runs or not all(runs.values()):
+        raise ValueError("plot_learning_curve needs at least one run with at least one row")
     figure, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for ax, name in zip(axes, ("episode_return", "success_rate"), strict=True):
-        for label, rows in runs.items():
-            ax.plot([row["env_steps"] for row in rows], [row[name] for row in rows], label=label)
-        if baseline is not None and name in baseline:
-            ax.axhline(baseline[name], color="gray", linestyle="--", label="random policy")
-        rows = next(iter(runs.values()))
-        stage_one = [row["env_steps"] for row in rows if row["stage"] == 1]
-        if stage_one and rows[-1]["stage"] == 2:  # stage 2 starts where stage 1's last update ends
-            ax.axvline(stage_one[-1], color="k", linewidth=0.8, linestyle=":", label="stage 2")
-        ax.set_xlabel("env steps")
-        ax.set_title(name.replace("_", " "))
-        ax.legend(loc="best", fontsize=8)
-    if title:
-        figure.suptitle(title, fontsize=10)
-    figure.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=80)
-    plt.close(figure)
+    try:
+        for ax, name in zip(axes, ("episode_return", "success_rate"), strict=True):
+            for label, rows in runs.items():
+                steps = [row["env_steps"] for row in rows]
+                ax.plot(steps, [row[name] for row in rows], label=label)
+            if baseline is not None and name in baseline:
+                ax.axhline(baseline[name], color="gray", linestyle="--", label="random policy")
+            rows = next(iter(runs.values()))
+            stage_one = [row["env_steps"] for row in rows if row["stage"] == 1]
+            # Stage 2 starts where stage 1's last update ends.
+            if stage_one and rows[-1]["stage"] == 2:
+                ax.axvline(stage_one[-1], color="k", linewidth=0.8, linestyle=":", label="stage 2")
+            ax.set_xlabel("env steps")
+            ax.set_title(name.replace("_", " "))
+            ax.legend(loc="best", fontsize=8)
+        if title:
+            figure.suptitle(title, fontsize=10)
+        figure.tight_layout()
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        figure.savefig(path, dpi=80)
+    finally:  # also when a row lacks a metric: no figure is left open
+        plt.close(figure)
     return Path(path)
