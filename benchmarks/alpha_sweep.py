@@ -22,7 +22,7 @@ from apex_jax.agent.policy import load_policy
 from apex_jax.core.config import doc_summary, replace_path
 from apex_jax.experiments import evaluation, metrics, training
 from apex_jax.experiments.benchmarking import provenance
-from apex_jax.experiments.cli import parse_train_args
+from apex_jax.experiments.flags import parse_train_args
 from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.splits import open_env
 

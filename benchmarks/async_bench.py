@@ -26,7 +26,7 @@ from apex_jax.agent.runtime import MODES, RuntimeConfig
 from apex_jax.core.config import Parser, doc_summary
 from apex_jax.experiments import evaluation
 from apex_jax.experiments.benchmarking import provenance, result_path
-from apex_jax.experiments.cli import add_runtime_flags, eval_config, latency_of, positive_int
+from apex_jax.experiments.flags import add_runtime_flags, eval_config, latency_of, positive_int
 from apex_jax.experiments.runtime_eval import fly_task
 from apex_jax.experiments.training import DEFAULT_DATASET
 from apex_jax.sim.env import EnvConfig

@@ -25,7 +25,7 @@ from apex_jax.agent.policy import load_policy
 from apex_jax.core.config import doc_summary
 from apex_jax.experiments import training
 from apex_jax.experiments.benchmarking import provenance, result_path
-from apex_jax.experiments.cli import parse_train_args
+from apex_jax.experiments.flags import parse_train_args
 from apex_jax.experiments.scoring import compare_with_random, format_scores
 from apex_jax.experiments.viz import plot_learning_curve
 from apex_jax.sim.splits import open_env

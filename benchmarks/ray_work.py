@@ -26,7 +26,7 @@ from apex_jax.core import geometry, maps
 from apex_jax.core.config import doc_summary
 from apex_jax.core.raycast import max_traversal_steps, traverse
 from apex_jax.experiments.benchmarking import provenance, result_path
-from apex_jax.experiments.cli import positive_int
+from apex_jax.experiments.flags import positive_int
 from apex_jax.sim import render
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.splits import open_env

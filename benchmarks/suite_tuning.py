@@ -22,7 +22,7 @@ import numpy as np
 from apex_jax.agent import methods
 from apex_jax.core.geometry import Camera
 from apex_jax.experiments import evaluation
-from apex_jax.experiments.cli import positive_int
+from apex_jax.experiments.flags import positive_int
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
 from apex_jax.sim.perception.detector import DetectorParams, suite_detector
 from apex_jax.sim.tasks import load_dataset

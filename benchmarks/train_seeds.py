@@ -22,7 +22,7 @@ from pathlib import Path
 from apex_jax.core.config import doc_summary
 from apex_jax.experiments import training
 from apex_jax.experiments.benchmarking import provenance, result_path
-from apex_jax.experiments.cli import parse_train_args
+from apex_jax.experiments.flags import parse_train_args
 from apex_jax.experiments.viz import plot_learning_curve
 
 

@@ -28,8 +28,8 @@ from apex_jax.core.geometry import (
 )
 from apex_jax.core.rewards import RewardParams
 from apex_jax.experiments import evaluation, metrics
-from apex_jax.experiments.cli import parse_train_args
 from apex_jax.experiments.evaluation import EvalConfig
+from apex_jax.experiments.flags import parse_train_args
 from apex_jax.experiments.training import QUICK_REWARD, TrainConfig
 from apex_jax.ppo.ppo import PPOConfig
 from apex_jax.sim import motion, offline, render
@@ -257,7 +257,7 @@ def test_compile_cache_flags(tmp_path, monkeypatch):
 
     import jax
 
-    from apex_jax.experiments.cli import COMPILE_CACHE, use_compile_cache
+    from apex_jax.experiments.flags import COMPILE_CACHE, use_compile_cache
 
     _, args = parse_train_args(["--no-compile-cache"], compile_cache=True)
     assert args.no_compile_cache and args.compile_cache == COMPILE_CACHE

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from apex_jax.cli import train as train_cli
-from apex_jax.experiments.cli import parse_train_args
+from apex_jax.experiments.flags import parse_train_args
 from apex_jax.experiments.training import TrainConfig, train
 from apex_jax.ppo import sharding
 from apex_jax.ppo.ppo import PPOConfig

@@ -21,8 +21,8 @@ from apex_jax.cli import train as train_cli
 from apex_jax.core.config import replace_path
 from apex_jax.core.geometry import Camera, GridSpec
 from apex_jax.experiments import evaluation, training
-from apex_jax.experiments.cli import parse_train_args
 from apex_jax.experiments.evaluation import EvalConfig
+from apex_jax.experiments.flags import parse_train_args
 from apex_jax.experiments.scoring import compare_with_random, format_scores, score_episodes
 from apex_jax.experiments.training import TrainConfig, policy_config, train
 from apex_jax.ppo import checkpoint, normalize

@@ -39,7 +39,7 @@ from apex_jax.core.files import write_atomic
 from apex_jax.core.geometry import EVAL_CAMERA
 from apex_jax.core.raycast import BACKENDS
 from apex_jax.experiments import evaluation, metrics
-from apex_jax.experiments.cli import (
+from apex_jax.experiments.flags import (
     CPU_FRAMES,
     add_compile_cache_flag,
     add_dataset_flag,

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from apex_jax.core.config import Parser, add_flags, doc_summary, parse_flags
 from apex_jax.experiments import paper
-from apex_jax.experiments.cli import add_compile_cache_flag, positive_int, use_compile_cache
+from apex_jax.experiments.flags import add_compile_cache_flag, positive_int, use_compile_cache
 from apex_jax.experiments.paper import (
     PAPER_FLAGS,
     PAPER_TRAIN,

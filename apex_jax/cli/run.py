@@ -23,8 +23,8 @@ from apex_jax.agent.policy import load_policy, saved_config
 from apex_jax.agent.runtime import RuntimeConfig
 from apex_jax.core.config import Parser, doc_summary
 from apex_jax.experiments import evaluation, video
-from apex_jax.experiments.cli import add_runtime_flags, eval_config, latency_of, positive_int
 from apex_jax.experiments.evaluation import EvalConfig
+from apex_jax.experiments.flags import add_runtime_flags, eval_config, latency_of, positive_int
 from apex_jax.experiments.runtime_eval import fly_task
 from apex_jax.experiments.training import DEFAULT_DATASET
 from apex_jax.sim.env import EnvConfig

@@ -11,7 +11,7 @@ ends the run with one error line and exit status 1, its last checkpoint kept
 (docs/reliability.md).
 JAX's persistent compilation cache is on (`--compile-cache`, `--no-compile-cache`). Every flag
 but the last ones is a field of `experiments.training.TrainConfig`'s tree, its help
-and default read from there (`experiments.cli`).
+and default read from there (`experiments.flags`).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import jax
 from apex_jax.agent.policy import load_policy
 from apex_jax.core.config import doc_summary
 from apex_jax.core.files import InUseError
-from apex_jax.experiments.cli import parse_train_args, user_error
+from apex_jax.experiments.flags import parse_train_args, user_error
 from apex_jax.experiments.scoring import compare_with_random, format_scores
 from apex_jax.experiments.training import TrainingError, train
 from apex_jax.sim.splits import open_env

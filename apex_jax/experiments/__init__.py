@@ -3,7 +3,7 @@ agent (`apex_jax.agent`). The entry points (`apex_jax.cli`, `benchmarks/`) sit o
 
 - `training`: the two-stage training run (`TrainConfig`, `train`); `curriculum`: its stages;
   `logs`: its metrics files and progress line.
-- `cli`: flags and argument types the entry points share (made from the configuration trees).
+- `flags`: flags and argument types the entry points share (made from the configuration trees).
 - `evaluation`: the evaluation runner (`EvalConfig`, `evaluate`); `metrics`: the paper's SR,
   NE, OSR, SPL and their intervals; `scoring`: the trained policy against random actions.
 - `runtime_eval`: one task flown by the agent runtime and scored as the evaluation does.

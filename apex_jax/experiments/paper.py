@@ -42,10 +42,10 @@ from apex_jax.agent.runtime import RuntimeConfig
 from apex_jax.core.config import replace_path
 from apex_jax.core.files import write_atomic
 from apex_jax.experiments import evaluation, metrics
-from apex_jax.experiments.cli import (
+from apex_jax.experiments.evaluation import EvalConfig
+from apex_jax.experiments.flags import (
     TRAIN_FLAGS,
 )
-from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.experiments.runtime_eval import fly_task
 from apex_jax.experiments.training import DEFAULT_DATASET, TrainConfig, train
 from apex_jax.ppo.ppo import PPOConfig

@@ -222,7 +222,7 @@ _ACCEL_DIR: list[Path] = []  # where `scene_accel` keeps its files (`keep_scene_
 def keep_scene_accel(folder: Path | None) -> None:
     """Keep the structures `scene_accel` builds as files in `folder` (None: in memory only,
     the default), so that later processes load them instead of building them. train.py and
-    eval.py turn this on beside JAX's compilation cache (`experiments.cli.use_compile_cache`)."""
+    eval.py turn this on beside JAX's compilation cache (`experiments.flags.use_compile_cache`)."""
     _ACCEL_DIR[:] = [] if folder is None else [Path(folder)]
 
 
