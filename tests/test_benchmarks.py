@@ -109,3 +109,30 @@ def test_benchmark_imports_as_a_module_without_sys_path_edits(name):
     assert "sys.path" not in (BENCHMARKS / f"{name}.py").read_text()
     module = importlib.import_module(f"benchmarks.{name}")
     assert callable(module.main)  # imported, not run: main is guarded by __name__
+
+
+def test_same_episodes_names_the_rows_and_fields_that_differ(tmp_path, capsys):
+    """Two episodes.jsonl files: equal but for latency is the same flight (exit 0); a changed
+    field, a missing row or a repeated key is named (exit 1, ValueError)."""
+    same_episodes = importlib.import_module("benchmarks.same_episodes")
+    rows = [
+        {"method": "apex", "seed": 0, "task": t, "ne_m": 10.0 + t, "latency_s": 0.1 * t}
+        for t in range(3)
+    ]
+
+    def write(name, table):
+        path = tmp_path / name
+        path.write_text("".join(json.dumps(row) + "\n" for row in table))
+        return str(path)
+
+    first = write("a.jsonl", rows)
+    slower = write("b.jsonl", [{**row, "latency_s": 9.0} for row in rows])
+    assert same_episodes.main([first, slower]) == 0
+    assert "3 of 3 rows equal" in capsys.readouterr().out
+    moved = write("c.jsonl", [rows[0], {**rows[1], "ne_m": 0.5}])
+    assert same_episodes.main([first, moved]) == 1
+    printed = capsys.readouterr().out
+    assert "apex seed 0 task 1: ne_m" in printed and "apex seed 0 task 2: missing" in printed
+    assert "1 of 3 rows equal" in printed
+    with pytest.raises(ValueError, match="a second row"):
+        same_episodes.read_rows(Path(write("d.jsonl", [rows[0], rows[0]])))
