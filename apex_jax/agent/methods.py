@@ -43,9 +43,9 @@ GROUNDING = ("detector", "attraction-peak", "none")
 simulated detector on every frame, the attraction map's peak once it is high enough ("w/o TG"),
 or none (only the method's STOP declares an estimate)."""
 
-DEFAULT_CPU_S = 1.1
-"""`Method.cpu_s` of a method nobody timed: APEX's measured seconds (the maps and the detector
-on every frame and a network's forward pass per decision, the middle of the measured range)."""
+DEFAULT_CPU_S = 5.7
+"""`Method.cpu_s` of a method nobody timed: APEX's measured seconds on the shipped suite (the
+maps and the detector on every frame and a network's forward pass per decision)."""
 
 Maker = Callable[[AerialObjectNav, Callable | None, bool], Act]
 """make(env, policy, greedy) -> the method's `Act` on env's batch; policy: the trained policy
@@ -63,9 +63,11 @@ class Method:
     policy: the `EnvConfig.observation` of the trained policy it flies ("maps" or "images"),
     None when it flies none (then it needs no checkpoint). cpu_s: seconds an episode of 200
     decisions takes on this project's 2-core CPU at a 64 x 64 mapping and a 256 x 256 grounding
-    frame in batches of 120 (measured on the instance-suite evaluation, 360 episodes a method,
-    sharing the cores with a test run; the README), for eval.py's estimate; `DEFAULT_CPU_S`
-    for a method nobody timed. knows_nothing: a rule that reads nothing of the goal, its
+    frame in batches of 120, for eval.py's estimate: apex and no-map measured on the shipped
+    suite `data/apex-v2` (120 episodes, `benchmarks/results/suite-v2-cpu`), the others on the
+    earlier instance suite `data/apex` (360 episodes a method, sharing the cores with a test
+    run), where APEX took 1.1 s, about a fifth of its apex-v2 time; `DEFAULT_CPU_S` for a
+    method nobody timed. knows_nothing: a rule that reads nothing of the goal, its
     description or the maps' semantics and plans nothing (random, hover, straight,
     safe-random): the floor a suite must hold down, which the difficulty report flies.
     """
@@ -146,7 +148,7 @@ def _trained(env: AerialObjectNav, policy: Callable | None, greedy: bool) -> Act
     return actors.policy_actor(policy, greedy)
 
 
-register(Method("apex", _trained, "all three maps (its observation)", policy="maps", cpu_s=1.1))
+register(Method("apex", _trained, "all three maps (its observation)", policy="maps", cpu_s=5.7))
 register(
     Method(
         "random",
@@ -193,8 +195,10 @@ register(
         cpu_s=0.58,
     )
 )
-register(  # not timed: DEFAULT_CPU_S, APEX's
-    Method("no-map", _trained, "the frame's depth and attraction images", policy="images")
+register(
+    Method(
+        "no-map", _trained, "the frame's depth and attraction images", policy="images", cpu_s=7.8
+    )
 )
 register(  # not timed: DEFAULT_CPU_S, APEX's (it reads the obstacle map every decision)
     Method(
