@@ -368,16 +368,23 @@ def step_episodes(
         yield carry.state, carry.record, carry.active
 
 
+_act_jit = jax.jit(lambda act, key, state: act(key, state))
+_reset_jit = jax.jit(lambda env, tasks, keys: jax.vmap(env.reset_to)(tasks, keys))
+"""Compiled once per network / env configuration: the act (a `Partial`) and the env are
+arguments, so another seed's policy or another `evaluate` call reuses them (run eagerly, a
+vmapped reset compiled each of its hundreds of operations on every call)."""
+
+
 def decision_latency(act: Act, state: State, key: jax.Array, repeats: int = 20) -> float:
     """Median wall-clock seconds of one decision for one env (the first of `state`'s batch),
     jitted, compile excluded."""
+    act = act if isinstance(act, Partial) else Partial(act)
     one = jax.tree.map(lambda x: x[:1], state)
-    run = jax.jit(act)
-    jax.block_until_ready(run(key, one))
+    jax.block_until_ready(_act_jit(act, key, one))
     times = []
     for i in range(repeats):
         start = time.perf_counter()
-        jax.block_until_ready(run(jax.random.fold_in(key, i), one))
+        jax.block_until_ready(_act_jit(act, jax.random.fold_in(key, i), one))
         times.append(time.perf_counter() - start)
     return float(np.median(times))
 
@@ -450,7 +457,7 @@ def evaluate(
         if on_chunk is not None:
             on_chunk(sum(len(path) for path in paths))
     rollout = jax.tree.map(lambda *x: np.concatenate(x), *parts)
-    first = jax.vmap(env.reset_to)(jnp.asarray(tasks[:1]), jax.random.split(key, 1))
+    first = _reset_jit(env, jnp.asarray(tasks[:1]), jax.random.split(key, 1))
     latency = decision_latency(act, first, key)
     return to_record(env, tasks, rollout, latency), rollout, np.concatenate(paths)
 
