@@ -239,8 +239,9 @@ def test_runner_needs_an_evaluation_env():
         methods.actor("apex", env)
 
 
-TINY_EVAL = ["--camera", "16", "--detector-camera", "0", "--backend", "jax", "--no-progress"]
-"""eval.py flags of the tiny-dataset runs: small frames, the JAX backend, no progress line."""
+TINY_EVAL = ["--camera", "16", "--detector-camera", "0", "--no-progress"]
+"""eval.py flags of the tiny-dataset runs: small frames, no progress line (the default Warp
+kernels: their programs compile in a fraction of the JAX kernels' time)."""
 
 
 @pytest.mark.slow
@@ -359,7 +360,7 @@ def test_eval_cli_builds_a_missing_dataset(tiny_dir, tmp_path, monkeypatch, caps
             "0",
         ]
     )
-    assert built == [("apex-v2", "jax")] and (missing / "meta.json").is_file()
+    assert built == [("apex-v2", EnvConfig().backend)] and (missing / "meta.json").is_file()
     assert "building the dataset" in capsys.readouterr().out
     assert len((tmp_path / "e" / "episodes.jsonl").read_text().splitlines()) == 2
     with pytest.raises(SystemExit):  # the evaluation is there: --resume or --overwrite

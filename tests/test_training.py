@@ -31,7 +31,7 @@ from apex_jax.sim import offline
 from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.splits import load_split, open_env
 
-TINY_EVAL = ["--camera", "16", "--detector-camera", "0", "--backend", "jax", "--no-progress"]
+TINY_EVAL = ["--camera", "16", "--detector-camera", "0", "--no-progress"]
 """eval.py flags of the tiny-dataset runs (tests/test_evaluation.py's)."""
 
 ENV = EnvConfig(camera=Camera(width=16, height=16, fov_deg=90.0, max_depth=100.0), max_steps=6)

@@ -335,16 +335,28 @@ def run_episodes(
     f32[B, max_steps, 3] (the UAV's position after each decision; it stays put once the episode
     is over).
     """
+    carry = _fly(env, act, tasks, key, config)
+    return carry.record, carry.trajectory
+
+
+def _fly(env: AerialObjectNav, act: Act, tasks: jax.Array, key: jax.Array, config: EvalConfig):
+    """`run_episodes`' loop: the last `_Carry`."""
     carry, key_run = _begin(env, tasks, key, config)
 
     def running(carry: _Carry):
         return jnp.any(carry.active) & (carry.index < config.max_steps)
 
     # A while loop, not a scan: the batch stops as soon as every episode has ended.
-    carry = jax.lax.while_loop(
+    return jax.lax.while_loop(
         running, lambda carry: _advance(env, act, key_run, config, carry), carry
     )
-    return carry.record, carry.trajectory
+
+
+def _run_and_keep_one(env, act, tasks, key, config: EvalConfig):
+    """`run_episodes` and the first episode's last env state (batch of one): a state to time a
+    decision on without compiling a reset for it."""
+    carry = _fly(env, act, tasks, key, config)
+    return carry.record, carry.trajectory, jax.tree.map(lambda x: x[:1], carry.state)
 
 
 _begin_jit = jax.jit(_begin, static_argnames=("config",))
@@ -369,10 +381,8 @@ def step_episodes(
 
 
 _act_jit = jax.jit(lambda act, key, state: act(key, state))
-_reset_jit = jax.jit(lambda env, tasks, keys: jax.vmap(env.reset_to)(tasks, keys))
-"""Compiled once per network / env configuration: the act (a `Partial`) and the env are
-arguments, so another seed's policy or another `evaluate` call reuses them (run eagerly, a
-vmapped reset compiled each of its hundreds of operations on every call)."""
+"""Compiled once per network: the act (a `Partial`) is an argument, so another seed's policy
+reuses it."""
 
 
 def decision_latency(act: Act, state: State, key: jax.Array, repeats: int = 20) -> float:
@@ -416,7 +426,7 @@ def to_record(env: AerialObjectNav, tasks, rollout: Rollout, latency_s: float) -
     )
 
 
-_run_jit = jax.jit(run_episodes, static_argnames=("config",))
+_run_jit = jax.jit(_run_and_keep_one, static_argnames=("config",))
 
 
 def task_batches(
@@ -450,15 +460,14 @@ def evaluate(
     act = act if isinstance(act, Partial) else Partial(act)
     parts, paths = [], []
     for chunk, padded, chunk_key in task_batches(tasks, key, batch_size):
-        rollout, trajectory = _run_jit(env, act, jnp.asarray(padded), chunk_key, config)
+        rollout, trajectory, last = _run_jit(env, act, jnp.asarray(padded), chunk_key, config)
         count = len(chunk)
         parts.append(jax.tree.map(lambda x, n=count: np.asarray(x)[:n], rollout))
         paths.append(np.asarray(trajectory)[:count])
         if on_chunk is not None:
             on_chunk(sum(len(path) for path in paths))
     rollout = jax.tree.map(lambda *x: np.concatenate(x), *parts)
-    first = _reset_jit(env, jnp.asarray(tasks[:1]), jax.random.split(key, 1))
-    latency = decision_latency(act, first, key)
+    latency = decision_latency(act, last, key)  # on a state of the env's batch of one
     return to_record(env, tasks, rollout, latency), rollout, np.concatenate(paths)
 
 
