@@ -40,12 +40,17 @@ def make_env(data, **config):
     )
 
 
+_reset = jax.jit(lambda e, k: e.reset(k))
+_step = jax.jit(lambda e, s, a: e.step(s, a))
+"""Compiled once per env configuration and shapes: the env is an argument, so every test's env
+of the same configuration reuses them."""
+
+
 def run(env, actions, key=0):
-    state = env.reset(jax.random.PRNGKey(key))
-    step = jax.jit(lambda e, s, a: e.step(s, a))
+    state = _reset(env, jax.random.PRNGKey(key))
     states = []
     for action in actions:
-        state = step(env, state, jnp.int32(action))
+        state = _step(env, state, jnp.int32(action))
         states.append(state)
     return states
 
@@ -289,7 +294,7 @@ def test_image_observation_matches_the_pixel_by_pixel_reference(dataset):
     attr = rng.uniform(0.1, 1.0, (dataset.train_tasks.num_tasks, *grid.shape)).astype(np.float32)
     env = AerialObjectNav(dataset, "train", dataclasses.replace(CONFIG, **IMAGES), attr)
     assert env.observation_size == {"image": (2, 8, 8), "state": (6,)}
-    states = [env.reset(jax.random.PRNGKey(1)), *run(env, [FORWARD, LEFT, UP], key=1)]
+    states = [_reset(env, jax.random.PRNGKey(1)), *run(env, [FORWARD, LEFT, UP], key=1)]
     scored = 0.0
     for state in states:
         nav = state.pipeline_state
