@@ -12,21 +12,21 @@ with 1 when any row differs or a row is missing from one of the files.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 from apex_jax.core.config import doc_summary
+from apex_jax.experiments.evaluation import read_episode_rows
 
 IGNORED = ("latency_s",)
 """Fields that measure the machine, not the flight."""
 
 
 def read_rows(path: Path) -> dict[tuple, dict]:
-    """{(method, seed, task): row} of an episodes.jsonl file; a repeated key is a ValueError."""
+    """{(method, seed, task): row without `IGNORED`} of an episodes.jsonl file
+    (`evaluation.read_episode_rows`); a repeated key is a ValueError."""
     rows = {}
-    for number, line in enumerate(Path(path).read_text().splitlines(), 1):
-        row = json.loads(line)
+    for number, row in enumerate(read_episode_rows(path), 1):
         key = (row["method"], row["seed"], row["task"])
         if key in rows:
             raise ValueError(f"{path}:{number}: a second row for method, seed, task {key}")
@@ -52,7 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("first", type=Path, help="an episodes.jsonl")
     parser.add_argument("second", type=Path, help="another episodes.jsonl")
     args = parser.parse_args(argv)
-    first, second = read_rows(args.first), read_rows(args.second)
+    try:
+        first, second = read_rows(args.first), read_rows(args.second)
+    except (OSError, ValueError) as error:  # a missing or damaged file: one line
+        parser.error(str(error))
     changed = differences(first, second)
     for (method, seed, task), names in changed.items():
         print(f"{method} seed {seed} task {task}: {', '.join(names)}")

@@ -303,16 +303,7 @@ def write_results(out: Path, args, config, rows, results, timing, tasks, seen) -
 def read_earlier(out: Path) -> tuple[list[dict], dict]:
     """(episode rows, wall seconds per method) of the evaluation in `out` that --resume
     continues; a file that does not parse is a ValueError naming it."""
-    rows = []
-    path = out / "episodes.jsonl"
-    for number, line in enumerate(path.read_text().splitlines(), 1):
-        try:
-            row = json.loads(line)
-            if not isinstance(row, dict) or not {"method", "seed", "task"} <= row.keys():
-                raise ValueError("no method, seed and task")
-        except ValueError as error:  # also a JSONDecodeError
-            raise ValueError(f"{path}: line {number} is not an episode row ({error})") from None
-        rows.append(row)
+    rows = evaluation.read_episode_rows(out / "episodes.jsonl")
     summary = out / "summary.json"
     try:
         timing = json.loads(summary.read_text()).get("wall_s", {}) if summary.is_file() else {}

@@ -26,8 +26,10 @@ one env.
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -61,6 +63,7 @@ __all__ = [
     "EvalConfig",
     "evaluate",
     "policy_env",
+    "read_episode_rows",
     "record_from_rows",
     "Rollout",
     "run_episodes",
@@ -469,6 +472,22 @@ def evaluate(
     rollout = jax.tree.map(lambda *x: np.concatenate(x), *parts)
     latency = decision_latency(act, last, key)  # on a state of the env's batch of one
     return to_record(env, tasks, rollout, latency), rollout, np.concatenate(paths)
+
+
+def read_episode_rows(path: Path) -> list[dict]:
+    """The rows of an episodes.jsonl (`episode_rows`' format, one JSON object a line); a line
+    that is no episode row (no method, seed and task) is a ValueError naming the file and
+    line."""
+    rows = []
+    for number, line in enumerate(Path(path).read_text().splitlines(), 1):
+        try:
+            row = json.loads(line)
+            if not isinstance(row, dict) or not {"method", "seed", "task"} <= row.keys():
+                raise ValueError("no method, seed and task")
+        except ValueError as error:  # also a JSONDecodeError
+            raise ValueError(f"{path}: line {number} is not an episode row ({error})") from None
+        rows.append(row)
+    return rows
 
 
 def episode_rows(method: str, seed: int, tasks, record: EpisodeRecord, rollout, seen) -> list:
