@@ -192,3 +192,31 @@ def city_scene(seed, shape=(256, 256, 64)):
         else:
             labels[lane : lane + 2, along : along + 4, 1:3] = 5
     return labels
+
+
+def ray_meets_box(origin, ray, lo, hi, max_depth):
+    """True iff the ray origin + t ray (metres; t = planar depth when ray's optical-axis
+    component is 1) passes through the closed box [lo, hi] for some t in [0, max_depth]: the
+    slab test, one axis at a time."""
+    t0, t1 = 0.0, max_depth
+    for a in range(3):
+        if ray[a] == 0.0:
+            if not lo[a] <= origin[a] <= hi[a]:
+                return False
+            continue
+        ta, tb = (lo[a] - origin[a]) / ray[a], (hi[a] - origin[a]) / ray[a]
+        t0, t1 = max(t0, min(ta, tb)), min(t1, max(ta, tb))
+        if t0 > t1:
+            return False
+    return True
+
+
+def box_pixels(width, height, fov_deg, position, yaw, lo, hi, max_depth):
+    """The pixels (v, u) of a level camera whose ray meets the box [lo, hi] within max_depth."""
+    rays = camera_rays(width, height, fov_deg, yaw, 0.0)
+    return {
+        (v, u)
+        for v in range(height)
+        for u in range(width)
+        if ray_meets_box(position, rays[v, u], lo, hi, max_depth)
+    }

@@ -17,6 +17,7 @@ full turn (four headings) at every waypoint, the camera pitched down by `pitch_d
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from pathlib import Path
 
@@ -80,23 +81,25 @@ def coverage_poses(config: CoverageConfig = CoverageConfig()) -> Pose:
     return Pose(jnp.asarray(poses[:, :3]), jnp.asarray(poses[:, 3]), jnp.asarray(pitch))
 
 
-def build_offline_maps(
-    dataset: Dataset,
-    split: str = "train",
-    config: CoverageConfig = CoverageConfig(),
-    render_params: render.RenderParams = render.RenderParams(),
-    map_params: maps.MapParams = maps.MapParams(),
-) -> np.ndarray:
-    """Attraction maps f32[T, X, Y, Z] for the split's T tasks (map frame centred on each start).
-
-    Voxels never observed on the coverage flight stay 0.
-    """
-    tasks = dataset.tasks(split)
-    labels = jnp.asarray(dataset.labels)
-    instances = jnp.asarray(dataset.instances)
-    colours = jnp.asarray(dataset.colour_tables)
-    accel = jnp.asarray(render.build_accel(dataset.labels))
-    scene_grid = scenes.grid(dataset.spec)
+@functools.partial(jax.jit, static_argnames=("config", "scene_grid", "render_params", "map_params"))
+def _fly(
+    labels,
+    accel,
+    instances,
+    colours,
+    index,
+    scene,
+    start,
+    target,
+    colour,
+    *,
+    config,
+    scene_grid,
+    render_params,
+    map_params,
+):
+    """Attraction maps f32[B, *config.grid.shape] of B tasks (index i32[B]: their numbers in
+    the split, which seed their perception noise; scene, start, target, colour: theirs)."""
     path = coverage_poses(config)
     camera, grid = config.camera, config.grid
 
@@ -131,15 +134,51 @@ def build_offline_maps(
         steps = jnp.arange(path.yaw.shape[0])
         return jax.lax.scan(frame, maps.init(grid), (path, steps))[0].attr
 
-    fly_all = jax.jit(jax.vmap(fly))
-    out = fly_all(
-        jnp.arange(tasks.num_tasks),
-        jnp.asarray(tasks.scene),
-        jnp.asarray(tasks.start),
-        jnp.asarray(tasks.target),
-        jnp.asarray(tasks.colour),
+    return jax.vmap(fly)(index, scene, start, target, colour)
+
+
+def build_offline_maps(
+    dataset: Dataset,
+    split: str = "train",
+    config: CoverageConfig = CoverageConfig(),
+    render_params: render.RenderParams = render.RenderParams(),
+    map_params: maps.MapParams = maps.MapParams(),
+    batch: int = 256,
+    accel=None,
+) -> np.ndarray:
+    """Attraction maps f32[T, X, Y, Z] for the split's T tasks (map frame centred on each start).
+
+    Voxels never observed on the coverage flight stay 0. Tasks fly `batch` at a time (one
+    compiled program; the last batch is padded), task i with the noise of its number i in the
+    split, so a map does not depend on `batch`. accel: the dataset's render structure
+    (`render.build_accel` of its labels, built here when None; `sim.env.scene_accel` keeps it
+    for the env).
+    """
+    if not isinstance(batch, int) or batch < 1:
+        raise ValueError(f"batch must be a positive int, got {batch!r}")
+    tasks = dataset.tasks(split)
+    arrays = (
+        jnp.asarray(dataset.labels),
+        jnp.asarray(render.build_accel(dataset.labels) if accel is None else accel),
+        jnp.asarray(dataset.instances),
+        jnp.asarray(dataset.colour_tables),
     )
-    return np.asarray(out)
+    fields = (np.arange(tasks.num_tasks), tasks.scene, tasks.start, tasks.target, tasks.colour)
+    out = np.zeros((tasks.num_tasks, *config.grid.shape), np.float32)
+    batch = min(batch, tasks.num_tasks)
+    for first in range(0, tasks.num_tasks, batch):
+        rows = np.resize(np.arange(first, min(first + batch, tasks.num_tasks)), batch)
+        maps_ = _fly(
+            *arrays,
+            *(jnp.asarray(np.asarray(f)[rows]) for f in fields),
+            config=config,
+            scene_grid=scenes.grid(dataset.spec),
+            render_params=render_params,
+            map_params=map_params,
+        )
+        count = min(batch, tasks.num_tasks - first)
+        out[first : first + count] = np.asarray(maps_)[:count]
+    return out
 
 
 def offline_path(dataset_dir, split: str) -> Path:

@@ -80,6 +80,7 @@ __all__ = [
     "render_batch",
     "render_counted",
     "render_indexed",
+    "render_pixels",
     "RenderParams",
     "start_rays",
 ]
@@ -187,8 +188,12 @@ class RayStart(NamedTuple):
     t: jax.Array  # f32[R]: its entry parameter (0 inside; +inf: the ray never meets the box)
 
 
-def start_rays(pose: Pose, camera: Camera, grid: GridSpec) -> RayStart:
-    """Set up the march of every pixel ray of one camera (R = H * W rays, row-major)."""
+def start_rays(
+    pose: Pose, camera: Camera, grid: GridSpec, pixels: jax.Array | None = None
+) -> RayStart:
+    """Set up the march of every pixel ray of one camera (R = H * W rays, row-major), or of the
+    pixels i32[R] only (flat indices row * W + column): each ray's set-up is the same
+    per-ray arithmetic either way, so a subset's rays are the full frame's at those pixels."""
     finite = pose_is_finite(pose)
     safe_pose = Pose(
         jnp.where(finite, pose.position, 0.0),
@@ -196,6 +201,8 @@ def start_rays(pose: Pose, camera: Camera, grid: GridSpec) -> RayStart:
         jnp.where(finite, pose.pitch, 0.0),
     )
     rays = pixel_rays(camera).reshape(-1, 3)
+    if pixels is not None:
+        rays = rays[jnp.clip(pixels, 0, rays.shape[0] - 1)]
     direction = (rays @ body_to_world_rotation(safe_pose).T) / grid.voxel_size
     p0 = world_to_grid(safe_pose.position, grid)
     size = jnp.asarray(grid.shape, jnp.float32)
@@ -397,9 +404,18 @@ def hit_instances(scene_instances: jax.Array, scene_index: jax.Array, voxel: jax
 
 
 def _render_indexed_impl(
-    scene_labels, scene_accel, scene_instances, scene_index, pose, camera, grid, params, count
+    scene_labels,
+    scene_accel,
+    scene_instances,
+    scene_index,
+    pose,
+    camera,
+    grid,
+    params,
+    count,
+    pixels=None,
 ):
-    start = start_rays(pose, camera, grid)
+    start = start_rays(pose, camera, grid, pixels)
     if params.backend == "warp":
         from apex_jax.core.backends import warp_render
 
@@ -416,6 +432,8 @@ def _render_indexed_impl(
         out.append(hit_instances(scene_instances, scene_index, voxel))
     if count:
         out.append(its)
+    if pixels is not None:
+        return tuple(out)
     return tuple(x.reshape(camera.height, camera.width) for x in out)
 
 
@@ -435,6 +453,27 @@ def _render_batch_impl(
 
 
 _render_batch_jit = jax.jit(_render_batch_impl, static_argnames=_STATIC)
+
+
+@partial(jax.jit, static_argnames=("camera", "grid", "params"))
+def _render_pixels_jit(
+    scene_labels, scene_accel, scene_instances, scene_index, poses, pixels, camera, grid, params
+):
+    def one(index, pose, frame_pixels):
+        return _render_indexed_impl(
+            scene_labels,
+            scene_accel,
+            scene_instances,
+            index,
+            pose,
+            camera,
+            grid,
+            params,
+            False,
+            frame_pixels,
+        )
+
+    return jax.vmap(one)(scene_index, poses, pixels)
 
 
 def _check_static(camera, grid, params):
@@ -603,6 +642,59 @@ def render_batch(
         grid,
         params,
         count=False,
+    )
+
+
+def render_pixels(
+    scene_labels: jax.Array,
+    scene_accel: jax.Array,
+    scene_index: jax.Array,
+    poses: Pose,
+    pixels: jax.Array,
+    camera: Camera,
+    grid: GridSpec,
+    params: RenderParams = RenderParams(),
+    scene_instances: jax.Array | None = None,
+) -> tuple[jax.Array, ...]:
+    """`render_batch` at some pixels of each frame only: pixels i32[B, R], flat indices
+    (row * camera.width + column, in [0, H * W); on device arrays, others are clamped) of the
+    R pixels to render in frame b. Returns
+    depth f32[B, R] and label u8[B, R] (and instance u8[B, R] with scene_instances), each value
+    the one `render_batch` gives at that pixel, bit for bit: every ray is set up and marched on
+    its own (`start_rays`' pixels). A frame costs its R rays instead of H * W: the task
+    builder's visibility checks render only the pixels an object can cover
+    (`sim.visibility`)."""
+    _check_static(camera, grid, params)
+    _check_scenes(scene_labels, scene_accel, grid, scene_instances)
+    if jnp.ndim(scene_index) != 1:
+        raise ValueError(f"scene_index must have shape [B], got {tuple(jnp.shape(scene_index))}")
+    check_array("scene_index", as_array(scene_index), tuple(jnp.shape(scene_index)), "i")
+    check_pose("poses", poses, tuple(jnp.shape(scene_index)))
+    pixels = as_array(pixels)
+    if pixels.ndim != 2 or pixels.shape[0] != jnp.shape(scene_index)[0]:
+        raise ValueError(
+            f"pixels must have shape [B, R] with B = {jnp.shape(scene_index)[0]}, got "
+            f"{tuple(pixels.shape)}"
+        )
+    check_array("pixels", pixels, tuple(pixels.shape), "i")
+    if (
+        isinstance(pixels, np.ndarray)
+        and pixels.size
+        and (pixels.min() < 0 or pixels.max() >= camera.width * camera.height)
+    ):
+        raise ValueError(f"pixels must lie in [0, {camera.width * camera.height})")
+    index = jnp.clip(jnp.asarray(scene_index, jnp.int32), 0, scene_labels.shape[0] - 1)
+    instances = None if scene_instances is None else jnp.asarray(scene_instances)
+    return _render_pixels_jit(
+        jnp.asarray(scene_labels),
+        jnp.asarray(scene_accel),
+        instances,
+        index,
+        _as_pose(poses),
+        jnp.asarray(pixels, jnp.int32),
+        camera=camera,
+        grid=grid,
+        params=params,
     )
 
 

@@ -13,6 +13,7 @@ come through here.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
@@ -20,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from apex_jax.sim import offline
-from apex_jax.sim.env import AerialObjectNav, EnvConfig
+from apex_jax.sim.env import AerialObjectNav, EnvConfig, scene_accel
 from apex_jax.sim.tasks import Dataset, load_dataset
 from apex_jax.sim.tasks.tiers import build_tier, tier_of_dir
 
@@ -61,11 +62,13 @@ def load_split(
     path = Path(dataset_dir)
     if build and not (path / "meta.json").is_file():
         tier = tier_of_dir(path)
+        workers = os.cpu_count() or 1
         log(
-            f"building the dataset at {path} (tier {tier.name}, seed 0; 5-15 minutes on a 2-core "
-            "CPU) ..."
+            f"building the dataset at {path} (tier {tier.name}, seed 0: "
+            f"{tier.sizes.num_train_scenes} training scenes, in {workers} processes; "
+            f"benchmarks/results/README.md has the times) ..."
         )
-        build_tier(tier, path, params=config.render_params)
+        build_tier(tier, path, params=config.render_params, workers=workers)
     dataset = load_dataset(path)
     if config.attraction != "offline":
         return Split(dataset, split, None)
@@ -74,11 +77,16 @@ def load_split(
         if build:
             log(
                 f"flying the coverage path for {num_tasks} offline attraction maps of the "
-                f"{split} split (about 1.5 minutes for APEX's 36 on a 2-core CPU) ..."
+                f"{split} split (about 1 s a map on a 2-core CPU) ..."
             )
             coverage = offline.CoverageConfig(camera=config.camera, grid=config.grid)
             attr = offline.build_offline_maps(
-                dataset, split, coverage, config.render_params, config.map_params
+                dataset,
+                split,
+                coverage,
+                config.render_params,
+                config.map_params,
+                accel=scene_accel(dataset.labels),
             )
             offline.save_offline_maps(path, split, attr, coverage)
         elif allow_empty_attraction:

@@ -15,6 +15,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import NamedTuple
 
+import jax
 import numpy as np
 
 from apex_jax.core.config import from_dict
@@ -227,26 +228,34 @@ def _build_scene_tasks(job: _SceneJob, seed, spec, config, params, fixed_eval, t
                     max_tries=TRAIN_TRIES_PER_TASK,
                     **common,
                 )
+            train = []
+            if job.n_train:
+                # Tasks are drawn in order: the first is the one found above. Where the
+                # evaluation tasks leave few starts, the scene trains on fewer than asked for;
+                # a training scene with no describable goal at all is redrawn.
+                train = sample_tasks(
+                    scene,
+                    job.n_train,
+                    train_seed,
+                    split="train",
+                    avoid=evals,
+                    max_tries=TRAIN_TRIES_PER_TASK * job.n_train,
+                    at_least=0,
+                    **common,
+                )
         except RuntimeError:
             continue
-        train = []
-        if job.n_train:
-            # Tasks are drawn in order: the first is the one found above. Where the evaluation
-            # tasks leave few starts, the scene trains on fewer than asked for.
-            train = sample_tasks(
-                scene,
-                job.n_train,
-                train_seed,
-                split="train",
-                avoid=evals,
-                max_tries=TRAIN_TRIES_PER_TASK * job.n_train,
-                at_least=0,
-                **common,
-            )
         return scene, train, evals
     raise RuntimeError(
         f"scene {job.index} ({job.style}): no draw of {SCENE_REDRAWS} gave its tasks"
     )
+
+
+def _cpu_worker() -> None:
+    """A builder process computes on the CPU: on a GPU machine the card stays the parent's
+    (16 processes that each took a share of it would leave none for the offline flights)."""
+    os.environ["CUDA_VISIBLE_DEVICES"] = ""
+    jax.config.update("jax_platforms", "cpu")
 
 
 def make_dataset(
@@ -281,6 +290,13 @@ def make_dataset(
     """
     if num_train_scenes < 1 or num_unseen_scenes < 0:
         raise ValueError("need num_train_scenes >= 1 and num_unseen_scenes >= 0")
+    if fixed_eval and max(num_train_scenes, num_unseen_scenes) > UNSEEN_SEED_BASE:
+        raise ValueError(
+            f"with fixed_eval, at most {UNSEEN_SEED_BASE} training and held-out scenes each "
+            "(more would share the held-out scenes' seeds)"
+        )
+    if tasks_per_train_scene < 0 or tasks_per_eval_scene < 0:
+        raise ValueError("need tasks_per_train_scene >= 0 and tasks_per_eval_scene >= 0")
     seen_eval = num_seen_eval_scenes
     if seen_eval is None:
         seen_eval = min(_MAX_SEEN_EVAL_SCENES, num_train_scenes)
@@ -318,7 +334,9 @@ def make_dataset(
     if workers == 1:
         results = map(build, jobs)
     else:
-        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        pool = ProcessPoolExecutor(
+            workers, mp_context=multiprocessing.get_context("spawn"), initializer=_cpu_worker
+        )
         results = pool.map(build, jobs)
     labels = np.empty((n_scenes, *spec.shape), np.uint8)
     instances = np.empty((n_scenes, *spec.shape), np.uint8)

@@ -71,47 +71,54 @@ def is_clear(labels: np.ndarray, voxel_size: float, point, radius: float) -> boo
 
 class SceneStack(NamedTuple):
     """One scene as the renderer and the collision check take it: stacks of one, on the JAX
-    device (put there once: the visibility checks render hundreds of frames of one scene)."""
+    device (put there once: the visibility checks render thousands of frames of one scene),
+    and the box of every instance, which bounds the pixels a check renders."""
 
     labels: jax.Array  # u8[1, X, Y, Z]
     accel: jax.Array  # u8[1, X, Y, Z, 4]
     instances: jax.Array  # u8[1, X, Y, Z]
+    boxes: dict  # (class id, instance value) -> visibility.Box (`visibility.instance_boxes`)
 
 
 def scene_stack(scene: Scene) -> SceneStack:
-    """The `SceneStack` of a scene (builds its render acceleration structure)."""
+    """The `SceneStack` of a scene (builds its render acceleration structure and boxes)."""
     labels = scene.labels[None]
     return SceneStack(
         jnp.asarray(labels),
         jnp.asarray(render.build_accel(labels)),
         jnp.asarray(scene.instance_ids[None]),
+        visibility.instance_boxes(scene.labels, scene.instance_ids, _scene_grid(scene)),
     )
 
 
-# The start checks render this quick frame first: a count it reaches, the full frame reaches too.
+# The start checks' quick frame (64 x 64) and their four headings.
 _PREVIEW = 64
+_HEADINGS = np.arange(4) * math.pi / 2
 
 
-def _start_pixels(
+def _start_views(
     stack: SceneStack,
     scene: Scene,
     start,
-    target: int,
-    value: int,
+    shown: Sequence[tuple[int, int]],
     config: TaskConfig,
     params: render.RenderParams,
-    enough: int,
-) -> int:
-    """The most pixels that instance `value` of class `target` covers in one of the four
-    headings at `start` (view_camera frames); a quick 64 x 64 pass first, returned when it
-    already reaches `enough`."""
-    yaws = np.arange(4) * math.pi / 2
-    positions = np.tile(start, (4, 1))
+) -> np.ndarray:
+    """i64[len(shown)]: per instance (class id, instance value) of `shown`, the most pixels it
+    covers in one of the four headings at `start`, in the view_camera frame or in a 64 x 64
+    preview of it (the larger count: the rules were first checked on the preview, then on the
+    full frame where the preview did not already decide)."""
     camera = config.view_camera
     cameras = [camera]
     if camera.width > _PREVIEW:
         cameras.insert(0, dataclasses.replace(camera, width=_PREVIEW, height=_PREVIEW))
-    most = 0
+    headings = len(_HEADINGS)
+    targets = np.repeat([t for t, _ in shown], headings)
+    values = np.repeat([v for _, v in shown], headings)
+    boxes = [stack.boxes.get(key) for key in shown for _ in range(headings)]
+    positions = np.tile(start, (len(targets), 1))
+    yaws = np.tile(_HEADINGS, len(shown))
+    most = np.zeros(len(shown), np.int64)
     for cam in cameras:
         pixels = visibility.instance_pixels(
             stack.labels,
@@ -120,15 +127,14 @@ def _start_pixels(
             0,
             positions,
             yaws,
-            target,
-            value,
+            targets,
+            values,
             cam,
             _scene_grid(scene),
             params,
+            boxes,
         )
-        most = int(np.max(np.asarray(pixels)))
-        if most >= enough:
-            return most
+        most = np.maximum(most, pixels.reshape(len(shown), headings).max(axis=1))
     return most
 
 
@@ -204,6 +210,7 @@ def certified_route(
                 config.view_camera,
                 _scene_grid(scene),
                 params,
+                stack.boxes.get((goal.target, goal.instance)),
             )
         )
         seen = np.flatnonzero((pixels >= need) & (height >= side) & (breadth >= side))
@@ -325,23 +332,17 @@ def sample_tasks(
         if not math.isfinite(distance):
             refuse("unreachable")
             continue
-        most = config.max_start_pixels
-        if (
-            _start_pixels(stack, scene, start, goal.target, goal.instance, config, params, most + 1)
-            > most
-        ):
+        context = contexts[goal.target, goal.instance]
+        shown = [(goal.target, goal.instance)]
+        if config.context_pixels and context is not None:
+            shown.append((class_id(context[0]), context[1] + 1))
+        pixels = _start_views(stack, scene, start, shown, config, params)
+        if pixels[0] > config.max_start_pixels:
             refuse("goal visible at the start")
             continue
-        context = contexts[goal.target, goal.instance]
-        if config.context_pixels and context is not None:
-            name, index = context
-            need = config.context_pixels
-            seen_px = _start_pixels(
-                stack, scene, start, class_id(name), index + 1, config, params, need
-            )
-            if seen_px < need:
-                refuse("context not visible at the start")
-                continue
+        if len(shown) > 1 and pixels[1] < config.context_pixels:
+            refuse("context not visible at the start")
+            continue
         route = certified_route(stack, scene, start, yaw, goal, config, params)
         if route is None:
             refuse("no certified route")

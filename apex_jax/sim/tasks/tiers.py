@@ -88,6 +88,14 @@ TIERS: dict[str, Tier] = {
         directory=Path("data/apex-v2"),
     ),
 }
+TIERS["apex-v2-large"] = dataclasses.replace(
+    TIERS["apex-v2"],
+    name="apex-v2-large",
+    sizes=dataclasses.replace(
+        TIERS["apex-v2"].sizes, num_train_scenes=1100, tasks_per_train_scene=10
+    ),
+    directory=Path("data/apex-v2-large"),
+)
 """The tiers by name (module docstring)."""
 
 DEFAULT_TIER = "apex-v2"
