@@ -500,3 +500,30 @@ def dataclasses_frozen_error():
     import dataclasses
 
     return dataclasses.FrozenInstanceError
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("params", [JAX, WARP], ids=["jax", "warp"])
+def test_a_stack_past_two_gigabytes_renders_its_last_scene(params):
+    """Scenes are indexed as (scene, voxel within it), never by one int32 offset into the
+    stack: the last scene of a stack whose render structure holds more than 2^31 bytes renders
+    as it does alone (129 scenes of 256 x 256 x 64 voxels: 2.2 GB of structure)."""
+    shape = (256, 256, 64)
+    grid = GridSpec(shape=shape, voxel_size=1.0, origin=(0.0, 0.0, 0.0))
+    count = 2**31 // (int(np.prod(shape)) * render_mod.ACCEL_CHANNELS) + 1
+    last = np.zeros(shape, np.uint8)
+    last[:, :, :2] = 3
+    last[150:170, 120:140, 2:30] = 9
+    labels = np.zeros((count, *shape), np.uint8)
+    labels[-1] = last
+    accel = np.full((count, *shape, render_mod.ACCEL_CHANNELS), 255, np.uint8)  # empty scenes
+    accel[-1] = build_accel(last)
+    assert accel.nbytes > 2**31
+    camera = Camera(width=32, height=32, fov_deg=90.0, max_depth=100.0)
+    pose = make_pose(np.array([120.0, 130.0, 10.0]), 0.0, -0.2)
+    alone = render_indexed(last[None], accel[-1:], jnp.int32(0), pose, camera, grid, params)
+    stacked = render_indexed(labels, accel, jnp.int32(count - 1), pose, camera, grid, params)
+    del labels, accel
+    assert np.any(np.asarray(alone[1]) == 9)
+    for a, b in zip(alone, stacked, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

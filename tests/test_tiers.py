@@ -151,3 +151,78 @@ def test_the_committed_v2_suite_is_what_the_builder_makes():
     mine = np.flatnonzero(committed.eval_tasks.scene == 0)[:3]
     for name, ours, theirs in zip(fresh._fields, fresh, committed.eval_tasks, strict=True):
         np.testing.assert_array_equal(ours, theirs[mine], err_msg=name)
+
+
+def test_the_large_tier_keeps_its_held_out_scenes_apart():
+    """apex-v2-large: at least 500 training scenes asking 10,000 tasks or more, the evaluation
+    suite of apex-v2, and no seed that a training scene or any of its redraws could take is a
+    seed that a held-out scene or its redraws could take (a collision would be a leak)."""
+    large, v2 = tiers.TIERS["apex-v2-large"], tiers.TIERS["apex-v2"]
+    sizes = large.sizes
+    assert sizes.num_train_scenes >= 500
+    assert sizes.num_train_scenes * sizes.tasks_per_train_scene >= 10_000
+    assert (large.config, large.styles, large.fixed_eval) == (v2.config, v2.styles, True)
+    for name in ("num_unseen_scenes", "tasks_per_eval_scene", "num_seen_eval_scenes"):
+        assert getattr(sizes, name) == getattr(v2.sizes, name)
+    assert tiers.tier_of_dir("data/apex-v2-large") is large
+
+    def seeds(indices):
+        return {
+            tasks.scene_seed(0, i + k * dataset.REDRAW_STRIDE)
+            for i in indices
+            for k in range(dataset.SCENE_REDRAWS)
+        }
+
+    held_out = range(dataset.UNSEEN_SEED_BASE, dataset.UNSEEN_SEED_BASE + sizes.num_unseen_scenes)
+    assert not seeds(range(sizes.num_train_scenes)) & seeds(held_out)
+
+
+def test_leaks_are_found():
+    """`dataset.leaks` names a training scene that shares a held-out scene's seed or grids and
+    a training task that repeats a seen evaluation task; a clean build has none."""
+    common = dict(num_unseen_scenes=1, tasks_per_eval_scene=1, num_seen_eval_scenes=1)
+    clean = make_dataset(2, 2, 1, spec=SPEC, config=TASKS, fixed_eval=True, **common)
+    assert dataset.leaks(clean) == []
+    held_out = clean.unseen_scenes[0]
+    seeds = list(clean.scene_seeds)
+    seeds[1] = seeds[held_out]
+    assert dataset.leaks(dataclasses.replace(clean, scene_seeds=tuple(seeds))) == [
+        f"training scene 1 has the seed of held-out scene {held_out}"
+    ]
+    labels, instances = clean.labels.copy(), clean.instances.copy()
+    labels[0], instances[0] = labels[held_out], instances[held_out]
+    assert dataset.leaks(dataclasses.replace(clean, labels=labels, instances=instances)) == [
+        f"training scene 0 has the grids of held-out scene {held_out}"
+    ]
+    seen = int(np.flatnonzero(clean.eval_tasks.seen)[0])
+    copied = [np.concatenate([f, f[:0]]) for f in clean.train_tasks]
+    for name in ("scene", "target", "instance", "start"):
+        field = clean.train_tasks._fields.index(name)
+        copied[field] = copied[field].copy()
+        copied[field][0] = getattr(clean.eval_tasks, name)[seen]
+    repeat = dataclasses.replace(clean, train_tasks=type(clean.train_tasks)(*copied))
+    assert dataset.leaks(repeat) == [
+        f"training task 0 repeats evaluation task {seen} (goal and start)"
+    ]
+    outside = [f.copy() for f in clean.train_tasks]
+    outside[0][0] = held_out
+    found = dataset.leaks(dataclasses.replace(clean, train_tasks=type(clean.train_tasks)(*outside)))
+    assert found[0] == f"training tasks in scenes [{held_out}], which are not training scenes"
+
+
+def test_bad_split_sizes_are_one_line_errors(tmp_path, capsys):
+    from apex_jax.cli import tasks as tasks_cli
+
+    for kwargs, match in (
+        (dict(num_train_scenes=0), "num_train_scenes >= 1"),
+        (dict(tasks_per_train_scene=-1), "tasks_per_train_scene >= 0"),
+        (dict(num_unseen_scenes=-2), "num_unseen_scenes >= 0"),
+        (dict(num_train_scenes=dataset.UNSEEN_SEED_BASE + 1, fixed_eval=True), "at most"),
+        (dict(workers=0), "workers must be >= 1"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            make_dataset(0, spec=SPEC, config=TASKS, **kwargs)
+    code = tasks_cli.main(["build", str(tmp_path / "d"), "--num-train-scenes", "0"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0 and "num_train_scenes >= 1" in err
+    assert not (tmp_path / "d").exists()

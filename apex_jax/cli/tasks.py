@@ -111,16 +111,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "build":
         t0 = time.perf_counter()
-        ds = build_tier(
-            args.tier,
-            args.dir,
-            seed=args.seed,
-            spec=SceneSpec(tuple(args.shape), args.voxel_size),
-            workers=args.workers,
-            verbose=not args.quiet,
-            params=render.RenderParams(backend=args.backend),
-            **{size: getattr(args, size) for size in SPLIT_SIZES},
-        )
+        try:
+            ds = build_tier(
+                args.tier,
+                args.dir,
+                seed=args.seed,
+                spec=SceneSpec(tuple(args.shape), args.voxel_size),
+                workers=args.workers,
+                verbose=not args.quiet,
+                params=render.RenderParams(backend=args.backend),
+                **{size: getattr(args, size) for size in SPLIT_SIZES},
+            )
+        except ValueError as e:  # sizes or a shape the builder refuses
+            print(f"error: {e}", file=sys.stderr)
+            return 2
         print(_summary(ds))
         print(f"wrote {args.dir} in {time.perf_counter() - t0:.1f} s")
         return 0

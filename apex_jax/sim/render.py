@@ -270,12 +270,12 @@ def march_jax(
     scene, -1 for no return: per-voxel attributes such as instance ids are gathered with it) and,
     if count, iterations i32[R] (the jumps / DDA steps the ray took; -1: still unresolved after
     params.max_iterations). Vmappable over scene_index and start without copying the stack (the
-    gathers index the flattened stack).
+    gathers index the stack by (scene, voxel within it): a stack may exceed 2^31 bytes).
     """
     nx, ny, nz = grid.shape
-    flat_labels = scene_labels.reshape(-1)
-    flat_accel = scene_accel.reshape(-1, ACCEL_CHANNELS)
-    base = scene_index.astype(jnp.int32) * (nx * ny * nz)
+    stack_labels = scene_labels.reshape(scene_labels.shape[0], -1)
+    stack_accel = scene_accel.reshape(scene_accel.shape[0], -1, ACCEL_CHANNELS)
+    scene = scene_index.astype(jnp.int32)
     p = tuple(start.origin[a] for a in range(3))
     d = tuple(start.direction[:, a] for a in range(3))
     inv = tuple(start.inverse[:, a] for a in range(3))
@@ -301,10 +301,8 @@ def march_jax(
 
     def locate(v, t):
         inside = (v[0] >= 0) & (v[0] < nx) & (v[1] >= 0) & (v[1] < ny) & (v[2] >= 0) & (v[2] < nz)
-        flat = (
-            base
-            + (jnp.clip(v[0], 0, nx - 1) * ny + jnp.clip(v[1], 0, ny - 1)) * nz
-            + jnp.clip(v[2], 0, nz - 1)
+        flat = (jnp.clip(v[0], 0, nx - 1) * ny + jnp.clip(v[1], 0, ny - 1)) * nz + jnp.clip(
+            v[2], 0, nz - 1
         )
         return inside & (t < max_depth), flat
 
@@ -312,7 +310,7 @@ def march_jax(
         packed, t, its = carry
         v = unpack(packed)
         open_, flat = locate(v, t)
-        k = flat_accel[flat].astype(jnp.int32)  # [R, 4]: one 4-byte row per ray
+        k = stack_accel[scene, flat].astype(jnp.int32)  # [R, 4]: one 4-byte row per ray
         if not params.skip_empty:
             k = jnp.minimum(k, 1)
         move = open_ & (k[:, 0] > 0)
@@ -381,11 +379,11 @@ def march_jax(
     # Not unrolled (see raycast.walk_voxels: unrolled steps blow up XLA CPU compile time).
     packed, t, its = jax.lax.fori_loop(0, params.max_iterations, body, (packed0, start.t, its0))
     open_, flat = locate(unpack(packed), t)
-    label = flat_labels[flat]
+    label = stack_labels[scene, flat]
     hit = open_ & (label != 0)
     depth = jnp.where(hit, t, max_depth)
     label = jnp.where(hit, label, jnp.uint8(0)).astype(jnp.uint8)
-    voxel = jnp.where(hit, flat - base, -1).astype(jnp.int32)
+    voxel = jnp.where(hit, flat, -1).astype(jnp.int32)
     if not count:
         return depth, label, voxel
     return depth, label, voxel, jnp.where(open_ & ~hit, -1, its)
@@ -509,10 +507,10 @@ def _check_scenes(scene_labels, scene_accel, grid, scene_instances=None):
             raise ValueError(
                 f"{name} holds {x.shape[0]} scenes, scene_labels {scene_labels.shape[0]}"
             )
-    if int(np.prod(scene_accel.shape)) >= 2**31:  # flat int32 indices (4 accel bytes a voxel)
+    if int(np.prod(grid.shape)) * ACCEL_CHANNELS >= 2**31:  # int32 indices within a scene
         raise ValueError(
-            f"scene_accel has {int(np.prod(scene_accel.shape))} bytes; int32 indexing needs "
-            f"< 2^31 (at most 127 scenes of 256 x 256 x 64)"
+            f"a scene of {grid.shape} voxels has {int(np.prod(grid.shape)) * ACCEL_CHANNELS} "
+            "bytes of render structure; indexing within a scene needs < 2^31"
         )
 
 

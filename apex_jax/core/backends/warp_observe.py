@@ -30,8 +30,8 @@ init_warp()
 
 @wp.kernel
 def _observe_kernel(
-    labels: wp.array(dtype=wp.uint8),
-    accel: wp.array(dtype=wp.uint8),
+    labels: wp.array2d(dtype=wp.uint8),
+    accel: wp.array2d(dtype=wp.uint8),
     scene_index: wp.array(dtype=wp.int32),
     origins: wp.array(dtype=wp.vec3),
     dirs: wp.array2d(dtype=wp.vec3),
@@ -69,7 +69,7 @@ def _observe_kernel(
     hit_depth, hit_label, hit_voxel, _its = march_ray(
         labels,
         accel,
-        scene_index[env] * (nx * ny * nz),
+        scene_index[env],
         origins[env],
         d,
         inverses[env, ray],
@@ -141,8 +141,8 @@ def _launch(static, labels, accel, index, origin, direction, inverse, voxel, t, 
     rays = t.shape[-1]
     size = math.prod(map_grid.shape)
     outs = _kernel()(
-        labels.reshape(-1),
-        accel.reshape(-1),
+        labels.reshape(labels.shape[0], -1),
+        accel.reshape(accel.shape[0], -1),
         index.reshape(envs).astype(jnp.int32),
         origin.reshape(envs, 3).astype(jnp.float32),
         direction.reshape(envs, rays, 3).astype(jnp.float32),

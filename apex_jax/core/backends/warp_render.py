@@ -11,7 +11,8 @@ surface (distance 1) is one exact DDA step. The iteration bound is the same
 identical outputs.
 
 Batching: the kernel's arrays have an environment axis first (launch dims = (envs, rays)); the
-stack of scenes is one flat array that every environment indexes, never copied per environment.
+stack of scenes is one array [S, voxels] that every environment indexes, never copied per
+environment.
 `march` is a `jax.custom_batching.custom_vmap` function: under `jax.vmap` its rule folds the
 vmapped axis into the environment axis (and a vmapped scene stack into the stack, offsetting the
 indices), so vmapping a per-environment simulator copies no scene. Runs inside `jax.jit` on CPU
@@ -99,9 +100,9 @@ def _box_exit(times: wp.vec3) -> float:
 
 @wp.func
 def march_ray(
-    labels: wp.array(dtype=wp.uint8),
-    accel: wp.array(dtype=wp.uint8),
-    base: int,
+    labels: wp.array2d(dtype=wp.uint8),
+    accel: wp.array2d(dtype=wp.uint8),
+    scene: int,
     p: wp.vec3,
     d: wp.vec3,
     inv: wp.vec3,
@@ -114,20 +115,22 @@ def march_ray(
     max_iterations: int,
     skip_empty: int,
 ):
-    """March one ray (`render.march_jax`'s march) from voxel v at parameter t through the scene
-    starting at flat offset `base` of the stack. Returns (depth, label, voxel, iterations): the
-    planar depth and label of the hit (max_depth and 0 for no return), the hit voxel's flat index
-    within its scene (-1 for no return) and the iterations used (-1: unresolved)."""
+    """March one ray (`render.march_jax`'s march) from voxel v at parameter t through scene
+    `scene` of the stack (labels [S, X * Y * Z], accel [S, 4 * X * Y * Z]: a two-dimensional
+    index, whose byte offset Warp computes in 64 bits, so a stack may exceed 2^31 bytes).
+    Returns (depth, label, voxel, iterations): the planar depth and label of the hit (max_depth
+    and 0 for no return), the hit voxel's flat index within its scene (-1 for no return) and
+    the iterations used (-1: unresolved)."""
     its = int(0)  # noqa: UP018 (a mutable Warp variable, not a constant)
     for _ in range(max_iterations):
         inside = v[0] >= 0 and v[0] < nx and v[1] >= 0 and v[1] < ny and v[2] >= 0 and v[2] < nz
         if not inside or not t < max_depth:
             break
-        row = 4 * (base + (v[0] * ny + v[1]) * nz + v[2])
-        k0 = int(accel[row])
-        k1 = int(accel[row + 1])
-        k2 = int(accel[row + 2])
-        k3 = int(accel[row + 3])
+        row = 4 * ((v[0] * ny + v[1]) * nz + v[2])
+        k0 = int(accel[scene, row])
+        k1 = int(accel[scene, row + 1])
+        k2 = int(accel[scene, row + 2])
+        k3 = int(accel[scene, row + 3])
         if skip_empty == 0:
             k0 = wp.min(k0, 1)
             k1 = wp.min(k1, 1)
@@ -188,7 +191,7 @@ def march_ray(
     flat = int(-1)  # noqa: UP018 (a mutable Warp variable, not a constant)
     if inside and t < max_depth:
         flat = (v[0] * ny + v[1]) * nz + v[2]
-        lab = labels[base + flat]
+        lab = labels[scene, flat]
         if lab == wp.uint8(0):
             its = -1  # still in empty space: unresolved within max_iterations
     if lab != wp.uint8(0):
@@ -198,8 +201,8 @@ def march_ray(
 
 @wp.kernel
 def _march_kernel(
-    labels: wp.array(dtype=wp.uint8),
-    accel: wp.array(dtype=wp.uint8),
+    labels: wp.array2d(dtype=wp.uint8),
+    accel: wp.array2d(dtype=wp.uint8),
     scene_index: wp.array(dtype=wp.int32),
     origins: wp.array(dtype=wp.vec3),
     dirs: wp.array2d(dtype=wp.vec3),
@@ -221,7 +224,7 @@ def _march_kernel(
     hit_depth, hit_label, hit_voxel, its = march_ray(
         labels,
         accel,
-        scene_index[env] * (nx * ny * nz),
+        scene_index[env],
         origins[env],
         dirs[env, ray],
         inverses[env, ray],
@@ -254,8 +257,8 @@ def _launch(static, labels, accel, index, origin, direction, inverse, voxel, t):
     envs = math.prod(lead)
     rays = t.shape[-1]
     outs = _kernel()(
-        labels.reshape(-1),
-        accel.reshape(-1),
+        labels.reshape(labels.shape[0], -1),
+        accel.reshape(accel.shape[0], -1),
         index.reshape(envs).astype(jnp.int32),
         origin.reshape(envs, 3).astype(jnp.float32),
         direction.reshape(envs, rays, 3).astype(jnp.float32),

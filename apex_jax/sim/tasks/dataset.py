@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import json
 import math
 import multiprocessing
@@ -45,6 +46,7 @@ from apex_jax.sim.tasks.sampling import geodesic_ceiling, sample_tasks, scene_st
 __all__ = [
     "build_dataset",
     "Dataset",
+    "leaks",
     "load_dataset",
     "make_dataset",
     "save_dataset",
@@ -360,7 +362,7 @@ def make_dataset(
         if workers > 1:
             pool.shutdown(cancel_futures=True)
     eval_scenes = tuple(range(seen_eval)) + tuple(range(num_train_scenes, n_scenes))
-    return _dataset(
+    dataset = _dataset(
         train,
         evals,
         labels=labels,
@@ -375,6 +377,56 @@ def make_dataset(
         config=config,
         seed=int(seed),
     )
+    found = leaks(dataset)
+    if found:
+        raise RuntimeError("the evaluation suite reaches training: " + "; ".join(found))
+    return dataset
+
+
+def _grid_digest(labels: np.ndarray, instances: np.ndarray) -> str:
+    digest = hashlib.blake2b(np.ascontiguousarray(labels).data, digest_size=16)
+    digest.update(np.ascontiguousarray(instances).data)
+    return digest.hexdigest()
+
+
+def leaks(dataset: Dataset) -> list[str]:
+    """What of the evaluation suite reaches training, a line each (empty: nothing does): a
+    training task in a scene that is not a training scene, a training scene with a held-out
+    scene's seed or grids (a collision of seeds is a leak), or a training task with the goal of
+    a seen evaluation task that starts closer to it than `TaskConfig.min_task_separation` (the
+    builder's rule that keeps them distinct)."""
+    found = []
+    train_scenes = set(dataset.train_scenes)
+    tasks, evals = dataset.train_tasks, dataset.eval_tasks
+    outside = sorted(set(tasks.scene.tolist()) - train_scenes)
+    if outside:
+        found.append(f"training tasks in scenes {outside[:10]}, which are not training scenes")
+    held_out = dataset.unseen_scenes
+    seeds = {dataset.scene_seeds[i]: i for i in held_out}
+    grids = {_grid_digest(dataset.labels[i], dataset.instances[i]): i for i in held_out}
+    for i in dataset.train_scenes:
+        if dataset.scene_seeds[i] in seeds:
+            found.append(
+                f"training scene {i} has the seed of held-out scene {seeds[dataset.scene_seeds[i]]}"
+            )
+        digest = _grid_digest(dataset.labels[i], dataset.instances[i])
+        if digest in grids:
+            found.append(f"training scene {i} has the grids of held-out scene {grids[digest]}")
+    for e in range(evals.num_tasks):
+        if evals.scene[e] not in train_scenes:
+            continue
+        same = (
+            (tasks.scene == evals.scene[e])
+            & (tasks.target == evals.target[e])
+            & (tasks.instance == evals.instance[e])
+        )
+        near = (
+            np.linalg.norm(tasks.start - evals.start[e], axis=1)
+            < dataset.config.min_task_separation
+        )
+        for t in np.flatnonzero(same & near)[:3]:
+            found.append(f"training task {t} repeats evaluation task {e} (goal and start)")
+    return found
 
 
 def _dataset(train: Sequence[Task], evals: Sequence[Task], config: TaskConfig, **fields) -> Dataset:
