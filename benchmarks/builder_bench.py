@@ -30,7 +30,8 @@ from apex_jax.sim.tasks import make_dataset
 from apex_jax.sim.tasks.tiers import DEFAULT_TIER, TIERS
 
 # (stage, file suffix, function name): the cumulative time of these functions, none nested in
-# another of the list.
+# another of the list (a stage may name a function of an earlier version of the code too, so
+# that the same script measures before and after a change).
 STAGES = (
     ("scene painting", "sim/scenes/generate.py", "build_scene"),
     ("render structure", "sim/render.py", "build_accel"),
@@ -39,6 +40,7 @@ STAGES = (
     ("describable goals", "sim/tasks/goals.py", "describable_goals"),
     ("describable goals", "sim/tasks/goals.py", "context_of"),
     ("start renders (goal speck, landmark)", "sim/tasks/sampling.py", "_start_pixels"),
+    ("start renders (goal speck, landmark)", "sim/tasks/sampling.py", "_start_views"),
     ("route certification", "sim/tasks/sampling.py", "certified_route"),
     ("distractor checks", "sim/tasks/sampling.py", "_distractors_in_map"),
     ("clearance checks", "sim/tasks/sampling.py", "is_clear"),

@@ -339,9 +339,10 @@ def test_eval_cli_builds_a_missing_dataset(tiny_dir, tmp_path, monkeypatch, caps
 
     built = []
 
-    def build(tier, path, params):
+    def build(tier, path, params, workers):
         built.append((tier.name, params.backend))
         shutil.copytree(tiny_dir, path)
+        return load_dataset(path)
 
     monkeypatch.setattr(splits, "build_tier", build)
     missing = tmp_path / "data"

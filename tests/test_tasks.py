@@ -20,6 +20,7 @@ from apex_jax.core.config import from_dict
 from apex_jax.core.geometry import GridSpec
 from apex_jax.sim import render, scenes, tasks, visibility
 from apex_jax.sim.env import AerialObjectNav, EnvConfig
+from apex_jax.sim.offline import load_offline_maps
 from apex_jax.sim.scenes import CLASSES, COLOURS, TARGETS, build_scene, class_id
 from apex_jax.sim.tasks import load_dataset, save_dataset
 
@@ -403,12 +404,16 @@ def test_cli(tmp_path, capsys):
             "1",
             "--tasks-per-eval-scene",
             "1",
+            "--offline",
             "-q",
         ]
     )
-    assert rc == 0 and "wrote" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert rc == 0 and "wrote" in printed and "flew 2 offline attraction maps" in printed
     ds = load_dataset(out)
     assert ds.train_tasks.num_tasks == 2 and ds.eval_tasks.num_tasks == 3 and ds.seed == 2
+    grid = EnvConfig().grid  # what train.py reads, on the env's default grid
+    assert load_offline_maps(out, "train", 2, grid).shape == (2, *grid.shape)
     assert json.loads((out / "meta.json").read_text())["tier"] == "apex-v1"
     assert tasks_cli.main(["info", str(out)]) == 0
     assert "3 scenes" in capsys.readouterr().out

@@ -15,10 +15,12 @@ from apex_jax.core.raycast import BACKENDS, DEFAULT_BACKEND
 from apex_jax.experiments import difficulty
 from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.sim import render
+from apex_jax.sim.env import EnvConfig
 from apex_jax.sim.scenes import (
     CLASSES,
     SceneSpec,
 )
+from apex_jax.sim.splits import build_offline
 from apex_jax.sim.tasks.dataset import Dataset, load_dataset
 from apex_jax.sim.tasks.tiers import DEFAULT_TIER, SPLIT_SIZES, TIERS, build_tier
 
@@ -84,6 +86,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         choices=BACKENDS,
         help="renderer of the visibility checks (same result, warp is faster)",
     )
+    b.add_argument(
+        "--offline",
+        action="store_true",
+        help="also fly the training split's offline attraction maps (the env's default camera "
+        "and grid: what train.py builds on first use)",
+    )
     b.add_argument("-q", "--quiet", action="store_true")
     i = sub.add_parser("info", help="summarise the dataset in DIR")
     i.add_argument("dir")
@@ -127,6 +135,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         print(_summary(ds))
         print(f"wrote {args.dir} in {time.perf_counter() - t0:.1f} s")
+        if args.offline:
+            t1 = time.perf_counter()
+            attr = build_offline(ds, args.dir, "train", EnvConfig(backend=args.backend))
+            print(
+                f"flew {attr.shape[0]} offline attraction maps of the training split in "
+                f"{time.perf_counter() - t1:.1f} s"
+            )
         return 0
     try:
         ds = load_dataset(args.dir)

@@ -29,7 +29,6 @@ before that last move's frame.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 from pathlib import Path
 from typing import NamedTuple
 
@@ -55,6 +54,7 @@ from apex_jax.sim.geodesic import SUCCESS_RADIUS
 from apex_jax.sim.motion import ACTION_SETS
 from apex_jax.sim.perception import captions
 from apex_jax.sim.tasks import Dataset, TaskBatch
+from apex_jax.sim.tasks.dataset import grid_digest
 
 __all__ = [
     "OBSERVATIONS",
@@ -233,10 +233,8 @@ def scene_accel(labels: np.ndarray) -> jax.Array:
     the structure once (about 1 s a scene on one core, a thread per core), and with
     `keep_scene_accel` a later process reads it from a file. Keyed by a digest of the labels'
     bytes, so another stack is built anew."""
-    labels = np.ascontiguousarray(labels)
-    digest = hashlib.blake2b(labels.data, digest_size=16)
-    digest.update(repr(labels.shape).encode())
-    key = digest.hexdigest()
+    labels = np.asarray(labels)
+    key = grid_digest(labels)
     if key not in _ACCEL:
         _ACCEL.clear()  # one stack at a time: it is hundreds of MB
         _ACCEL[key] = jnp.asarray(_built_or_read(labels, key))

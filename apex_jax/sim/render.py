@@ -668,17 +668,17 @@ def render_pixels(
         raise ValueError(f"scene_index must have shape [B], got {tuple(jnp.shape(scene_index))}")
     check_array("scene_index", as_array(scene_index), tuple(jnp.shape(scene_index)), "i")
     check_pose("poses", poses, tuple(jnp.shape(scene_index)))
-    pixels = as_array(pixels)
-    if pixels.ndim != 2 or pixels.shape[0] != jnp.shape(scene_index)[0]:
+    chosen = as_array(pixels)
+    if chosen.ndim != 2 or chosen.shape[0] != jnp.shape(scene_index)[0]:
         raise ValueError(
             f"pixels must have shape [B, R] with B = {jnp.shape(scene_index)[0]}, got "
-            f"{tuple(pixels.shape)}"
+            f"{tuple(chosen.shape)}"
         )
-    check_array("pixels", pixels, tuple(pixels.shape), "i")
+    check_array("pixels", chosen, tuple(chosen.shape), "i")
     if (
-        isinstance(pixels, np.ndarray)
-        and pixels.size
-        and (pixels.min() < 0 or pixels.max() >= camera.width * camera.height)
+        isinstance(chosen, np.ndarray)
+        and chosen.size
+        and (chosen.min() < 0 or chosen.max() >= camera.width * camera.height)
     ):
         raise ValueError(f"pixels must lie in [0, {camera.width * camera.height})")
     index = jnp.clip(jnp.asarray(scene_index, jnp.int32), 0, scene_labels.shape[0] - 1)

@@ -25,7 +25,7 @@ from apex_jax.sim.env import AerialObjectNav, EnvConfig, scene_accel
 from apex_jax.sim.tasks import Dataset, load_dataset
 from apex_jax.sim.tasks.tiers import build_tier, tier_of_dir
 
-__all__ = ["Split", "env_of", "load_split", "open_env"]
+__all__ = ["Split", "build_offline", "env_of", "load_split", "open_env"]
 
 
 class Split(NamedTuple):
@@ -68,8 +68,9 @@ def load_split(
             f"{tier.sizes.num_train_scenes} training scenes, in {workers} processes; "
             f"benchmarks/results/README.md has the times) ..."
         )
-        build_tier(tier, path, params=config.render_params, workers=workers)
-    dataset = load_dataset(path)
+        dataset = build_tier(tier, path, params=config.render_params, workers=workers)
+    else:
+        dataset = load_dataset(path)
     if config.attraction != "offline":
         return Split(dataset, split, None)
     num_tasks = dataset.tasks(split).num_tasks
@@ -79,19 +80,30 @@ def load_split(
                 f"flying the coverage path for {num_tasks} offline attraction maps of the "
                 f"{split} split (about 1 s a map on a 2-core CPU) ..."
             )
-            coverage = offline.CoverageConfig(camera=config.camera, grid=config.grid)
-            attr = offline.build_offline_maps(
-                dataset,
-                split,
-                coverage,
-                config.render_params,
-                config.map_params,
-                accel=scene_accel(dataset.labels),
-            )
-            offline.save_offline_maps(path, split, attr, coverage)
-        elif allow_empty_attraction:
+            return Split(dataset, split, build_offline(dataset, path, split, config))
+        if allow_empty_attraction:
             return Split(dataset, split, None)
     return Split(dataset, split, offline.load_offline_maps(path, split, num_tasks, config.grid))
+
+
+def build_offline(
+    dataset: Dataset, dataset_dir, split: str, config: EnvConfig = EnvConfig()
+) -> np.ndarray:
+    """Fly the coverage path of every task of `split` (`sim.offline`, with config.camera on
+    config.grid and config's backend), save the offline attraction maps beside the dataset
+    (offline_{split}.npz) and return them, f32[T, *config.grid.shape]. The render structure is
+    `env.scene_accel`'s, which an env made next in this process reuses."""
+    coverage = offline.CoverageConfig(camera=config.camera, grid=config.grid)
+    attr = offline.build_offline_maps(
+        dataset,
+        split,
+        coverage,
+        config.render_params,
+        config.map_params,
+        accel=scene_accel(dataset.labels),
+    )
+    offline.save_offline_maps(dataset_dir, split, attr, coverage)
+    return attr
 
 
 def env_of(

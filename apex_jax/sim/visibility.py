@@ -252,12 +252,12 @@ def instance_pixels(
     scene: int,
     positions,
     yaws,
-    target: int,
-    value: int,
+    target,
+    value,
     camera: Camera,
     grid: GridSpec,
     params: render.RenderParams = render.RenderParams(),
-    box: Box | None = None,
+    box=None,
 ) -> np.ndarray:
     """i32[N]: the pixel counts of `instance_view` (same arguments)."""
     return instance_view(

@@ -46,6 +46,7 @@ from apex_jax.sim.tasks.sampling import geodesic_ceiling, sample_tasks, scene_st
 __all__ = [
     "build_dataset",
     "Dataset",
+    "grid_digest",
     "leaks",
     "load_dataset",
     "make_dataset",
@@ -383,9 +384,13 @@ def make_dataset(
     return dataset
 
 
-def _grid_digest(labels: np.ndarray, instances: np.ndarray) -> str:
-    digest = hashlib.blake2b(np.ascontiguousarray(labels).data, digest_size=16)
-    digest.update(np.ascontiguousarray(instances).data)
+def grid_digest(*grids: np.ndarray) -> str:
+    """A 128-bit hex digest of the bytes and shapes of `grids` (e.g. a scene's label and
+    instance grids): equal grids, equal digests."""
+    digest = hashlib.blake2b(digest_size=16)
+    for grid in grids:
+        digest.update(np.ascontiguousarray(grid).data)
+        digest.update(repr((grid.shape, str(grid.dtype))).encode())
     return digest.hexdigest()
 
 
@@ -403,13 +408,13 @@ def leaks(dataset: Dataset) -> list[str]:
         found.append(f"training tasks in scenes {outside[:10]}, which are not training scenes")
     held_out = dataset.unseen_scenes
     seeds = {dataset.scene_seeds[i]: i for i in held_out}
-    grids = {_grid_digest(dataset.labels[i], dataset.instances[i]): i for i in held_out}
+    grids = {grid_digest(dataset.labels[i], dataset.instances[i]): i for i in held_out}
     for i in dataset.train_scenes:
         if dataset.scene_seeds[i] in seeds:
             found.append(
                 f"training scene {i} has the seed of held-out scene {seeds[dataset.scene_seeds[i]]}"
             )
-        digest = _grid_digest(dataset.labels[i], dataset.instances[i])
+        digest = grid_digest(dataset.labels[i], dataset.instances[i])
         if digest in grids:
             found.append(f"training scene {i} has the grids of held-out scene {grids[digest]}")
     for e in range(evals.num_tasks):
