@@ -186,6 +186,29 @@ def test_offline_maps_are_built_on_the_env_grid(dataset_dir, tmp_path):
         load_split(tmp_path / "data", "train", ENV)
 
 
+def test_the_dataset_flag_picks_the_distribution(dataset_dir, tmp_path, monkeypatch):
+    """train.py's --dataset DIR builds a missing DIR as the tier its name says, in a process
+    per core: data/apex-v2-large is the large training distribution."""
+    import os
+
+    from apex_jax.sim import splits
+    from apex_jax.sim.tasks import load_dataset
+
+    built = []
+
+    def build(tier, path, params, workers):
+        built.append((tier.name, tier.sizes.num_train_scenes, workers))
+        shutil.copytree(dataset_dir, path)
+        return load_dataset(path)
+
+    monkeypatch.setattr(splits, "build_tier", build)
+    lines = []
+    data = load_split(tmp_path / "apex-v2-large", "train", ENV, build=True, log=lines.append)
+    assert built == [("apex-v2-large", 1200, os.cpu_count())]
+    assert data.dataset.train_tasks.num_tasks == data.offline_attr.shape[0]
+    assert "tier apex-v2-large" in lines[0] and "1200 training scenes" in lines[0]
+
+
 def test_exported_policy_acts(straight, tmp_path):
     act, meta = load_policy(straight[0])
     assert meta["update"] == 4

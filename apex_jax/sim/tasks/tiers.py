@@ -17,6 +17,11 @@
   scales by `num_train_scenes` / `tasks_per_train_scene` (the CPU default 9 x 4; e.g. 120 x 20
   for thousands of tasks on a GPU). Downtown is left out: its small objects are on sidewalks,
   with no landmark near them.
+- "apex-v2-large": apex-v2's rules, styles and evaluation suite (the same 120 tasks) with a
+  training distribution a policy cannot learn by heart: 1,200 training scenes of up to 10
+  tasks each (about 10,600; a scene gives fewer where its goals run out), whose first 9 scenes
+  and first tasks are apex-v2's. Built on a GPU machine in minutes (docs/benchmark.md, "The
+  training distribution"); `train.py --dataset data/apex-v2-large` builds it on first use.
 """
 
 from __future__ import annotations
@@ -92,7 +97,7 @@ TIERS["apex-v2-large"] = dataclasses.replace(
     TIERS["apex-v2"],
     name="apex-v2-large",
     sizes=dataclasses.replace(
-        TIERS["apex-v2"].sizes, num_train_scenes=1100, tasks_per_train_scene=10
+        TIERS["apex-v2"].sizes, num_train_scenes=1200, tasks_per_train_scene=10
     ),
     directory=Path("data/apex-v2-large"),
 )
