@@ -14,6 +14,7 @@ come through here.
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
@@ -68,7 +69,9 @@ def load_split(
             f"{tier.sizes.num_train_scenes} training scenes, in {workers} processes; "
             f"benchmarks/results/README.md has the times) ..."
         )
+        start = time.perf_counter()
         dataset = build_tier(tier, path, params=config.render_params, workers=workers)
+        log(f"built {path} in {time.perf_counter() - start:.0f} s")
     else:
         dataset = load_dataset(path)
     if config.attraction != "offline":
@@ -80,7 +83,10 @@ def load_split(
                 f"flying the coverage path for {num_tasks} offline attraction maps of the "
                 f"{split} split (about 1 s a map on a 2-core CPU) ..."
             )
-            return Split(dataset, split, build_offline(dataset, path, split, config))
+            start = time.perf_counter()
+            attr = build_offline(dataset, path, split, config)
+            log(f"flew {num_tasks} offline maps in {time.perf_counter() - start:.0f} s")
+            return Split(dataset, split, attr)
         if allow_empty_attraction:
             return Split(dataset, split, None)
     return Split(dataset, split, offline.load_offline_maps(path, split, num_tasks, config.grid))
