@@ -2,7 +2,8 @@
 # The large training distribution's GPU rows (docs/benchmark.md, "The training distribution"),
 # one step per device call on one warm machine: the distribution and the runs stay under /tmp
 # there, what a step measured goes to $OUT as one archive (the device brings back 8 files).
-#   bash benchmarks/distribution_gpu.sh build                 # apex-v2-large, then its report
+#   bash benchmarks/distribution_gpu.sh build                 # apex-v2-large (no offline maps)
+#   bash benchmarks/distribution_gpu.sh report                # what it holds; leaks
 #   bash benchmarks/distribution_gpu.sh train SEED OBS STEPS  # OBS maps | images; then eval.py
 # (BUILD_ARGS, TRAIN_ARGS and EVAL_ARGS add flags to the build, train.py and eval.py: a check of
 # the script at a small size on a CPU.)
@@ -28,8 +29,10 @@ case $step in
       --workers "$(nproc)" > "$res/build.log" 2> "$res/build.time"
     tail -4 "$res/build.log"
     grep -E "Elapsed|Maximum resident" "$res/build.time"
-    python -m benchmarks.distribution_report "$DATA" --reference data/apex-v2 \
-      --out "$res/distribution.json" | tail -6
+    ;;
+  report)  # on the CPU: it may run beside a training run, which has the card
+    JAX_PLATFORMS=cpu python -m benchmarks.distribution_report "$DATA" \
+      --reference data/apex-v2 --out "$res/distribution.json" | tail -6
     ;;
   train)
     seed=$2 obs=$3 steps=$4
