@@ -25,10 +25,9 @@ trap 'pack "${name:-$step}"' EXIT
 case $step in
   build)
     name=build
-    /usr/bin/time -v python -m apex_jax.cli.tasks build "$DATA" --tier apex-v2-large ${BUILD_ARGS:-} \
-      --workers "$(nproc)" > "$res/build.log" 2> "$res/build.time"
+    python -m apex_jax.cli.tasks build "$DATA" --tier apex-v2-large ${BUILD_ARGS:-} \
+      --workers "$(nproc)" > "$res/build.log" 2>&1
     tail -4 "$res/build.log"
-    grep -E "Elapsed|Maximum resident" "$res/build.time"
     ;;
   report)  # on the CPU: it may run beside a training run, which has the card
     JAX_PLATFORMS=cpu python -m benchmarks.distribution_report "$DATA" \
