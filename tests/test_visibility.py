@@ -1,6 +1,7 @@
 """The task builder's visibility checks (`apex_jax.sim.visibility`): pixels rendered alone
-(`render.render_pixels`) are the full frame's, the windows a box bounds hold every pixel whose
-ray meets the box (a float64 loop reference), and counts from windows are the whole frames'.
+(`render.render_batch`'s pixels) are the full frame's, the windows a box bounds hold every
+pixel whose ray meets the box (a float64 loop reference), and counts from windows are the
+whole frames'.
 Small scenes (tests/tiny.py)."""
 
 from __future__ import annotations
@@ -55,15 +56,15 @@ def test_pixels_rendered_alone_are_the_full_frames(backend):
         labels, accel, index, make_pose(positions, yaws), camera, GRID, params, instances
     )
     pixels = rng.integers(0, camera.width * camera.height, (6, 100)).astype(np.int32)
-    alone = render.render_pixels(
-        labels, accel, index, make_pose(positions, yaws), pixels, camera, GRID, params, instances
+    alone = render.render_batch(
+        labels, accel, index, make_pose(positions, yaws), camera, GRID, params, instances, pixels
     )
     for whole, part in zip(full, alone, strict=True):
         whole = np.asarray(whole).reshape(6, -1)
         np.testing.assert_array_equal(np.take_along_axis(whole, pixels, axis=1), part)
 
 
-def test_render_pixels_rejects_bad_pixels():
+def test_render_batch_rejects_bad_pixels():
     _, labels, accel, _ = _scene()
     camera = Camera(width=8, height=8)
     poses = make_pose(np.zeros((2, 3)) + 20.0, np.zeros(2))
@@ -76,7 +77,7 @@ def test_render_pixels_rejects_bad_pixels():
         (np.full((2, 4), -1, np.int32), r"pixels must lie in \[0, 64\)"),
     ):
         with pytest.raises(ValueError, match=match):
-            render.render_pixels(labels, accel, index, poses, bad, camera, GRID)
+            render.render_batch(labels, accel, index, poses, camera, GRID, pixels=bad)
 
 
 def test_instance_boxes_are_the_boxes_of_their_voxels():

@@ -80,7 +80,6 @@ __all__ = [
     "render_batch",
     "render_counted",
     "render_indexed",
-    "render_pixels",
     "RenderParams",
     "start_rays",
 ]
@@ -440,22 +439,16 @@ _render_indexed_jit = jax.jit(_render_indexed_impl, static_argnames=_STATIC)
 
 
 def _render_batch_impl(
-    scene_labels, scene_accel, scene_instances, scene_index, poses, camera, grid, params, count
-):
-    def one(index, pose):
-        return _render_indexed_impl(
-            scene_labels, scene_accel, scene_instances, index, pose, camera, grid, params, count
-        )
-
-    return jax.vmap(one)(scene_index, poses)
-
-
-_render_batch_jit = jax.jit(_render_batch_impl, static_argnames=_STATIC)
-
-
-@partial(jax.jit, static_argnames=("camera", "grid", "params"))
-def _render_pixels_jit(
-    scene_labels, scene_accel, scene_instances, scene_index, poses, pixels, camera, grid, params
+    scene_labels,
+    scene_accel,
+    scene_instances,
+    scene_index,
+    poses,
+    camera,
+    grid,
+    params,
+    count,
+    pixels=None,
 ):
     def one(index, pose, frame_pixels):
         return _render_indexed_impl(
@@ -467,11 +460,14 @@ def _render_pixels_jit(
             camera,
             grid,
             params,
-            False,
+            count,
             frame_pixels,
         )
 
     return jax.vmap(one)(scene_index, poses, pixels)
+
+
+_render_batch_jit = jax.jit(_render_batch_impl, static_argnames=_STATIC)
 
 
 def _check_static(camera, grid, params):
@@ -525,8 +521,10 @@ def _launch(
     grid,
     params,
     count,
+    **pixels,
 ):
-    """Call a jitted renderer on checked arguments; out-of-range scene indices are clamped."""
+    """Call a jitted renderer on checked arguments; out-of-range scene indices are clamped.
+    pixels: render_batch's pixels=..., passed on."""
     index = jnp.clip(jnp.asarray(scene_index, jnp.int32), 0, scene_labels.shape[0] - 1)
     instances = None if scene_instances is None else jnp.asarray(scene_instances)
     return jitted(
@@ -539,6 +537,7 @@ def _launch(
         grid=grid,
         params=params,
         count=count,
+        **pixels,
     )
 
 
@@ -618,17 +617,41 @@ def render_batch(
     grid: GridSpec,
     params: RenderParams = RenderParams(),
     scene_instances: jax.Array | None = None,
+    pixels: jax.Array | None = None,
 ) -> tuple[jax.Array, ...]:
     """`render_indexed` vmapped over environments: scene_index i32[B] into the stack
     u8[S, *grid.shape], poses with position [B, 3], yaw [B], pitch [B].
     Returns depth f32[B, H, W] and label u8[B, H, W] (and instance u8[B, H, W] with
-    scene_instances)."""
+    scene_instances).
+
+    pixels: i32[B, R] renders only R pixels of each frame, flat indices row * camera.width +
+    column in [0, H * W) (on device arrays, others are clamped); the outputs are then [B, R],
+    each value the whole frame's at that pixel, bit for bit (every ray is set up and marched on
+    its own: `start_rays`' pixels). A frame costs its R rays instead of H * W: the task
+    builder's visibility checks render only the pixels an object can cover
+    (`sim.visibility`)."""
     _check_static(camera, grid, params)
     _check_scenes(scene_labels, scene_accel, grid, scene_instances)
     if jnp.ndim(scene_index) != 1:
         raise ValueError(f"scene_index must have shape [B], got {tuple(jnp.shape(scene_index))}")
     check_array("scene_index", as_array(scene_index), tuple(jnp.shape(scene_index)), "i")
     check_pose("poses", poses, tuple(jnp.shape(scene_index)))
+    chosen = {}
+    if pixels is not None:
+        frames = as_array(pixels)
+        if frames.ndim != 2 or frames.shape[0] != jnp.shape(scene_index)[0]:
+            raise ValueError(
+                f"pixels must have shape [B, R] with B = {jnp.shape(scene_index)[0]}, got "
+                f"{tuple(frames.shape)}"
+            )
+        check_array("pixels", frames, tuple(frames.shape), "i")
+        if (
+            isinstance(frames, np.ndarray)
+            and frames.size
+            and (frames.min() < 0 or frames.max() >= camera.width * camera.height)
+        ):
+            raise ValueError(f"pixels must lie in [0, {camera.width * camera.height})")
+        chosen = {"pixels": jnp.asarray(frames, jnp.int32)}
     return _launch(
         _render_batch_jit,
         scene_labels,
@@ -640,59 +663,7 @@ def render_batch(
         grid,
         params,
         count=False,
-    )
-
-
-def render_pixels(
-    scene_labels: jax.Array,
-    scene_accel: jax.Array,
-    scene_index: jax.Array,
-    poses: Pose,
-    pixels: jax.Array,
-    camera: Camera,
-    grid: GridSpec,
-    params: RenderParams = RenderParams(),
-    scene_instances: jax.Array | None = None,
-) -> tuple[jax.Array, ...]:
-    """`render_batch` at some pixels of each frame only: pixels i32[B, R], flat indices
-    (row * camera.width + column, in [0, H * W); on device arrays, others are clamped) of the
-    R pixels to render in frame b. Returns
-    depth f32[B, R] and label u8[B, R] (and instance u8[B, R] with scene_instances), each value
-    the one `render_batch` gives at that pixel, bit for bit: every ray is set up and marched on
-    its own (`start_rays`' pixels). A frame costs its R rays instead of H * W: the task
-    builder's visibility checks render only the pixels an object can cover
-    (`sim.visibility`)."""
-    _check_static(camera, grid, params)
-    _check_scenes(scene_labels, scene_accel, grid, scene_instances)
-    if jnp.ndim(scene_index) != 1:
-        raise ValueError(f"scene_index must have shape [B], got {tuple(jnp.shape(scene_index))}")
-    check_array("scene_index", as_array(scene_index), tuple(jnp.shape(scene_index)), "i")
-    check_pose("poses", poses, tuple(jnp.shape(scene_index)))
-    chosen = as_array(pixels)
-    if chosen.ndim != 2 or chosen.shape[0] != jnp.shape(scene_index)[0]:
-        raise ValueError(
-            f"pixels must have shape [B, R] with B = {jnp.shape(scene_index)[0]}, got "
-            f"{tuple(chosen.shape)}"
-        )
-    check_array("pixels", chosen, tuple(chosen.shape), "i")
-    if (
-        isinstance(chosen, np.ndarray)
-        and chosen.size
-        and (chosen.min() < 0 or chosen.max() >= camera.width * camera.height)
-    ):
-        raise ValueError(f"pixels must lie in [0, {camera.width * camera.height})")
-    index = jnp.clip(jnp.asarray(scene_index, jnp.int32), 0, scene_labels.shape[0] - 1)
-    instances = None if scene_instances is None else jnp.asarray(scene_instances)
-    return _render_pixels_jit(
-        jnp.asarray(scene_labels),
-        jnp.asarray(scene_accel),
-        instances,
-        index,
-        _as_pose(poses),
-        jnp.asarray(pixels, jnp.int32),
-        camera=camera,
-        grid=grid,
-        params=params,
+        **chosen,
     )
 
 

@@ -7,9 +7,9 @@ A pixel shows the instance when the renderer's first hit voxel has the instance'
 instance value (`render.render_batch` with the scene's instance grid).
 
 Only pixels whose ray passes through the instance's box can show it. Given that box
-(`instance_boxes`), `instance_view` renders just the pixels of its projection in each frame
-(`render.render_pixels`, bit for bit the full frame's rays there), grown by one pixel: a small
-object 60-100 m away covers a few dozen of the 65,536 pixels of a 256 x 256 frame, and a frame
+(`instance_boxes`), `instance_view` renders just the pixels of its projection in each frame,
+grown by one pixel (`render.render_batch`'s pixels: bit for bit the full frame's rays there): a
+small object 60-100 m away covers a few dozen of the 65,536 pixels of a 256 x 256 frame, and a frame
 that cannot see the box at all (behind the camera, beyond its range, outside its view) renders
 nothing. The counts are the full frame's, exactly.
 """
@@ -167,8 +167,8 @@ def _view(
     params,
 ):
     index = jnp.full(yaws.shape, scene, jnp.int32)
-    _, label, instance = render.render_pixels(
-        labels, accel, index, make_pose(positions, yaws), pixels, camera, grid, params, instances
+    _, label, instance = render.render_batch(
+        labels, accel, index, make_pose(positions, yaws), camera, grid, params, instances, pixels
     )
     mine = valid & (label == target[:, None]) & (instance == value[:, None])  # [N, R]
     rows, cols = pixels // camera.width, pixels % camera.width
