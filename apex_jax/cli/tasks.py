@@ -28,10 +28,12 @@ __all__ = ["main"]
 
 
 def _summary(ds: Dataset) -> str:
-    lines = [
-        f"{ds.num_scenes} scenes {list(ds.spec.shape)} at {ds.spec.voxel_size} m: "
-        + ", ".join(f"{i}:{s}" for i, s in enumerate(ds.scene_styles))
-    ]
+    styles = ", ".join(f"{i}:{s}" for i, s in enumerate(ds.scene_styles))
+    if ds.num_scenes > 20:  # a large distribution: how many of each
+        styles = ", ".join(
+            f"{s} {ds.scene_styles.count(s)}" for s in dict.fromkeys(ds.scene_styles)
+        )
+    lines = [f"{ds.num_scenes} scenes {list(ds.spec.shape)} at {ds.spec.voxel_size} m: {styles}"]
     for name in ("train", "eval"):
         batch = ds.tasks(name)
         if batch.num_tasks == 0:
