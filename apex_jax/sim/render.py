@@ -49,7 +49,6 @@ from __future__ import annotations
 import dataclasses
 import os
 from concurrent.futures import ThreadPoolExecutor
-from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -149,8 +148,15 @@ def build_accel(labels, max_distance: int = 255) -> np.ndarray:
     if not 1 <= max_distance <= 255:
         raise ValueError(f"max_distance must be in [1, 255], got {max_distance}")
     if labels.ndim == 4:
+        # Each thread writes its scene into the stack (no second copy of a stack of GBs).
+        out = np.empty((*labels.shape, ACCEL_CHANNELS), np.uint8)
+
+        def one(i: int) -> None:
+            out[i] = build_accel(labels[i], max_distance)
+
         with ThreadPoolExecutor(max_workers=os.cpu_count()) as pool:
-            return np.stack(list(pool.map(partial(build_accel, max_distance=max_distance), labels)))
+            list(pool.map(one, range(labels.shape[0])))
+        return out
     empty = labels == 0
     out = np.zeros((*labels.shape, ACCEL_CHANNELS), np.uint8)
     for channel in range(ACCEL_CHANNELS):
