@@ -81,7 +81,7 @@ def load_split(
         if build:
             log(
                 f"flying the coverage path for {num_tasks} offline attraction maps of the "
-                f"{split} split (about 1 s a map on a 2-core CPU) ..."
+                f"{split} split (about 0.6 s a map on a 2-core CPU) ..."
             )
             start = time.perf_counter()
             attr = build_offline(dataset, path, split, config)
