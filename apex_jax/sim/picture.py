@@ -113,21 +113,6 @@ def top_down(labels: np.ndarray) -> np.ndarray:
     return np.transpose(rgb, (1, 0, 2))[::-1]
 
 
-_NAMED_RGB = {
-    "white": (235, 235, 235),
-    "black": (25, 25, 25),
-    "grey": (128, 128, 128),
-    "red": (200, 30, 30),
-    "blue": (30, 60, 200),
-    "green": (40, 160, 50),
-    "yellow": (230, 210, 40),
-    "orange": (240, 140, 20),
-    "purple": (130, 40, 160),
-    "pink": (240, 150, 190),
-    "brown": (120, 75, 35),
-}
-
-
 def frame_rgb(labels: np.ndarray, instances: np.ndarray, colour_table: np.ndarray) -> np.ndarray:
     """u8[H, W, 3]: a camera frame as an RGB picture for a model that reads images (the agent
     runtime's `Frame.rgb`): each pixel the colour its object was painted (`scenes.COLOURS`,
@@ -136,7 +121,7 @@ def frame_rgb(labels: np.ndarray, instances: np.ndarray, colour_table: np.ndarra
     labels, instances = np.asarray(labels), np.asarray(instances)
     named = np.zeros((len(scenes.COLOURS), 3), np.uint8)
     for i, name in enumerate(scenes.COLOURS):
-        named[i] = _NAMED_RGB.get(name, (0, 0, 0))
+        named[i] = scenes.COLOUR_RGB.get(name, (0, 0, 0))
     rgb = (class_colors()[labels] * 255).round().astype(np.uint8)
     colour = np.asarray(colour_table)[labels, instances]
     rgb = np.where((colour > 0)[..., None], named[colour], rgb)

@@ -10,6 +10,7 @@ __all__ = [
     "CLASS_U8",
     "CLASSES",
     "COLOUR_PALETTES",
+    "COLOUR_RGB",
     "COLOURS",
     "GROUND_CLASSES",
     "TARGETS",
@@ -87,6 +88,22 @@ COLOURS: tuple[str, ...] = (
 )
 """Colour ids of object instances (u8): 0 "none" (the class has no colour attribute), 1.. the
 colours an instance of a coloured target class is painted in (`COLOUR_PALETTES`)."""
+
+COLOUR_RGB: dict[str, tuple[int, int, int]] = {
+    "white": (235, 235, 235),
+    "black": (25, 25, 25),
+    "grey": (128, 128, 128),
+    "red": (200, 30, 30),
+    "blue": (30, 60, 200),
+    "green": (40, 160, 50),
+    "yellow": (230, 210, 40),
+    "orange": (240, 140, 20),
+    "purple": (130, 40, 160),
+    "pink": (240, 150, 190),
+    "brown": (120, 75, 35),
+}
+"""The sRGB (0-255) each colour of `COLOURS` is drawn in, and the one an imported object's
+material colour is matched to (`importer`)."""
 
 COLOUR_PALETTES: dict[str, tuple[dict[str, float], tuple[str, ...]]] = {
     "car": (
