@@ -1,6 +1,7 @@
-"""`python -m apex_jax.cli.tasks build DIR ...`, `info DIR`, `stats DIR`: build a task-suite
-directory (`sim.tasks`), summarise it, or report what rules that know nothing score on it
-(`experiments.difficulty`)."""
+"""`python -m apex_jax.cli.tasks build DIR ...`, `import-scene INPUT --labels MAP --out DIR`,
+`info DIR`, `stats DIR`: build a task-suite directory (`sim.tasks`), make one from a mesh or a
+labelled point cloud (`sim.scenes.importer`), summarise it, or report what rules that know
+nothing score on it (`experiments.difficulty`)."""
 
 from __future__ import annotations
 
@@ -16,12 +17,9 @@ from apex_jax.experiments import difficulty
 from apex_jax.experiments.evaluation import EvalConfig
 from apex_jax.sim import render
 from apex_jax.sim.env import EnvConfig
-from apex_jax.sim.scenes import (
-    CLASSES,
-    SceneSpec,
-)
+from apex_jax.sim.scenes import CLASSES, SceneSpec, importer, scene_summary
 from apex_jax.sim.splits import build_offline
-from apex_jax.sim.tasks.dataset import Dataset, load_dataset
+from apex_jax.sim.tasks.dataset import Dataset, load_dataset, save_dataset, scene_dataset
 from apex_jax.sim.tasks.tiers import DEFAULT_TIER, SPLIT_SIZES, TIERS, build_tier
 
 __all__ = ["main"]
@@ -48,6 +46,66 @@ def _summary(ds: Dataset) -> str:
             + ", ".join(names)
         )
     return "\n".join(lines)
+
+
+def _import(args: argparse.Namespace) -> int:
+    """`import-scene`: the scene, its tasks, the directory; one error line (exit 2) before
+    anything is written."""
+    t0 = time.perf_counter()
+    try:
+        names = importer.load_name_map(args.labels)
+        scene = importer.import_scene(
+            args.input,
+            names,
+            voxel_size=args.voxel_size,
+            crop=args.crop,
+            pad=args.pad,
+            ground=args.ground,
+            up=args.up,
+            scale=args.scale,
+        )
+    except importer.SceneImportError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    spec = scene.spec
+    counts = scene_summary(scene.labels)
+    print(
+        f"{args.input}: {spec.shape[0]} x {spec.shape[1]} x {spec.shape[2]} voxels of "
+        f"{spec.voxel_size} m ({spec.extent[0]:.0f} x {spec.extent[1]:.0f} x "
+        f"{spec.extent[2]:.0f} m, ground at {spec.surface_z} m) in "
+        f"{time.perf_counter() - t0:.1f} s"
+    )
+    print("voxels: " + ", ".join(f"{k} {v}" for k, v in counts.items() if k != "air"))
+    print("objects: " + ", ".join(f"{k} {len(v)}" for k, v in scene.objects.items()))
+    tier = TIERS[args.tier]
+    t1 = time.perf_counter()
+    try:
+        ds, refused = scene_dataset(
+            scene,
+            tier.config,
+            args.eval_tasks,
+            args.train_tasks,
+            args.seed,
+            render.RenderParams(backend=args.backend),
+        )
+    except (RuntimeError, ValueError) as e:  # no task the tier's rules allow
+        print(f"error: {args.input} under {tier.name}'s rules: {e}", file=sys.stderr)
+        return 2
+    for split in ("eval", "train"):
+        got = ds.tasks(split).num_tasks
+        reasons = ", ".join(f"{k} {v}" for k, v in refused[split].items() if k != "tried")
+        print(
+            f"{split}: {got} of {getattr(args, split + '_tasks')} tasks from "
+            f"{refused[split]['tried']} candidate starts (refused: {reasons or 'none'})"
+        )
+    save_dataset(ds, args.out, tier=tier.name)
+    print(_summary(ds))
+    print(f"wrote {args.out} in {time.perf_counter() - t1:.1f} s of sampling")
+    if args.offline and ds.train_tasks.num_tasks:
+        t2 = time.perf_counter()
+        attr = build_offline(ds, args.out, "train", EnvConfig(backend=args.backend))
+        print(f"flew {attr.shape[0]} offline attraction maps in {time.perf_counter() - t2:.1f} s")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -95,6 +153,47 @@ def main(argv: Sequence[str] | None = None) -> int:
         "and grid: what train.py builds on first use)",
     )
     b.add_argument("-q", "--quiet", action="store_true")
+    m = sub.add_parser(
+        "import-scene",
+        help="a scene from a mesh or a labelled point cloud, and tasks on it, into DIR",
+        description="Voxelise a mesh (GLB / glTF, OBJ, PLY) or a labelled point cloud (PLY, NPZ) "
+        "through a JSON name map (sim.scenes.importer; docs/scenes.md) and sample a tier's "
+        "evaluation and training tasks on it: a one-scene dataset that train.py, eval.py and "
+        "cli.viz read like any other.",
+    )
+    m.add_argument("input", help="the mesh or point cloud")
+    m.add_argument("--labels", required=True, help="the JSON name map (docs/scenes.md)")
+    m.add_argument("--out", required=True, help="the dataset directory to write")
+    m.add_argument(
+        "--tier",
+        default=DEFAULT_TIER,
+        choices=tuple(TIERS),
+        help=f"whose task rules sample the tasks (default: {DEFAULT_TIER})",
+    )
+    m.add_argument("--eval-tasks", type=int, default=10, help="evaluation tasks asked for")
+    m.add_argument("--train-tasks", type=int, default=10, help="training tasks asked for")
+    m.add_argument("--seed", type=int, default=0, help="the task sampler's seed")
+    m.add_argument("--voxel-size", type=float, default=SceneSpec().voxel_size, help="metres")
+    m.add_argument(
+        "--crop",
+        type=float,
+        nargs=4,
+        default=None,
+        metavar=("X0", "Y0", "X1", "Y1"),
+        help="keep this horizontal box of the input (metres, z up; default: all mapped data)",
+    )
+    m.add_argument("--pad", type=float, default=0.0, help="metres of ground added around it")
+    m.add_argument(
+        "--ground", type=float, default=None, help="the input's ground height (default: lowest)"
+    )
+    m.add_argument(
+        "--up", choices=("y", "z"), default=None, help="vertical axis (default: y for glTF)"
+    )
+    m.add_argument("--scale", type=float, default=1.0, help="input units to metres")
+    m.add_argument(
+        "--offline", action="store_true", help="also fly the training split's offline maps"
+    )
+    m.add_argument("--backend", default=DEFAULT_BACKEND, choices=BACKENDS)
     i = sub.add_parser("info", help="summarise the dataset in DIR")
     i.add_argument("dir")
     st = sub.add_parser("stats", help="the difficulty report of the dataset in DIR")
@@ -145,6 +244,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"{time.perf_counter() - t1:.1f} s"
             )
         return 0
+    if args.command == "import-scene":
+        return _import(args)
     try:
         ds = load_dataset(args.dir)
     except (FileNotFoundError, ValueError) as e:

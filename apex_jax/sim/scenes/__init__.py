@@ -38,8 +38,9 @@ playgrounds. Object sizes are realistic (car 4.5 x 2 x 1.5 m, bus 12 x 2.5 x 3.2
 Modules, each importing only those above it: `classes` (the class table, colours and palettes,
 object templates), `spec` (`SceneSpec`, `grid`, `Scene`, label-grid queries), `builder` (the
 package's internal drawing tool, `Builder`), `styles` (the styles and their shared street
-furniture) and `generate` (`build_scene`, `paint_colours`, `colour_table`, `generate_scene`).
-This package re-exports their public names.
+furniture), `generate` (`build_scene`, `paint_colours`, `colour_table`, `generate_scene`) and
+`importer` (`import_scene`: a scene from a user's mesh or labelled point cloud, the same
+arrays). This package re-exports the public names of all but the importer.
 """
 
 from apex_jax.sim.scenes.classes import (

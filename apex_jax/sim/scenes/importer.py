@@ -168,8 +168,8 @@ def _rgb_of(mesh) -> np.ndarray | None:
 def _read_mesh(path: Path, up: str, scale: float) -> list[_Part]:
     import trimesh
 
-    try:
-        scene = trimesh.load(str(path), force="scene")
+    try:  # unprocessed: trimesh would drop the faces of non-finite vertices
+        scene = trimesh.load(str(path), force="scene", process=False)
     except Exception as e:  # a damaged or foreign file: whatever the loader raised
         raise SceneImportError(f"{path}: not a readable mesh ({type(e).__name__}: {e})") from e
     if not isinstance(scene, trimesh.Scene):
@@ -182,14 +182,19 @@ def _read_mesh(path: Path, up: str, scale: float) -> list[_Part]:
         if not len(faces):
             continue
         vertices = np.asarray(mesh.vertices, np.float64)
+        if not np.all(np.isfinite(vertices)):
+            bad = int(np.sum(~np.all(np.isfinite(vertices), axis=1)))
+            raise SceneImportError(f"{path}: {bad} vertices of part {node!r} are not finite")
         vertices = vertices @ np.asarray(transform)[:3, :3].T + np.asarray(transform)[:3, 3]
+        # vertices merged by position, so that a closed part reads as watertight
+        merged = trimesh.Trimesh(_z_up(vertices * scale, up), faces, process=True)
         material = getattr(getattr(mesh.visual, "material", None), "name", None) or ""
         parts.append(
             _Part(
                 (str(node), str(geometry), str(material)),
-                _z_up(vertices * scale, up),
-                faces,
-                bool(mesh.is_watertight),
+                np.asarray(merged.vertices, np.float64),
+                np.asarray(merged.faces, np.int64),
+                bool(merged.is_watertight),
                 _rgb_of(mesh),
             )
         )
@@ -215,7 +220,10 @@ def _read_points(path: Path, up: str, scale: float) -> _Points:
     else:
         import trimesh
 
-        cloud = trimesh.load(str(path))
+        try:
+            cloud = trimesh.load(str(path))
+        except Exception as e:  # a damaged or foreign file: whatever the loader raised
+            raise SceneImportError(f"{path}: not a readable PLY ({type(e).__name__}: {e})") from e
         raw = cloud.metadata.get("_ply_raw", {}).get("vertex", {}).get("data", {})
         fields = {k: np.asarray(v).reshape(-1) for k, v in raw.items()}
         if "points" not in fields and {"x", "y", "z"} <= set(fields):

@@ -27,6 +27,7 @@ from apex_jax.sim.scenes import (
     COLOURS,
     STYLES,
     TARGETS,
+    Scene,
     SceneSpec,
     build_scene,
     colour_table,
@@ -51,6 +52,7 @@ __all__ = [
     "load_dataset",
     "make_dataset",
     "save_dataset",
+    "scene_dataset",
     "scene_seed",
     "SplitSizes",
 ]
@@ -174,9 +176,10 @@ class _SceneJob(NamedTuple):
     eval_stream: int
 
 
-def _scene_and_caches(seed, seed_index, style, spec, config, params):
-    scene = build_scene(scene_seed(seed, seed_index), style, spec)
-    caches = {
+def _caches(scene: Scene, config: TaskConfig, params: render.RenderParams) -> dict:
+    """`sample_tasks`' keyword arguments that hold a scene's search and render caches."""
+    spec = scene.spec
+    return {
         "geodesic": GeodesicOracle(
             scene.labels,
             spec.voxel_size,
@@ -188,7 +191,11 @@ def _scene_and_caches(seed, seed_index, style, spec, config, params):
         "config": config,
         "params": params,
     }
-    return scene, caches
+
+
+def _scene_and_caches(seed, seed_index, style, spec, config, params):
+    scene = build_scene(scene_seed(seed, seed_index), style, spec)
+    return scene, _caches(scene, config, params)
 
 
 def _build_scene_tasks(job: _SceneJob, seed, spec, config, params, fixed_eval, train_count):
@@ -432,6 +439,72 @@ def leaks(dataset: Dataset) -> list[str]:
         for t in np.flatnonzero(same & near)[:3]:
             found.append(f"training task {t} repeats evaluation task {e} (goal and start)")
     return found
+
+
+def scene_dataset(
+    scene: Scene,
+    config: TaskConfig,
+    eval_tasks: int = SplitSizes.tasks_per_eval_scene,
+    train_tasks: int = SplitSizes.tasks_per_train_scene,
+    seed: int = 0,
+    params: render.RenderParams = render.RenderParams(),
+) -> tuple[Dataset, dict[str, dict[str, int]]]:
+    """A dataset of one given scene (e.g. `scenes.importer.import_scene`'s), its only training
+    and evaluation scene: up to `eval_tasks` evaluation tasks drawn first under `config`'s rules,
+    then up to `train_tasks` training tasks that differ from them (`make_dataset`'s fixed_eval
+    order and tries: `EVAL_TRIES_PER_TASK`, `TRAIN_TRIES_PER_TASK` a task asked for). Returns the
+    dataset and, per split, why candidate starts were refused (`sample_tasks`' rejections, with
+    "tried": the candidates drawn). Raises RuntimeError naming the refusals when no evaluation
+    task is found."""
+    if eval_tasks < 1 or train_tasks < 0:
+        raise ValueError(
+            f"need eval_tasks >= 1 and train_tasks >= 0, got {eval_tasks}, {train_tasks}"
+        )
+    caches = _caches(scene, config, params)
+    refused: dict[str, dict[str, int]] = {"eval": {}, "train": {}}
+    drawn = {}
+    for split, count, tries, stream, avoid in (
+        ("eval", eval_tasks, EVAL_TRIES_PER_TASK, 2, ()),
+        ("train", train_tasks, TRAIN_TRIES_PER_TASK, 1, None),
+    ):
+        drawn[split] = (
+            sample_tasks(
+                scene,
+                count,
+                [seed, stream, 0],
+                split=split,
+                avoid=drawn["eval"] if avoid is None else avoid,
+                max_tries=tries * count,
+                at_least=0,
+                rejections=refused[split],
+                **caches,
+            )
+            if count
+            else []
+        )
+        refused[split]["tried"] = sum(refused[split].values()) + len(drawn[split])
+    if not drawn["eval"]:
+        raise RuntimeError(
+            f"no evaluation task in {refused['eval']['tried']} candidate starts (refused: "
+            + ", ".join(f"{k} {v}" for k, v in refused["eval"].items() if k != "tried")
+            + ")"
+        )
+    dataset = _dataset(
+        drawn["train"],
+        drawn["eval"],
+        labels=scene.labels[None],
+        instances=scene.instance_ids[None],
+        spec=scene.spec,
+        scene_styles=(scene.style,),
+        scene_seeds=(int(scene.seed),),
+        train_scenes=(0,),
+        eval_scenes=(0,),
+        objects=(scene.objects,),
+        colours=(scene.colours,),
+        config=config,
+        seed=int(seed),
+    )
+    return dataset, refused
 
 
 def _dataset(train: Sequence[Task], evals: Sequence[Task], config: TaskConfig, **fields) -> Dataset:
