@@ -75,7 +75,6 @@ def _plaza_glb(path, y_up=True):
             mesh.vertices = np.stack(
                 [mesh.vertices[:, 0], mesh.vertices[:, 2], -mesh.vertices[:, 1]], 1
             )
-            mesh.invert()  # the axis swap mirrors it; keep its faces outward
         scene.add_geometry(mesh, node_name=name, geom_name=name)
     scene.export(str(path))
     return path
@@ -286,3 +285,34 @@ def test_bad_inputs_are_one_line_errors(plaza, tmp_path, capsys):
     no_goal = _name_map(tmp_path, classes={**NAME_MAP["classes"], "bench*": "ignore"})
     err = _bad(tmp_path, capsys, [str(glb), "--labels", str(no_goal), "--tier", "apex-v2"])
     assert "has no describable goal" in err
+
+
+def test_the_committed_example_is_what_its_script_writes(tmp_path):
+    """examples/plaza: plaza.glb and plaza.json are what make_plaza.py writes (glTF's y up),
+    and importing them gives every object of the script its class."""
+    import importlib.util
+    from pathlib import Path
+
+    folder = Path(__file__).parents[1] / "examples" / "plaza"
+    spec = importlib.util.spec_from_file_location("make_plaza", folder / "make_plaza.py")
+    assert spec is not None and spec.loader is not None
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    glb, names = script.write(tmp_path)
+    assert json.loads(names.read_text()) == json.loads((folder / "plaza.json").read_text())
+    ours, theirs = (
+        trimesh.load(p, force="scene", process=False) for p in (glb, folder / "plaza.glb")
+    )
+    assert sorted(ours.geometry) == sorted(theirs.geometry)
+    for name, mesh in ours.geometry.items():
+        np.testing.assert_allclose(mesh.vertices, theirs.geometry[name].vertices, atol=1e-5)
+    scene = importer.import_scene(
+        folder / "plaza.glb", importer.load_name_map(folder / "plaza.json"), ground=0.0
+    )
+    made = {}
+    for name, _ in script.objects():
+        cls = importer.load_name_map(folder / "plaza.json").class_of((name,))
+        if cls not in ("grass", "plaza", "road", "sand"):
+            made[cls] = made.get(cls, 0) + 1
+    assert {k: len(v) for k, v in scene.objects.items()} == made
+    assert scene.spec.shape == (200, 200, 64)
