@@ -16,7 +16,7 @@ import pytest
 
 README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
 SCRIPTS = {"train.py": "apex_jax.cli.train", "eval.py": "apex_jax.cli.eval"}
-SUBCOMMANDS = {"apex_jax.cli.tasks": ("build", "info", "stats")}
+SUBCOMMANDS = {"apex_jax.cli.tasks": ("build", "import-scene", "info", "stats")}
 
 
 def test_readme_python_example_runs(capsys):
