@@ -373,40 +373,65 @@ def _voxels_of_part(part: _Part, frame: _Frame, footprint: bool = False) -> np.n
     return voxels[np.all(voxels < shape, axis=1)]
 
 
-def _finish(
-    labels: np.ndarray,
-    instances: np.ndarray,
-    ground: np.ndarray,
-    ground_instances: np.ndarray,
-    objects: dict[str, list],
-    colours: dict[str, list],
-    frame: _Frame,
-    source: str,
-) -> Scene:
-    g = frame.spec.ground_layers
-    labels[:, :, :g] = ground[:, :, None]
-    instances[:, :, :g] = ground_instances[:, :, None]
-    return Scene(
-        labels=labels,
-        objects={k: np.asarray(v, np.float32).reshape(-1, 3) for k, v in sorted(objects.items())},
-        instance_ids=np.where(labels != 0, instances, 0).astype(np.uint8),
-        colours={k: np.asarray(v, np.uint8) for k, v in sorted(colours.items())},
-        style=f"imported:{source}",
-        seed=0,
-        spec=frame.spec,
-    )
+class _Canvas:
+    """The grids of the scene being imported: objects and ground painted in, then the Scene."""
 
+    def __init__(self, frame: _Frame, ground: str):
+        spec = self.spec = frame.spec
+        self.labels = np.zeros(spec.shape, np.uint8)
+        self.instances = np.zeros(spec.shape, np.uint8)
+        self.ground = np.full(spec.shape[:2], class_id(ground), np.uint8)
+        self.ground_instances = np.zeros(spec.shape[:2], np.uint8)
+        self.objects: dict[str, list] = {}
+        self.colours: dict[str, list] = {}
 
-def _record(name, voxels, frame, objects, colours, colour) -> int:
-    """Add an object of class `name` (its voxels i[M, 3]); returns its instance value."""
-    if len(objects.get(name, ())) >= MAX_INSTANCES:
-        raise SceneImportError(f"more than {MAX_INSTANCES} objects of class {name!r}")
-    s = frame.spec.voxel_size
-    centre = (voxels.min(axis=0) + voxels.max(axis=0) + 1) * s / 2
-    objects.setdefault(name, []).append(centre)
-    if name in COLOUR_PALETTES:
-        colours.setdefault(name, []).append(colour)
-    return len(objects[name])
+    def _record(self, name: str, voxels: np.ndarray, colour: int) -> int:
+        """Record an object of class `name` (its voxels i[M, 3]); returns its instance value."""
+        if len(self.objects.get(name, ())) >= MAX_INSTANCES:
+            raise SceneImportError(f"more than {MAX_INSTANCES} objects of class {name!r}")
+        s = self.spec.voxel_size
+        centre = (voxels.min(axis=0) + voxels.max(axis=0) + 1) * s / 2
+        if name == "pool":  # flush with the ground, as the procedural pools
+            centre[2] = (self.spec.ground_layers - 0.5) * s
+        self.objects.setdefault(name, []).append(centre)
+        if name in COLOUR_PALETTES:
+            self.colours.setdefault(name, []).append(colour)
+        return len(self.objects[name])
+
+    def paint(self, name: str, voxels: np.ndarray, colour: int = 0) -> None:
+        """Voxels i[M, 3] of one part of class `name`: a ground class paints their columns (a
+        pool as an object of its own), another class is an object of the voxels above the
+        ground that no earlier part took."""
+        if name in GROUND_CLASSES:
+            self.ground[voxels[:, 0], voxels[:, 1]] = class_id(name)
+            if name == "pool":
+                value = self._record(name, voxels, 0)
+                self.ground_instances[voxels[:, 0], voxels[:, 1]] = value
+            return
+        voxels = voxels[voxels[:, 2] >= self.spec.ground_layers]
+        voxels = voxels[self.labels[tuple(voxels.T)] == 0]
+        if not len(voxels):
+            return
+        value = self._record(name, voxels, colour)
+        self.labels[tuple(voxels.T)] = class_id(name)
+        self.instances[tuple(voxels.T)] = value
+
+    def scene(self, source: str) -> Scene:
+        g = self.spec.ground_layers
+        labels, instances = self.labels, self.instances
+        labels[:, :, :g] = self.ground[:, :, None]
+        instances[:, :, :g] = self.ground_instances[:, :, None]
+        return Scene(
+            labels=labels,
+            objects={
+                k: np.asarray(v, np.float32).reshape(-1, 3) for k, v in sorted(self.objects.items())
+            },
+            instance_ids=np.where(labels != 0, instances, 0).astype(np.uint8),
+            colours={k: np.asarray(v, np.uint8) for k, v in sorted(self.colours.items())},
+            style=f"imported:{source}",
+            seed=0,
+            spec=self.spec,
+        )
 
 
 def _unmapped(names: Sequence[str], name_map: NameMap, source: Path) -> None:
@@ -436,37 +461,14 @@ def _import_mesh(path, name_map, voxel_size, crop, pad, ground, up, scale) -> Sc
             f"(first names: {', '.join(p.names[0] for p in parts[:5])})"
         )
     frame = _frame(np.concatenate([p.vertices for p, _ in kept]), voxel_size, crop, pad, ground)
-    spec = frame.spec
-    labels = np.zeros(spec.shape, np.uint8)
-    instances = np.zeros(spec.shape, np.uint8)
-    ground_grid = np.full(spec.shape[:2], class_id(name_map.ground), np.uint8)
-    ground_instances = np.zeros(spec.shape[:2], np.uint8)
-    objects: dict[str, list] = {}
-    colours: dict[str, list] = {}
-    g = spec.ground_layers
+    canvas = _Canvas(frame, name_map.ground)
     for part, name in kept:
         voxels = _voxels_of_part(part, frame, footprint=name in GROUND_CLASSES)
-        if not len(voxels):
-            continue
-        if name in GROUND_CLASSES:
-            ground_grid[voxels[:, 0], voxels[:, 1]] = class_id(name)
-            if name == "pool":
-                value = _record(name, voxels, frame, objects, colours, 0)
-                objects[name][-1][2] = (g - 0.5) * spec.voxel_size
-                ground_instances[voxels[:, 0], voxels[:, 1]] = value
-            continue
-        voxels = voxels[voxels[:, 2] >= g]
-        free = labels[tuple(voxels.T)] == 0
-        voxels = voxels[free]
-        if not len(voxels):
-            continue
-        colour = _colour_id(name, part.rgb, part.names, name_map) if name in COLOUR_PALETTES else 0
-        value = _record(name, voxels, frame, objects, colours, colour)
-        labels[tuple(voxels.T)] = class_id(name)
-        instances[tuple(voxels.T)] = value
-    return _finish(
-        labels, instances, ground_grid, ground_instances, objects, colours, frame, path.name
-    )
+        if len(voxels):
+            coloured = name in COLOUR_PALETTES
+            colour = _colour_id(name, part.rgb, part.names, name_map) if coloured else 0
+            canvas.paint(name, voxels, colour)
+    return canvas.scene(path.name)
 
 
 def _import_points(path, name_map, voxel_size, crop, pad, ground, up, scale) -> Scene:
@@ -499,23 +501,15 @@ def _import_points(path, name_map, voxel_size, crop, pad, ground, up, scale) -> 
     winner = pairs[order][first]
     voxel_class = np.zeros(math.prod(spec.shape), np.int64)
     voxel_class[winner // len(CLASSES)] = winner % len(CLASSES)
-    labels = np.zeros(spec.shape, np.uint8)
-    instances = np.zeros(spec.shape, np.uint8)
-    ground_grid = np.full(spec.shape[:2], class_id(name_map.ground), np.uint8)
-    ground_instances = np.zeros(spec.shape[:2], np.uint8)
-    objects: dict[str, list] = {}
-    colours: dict[str, list] = {}
-    g = spec.ground_layers
+    canvas = _Canvas(frame, name_map.ground)
     mine = voxel_class[flat] == ids  # the points of the class their voxel took
     for cid in np.unique(ids):
         name = CLASSES[cid]
         of_class = mine & (ids == cid)
         if name in GROUND_CLASSES and name != "pool":
-            ground_grid[voxel[of_class, 0], voxel[of_class, 1]] = cid
+            canvas.paint(name, voxel[of_class])
             continue
-        groups = []
-        for value in np.unique(inst[of_class & (inst > 0)]):
-            groups.append(of_class & (inst == value))
+        groups = [of_class & (inst == value) for value in np.unique(inst[of_class & (inst > 0)])]
         loose = of_class & (inst <= 0)
         if loose.any():  # no instance: each connected piece of the class is an object
             grid = np.zeros(spec.shape, bool)
@@ -524,26 +518,12 @@ def _import_points(path, name_map, voxel_size, crop, pad, ground, up, scale) -> 
             piece = pieces[tuple(voxel.T)]
             groups += [loose & (piece == k) for k in range(1, count + 1)]
         for group in groups:
-            cells = np.unique(voxel[group], axis=0)
-            if name == "pool":
-                value = _record(name, cells, frame, objects, colours, 0)
-                objects[name][-1][2] = (g - 0.5) * spec.voxel_size
-                ground_grid[cells[:, 0], cells[:, 1]] = cid
-                ground_instances[cells[:, 0], cells[:, 1]] = value
-                continue
-            cells = cells[(cells[:, 2] >= g) & (labels[tuple(cells.T)] == 0)]
-            if not len(cells):
-                continue
             colour = 0
             if name in COLOUR_PALETTES:
                 mean = None if rgb is None else rgb[group].mean(axis=0)
                 colour = _colour_id(name, mean, tuple(np.unique(labels_of[group])), name_map)
-            value = _record(name, cells, frame, objects, colours, colour)
-            labels[tuple(cells.T)] = cid
-            instances[tuple(cells.T)] = value
-    return _finish(
-        labels, instances, ground_grid, ground_instances, objects, colours, frame, path.name
-    )
+            canvas.paint(name, np.unique(voxel[group], axis=0), colour)
+    return canvas.scene(path.name)
 
 
 def import_scene(
